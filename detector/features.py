@@ -1,0 +1,252 @@
+"""Feature points: threshold selection and the row run-length scan.
+
+A feature point is the centre of a horizontal run of pixels on the target's side
+of the threshold whose length lies between the width limits. The work is split
+in three steps, each on the processed rows only:
+
+1. ``row_statistics``: gray-level histogram (the paper's threshold is its mean)
+   and a robust estimate of the sensor noise.
+2. ``running_background`` and ``target_mask``: 1 where a pixel is on the
+   target's side, with OpenCV's SIMD primitives: a global threshold, or a
+   running background along each row.
+3. ``scan_mask``: the run-length scan, compiled with numba. It skips eight
+   off-target pixels at a time, so its cost follows the target pixels, not the frame.
+
+All steps write into caller-owned buffers: a frame allocates nothing in
+proportion to its size.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numba import njit
+
+DARK, BRIGHT = 1, -1
+"""Polarity signs: the target lies below (DARK) or above (BRIGHT) the threshold."""
+
+#: Noise is estimated on at most this many evenly spaced processed rows.
+NOISE_ROWS = 16
+
+_ONES = np.uint64(0x0101010101010101)
+
+
+@njit(cache=True, nogil=True)
+def _row_statistics(gray, row_step, noise_step, hist4, diff_hist, hist):
+    hist4[:, :] = 0
+    diff_hist[:] = 0
+    rows, cols = gray.shape
+    for r in range(0, rows, row_step):
+        c = 0
+        # Four interleaved histograms avoid a store-to-load stall on equal neighbours.
+        while c + 4 <= cols:
+            hist4[0, gray[r, c]] += 1
+            hist4[1, gray[r, c + 1]] += 1
+            hist4[2, gray[r, c + 2]] += 1
+            hist4[3, gray[r, c + 3]] += 1
+            c += 4
+        while c < cols:
+            hist4[0, gray[r, c]] += 1
+            c += 1
+    total = 0
+    level_sum = 0
+    for level in range(256):
+        hist[level] = hist4[0, level] + hist4[1, level] + hist4[2, level] + hist4[3, level]
+        total += hist[level]
+        level_sum += level * hist[level]
+    mean_level = level_sum / total
+    if noise_step == 0:
+        return mean_level, 0.0
+    pairs = 0
+    for r in range(0, rows, noise_step):
+        for c in range(1, cols):
+            diff_hist[abs(np.int32(gray[r, c]) - np.int32(gray[r, c - 1]))] += 1
+        pairs += cols - 1
+    # Median |difference|, interpolated inside its bin: |d| = k covers [k - 0.5, k + 0.5)
+    # of the continuous difference, and |d| = 0 covers [0, 0.5).
+    half = pairs / 2.0
+    below = 0
+    level = 0
+    while below + diff_hist[level] < half:
+        below += diff_hist[level]
+        level += 1
+    low, width = (0.0, 0.5) if level == 0 else (level - 0.5, 1.0)
+    median = low + width * (half - below) / max(diff_hist[level], 1)
+    return mean_level, median / (0.6745 * np.sqrt(2.0))
+
+
+def row_statistics(gray: np.ndarray, row_step: int, with_noise: bool, hist4: np.ndarray,
+                   diff_hist: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Histogram of the rows ``0, row_step, 2*row_step, ...``, its mean, and the noise.
+
+    Parameters
+    ----------
+    gray : (rows, cols) uint8 array, at least 2 columns
+    row_step : int
+        1 histograms the whole frame, as the paper did.
+    with_noise : bool
+        Also estimate the sensor noise, from at most ``NOISE_ROWS`` of those rows.
+    hist4 : (4, 256) int64 scratch array
+    diff_hist : (256,) int64 scratch array
+
+    Returns
+    -------
+    histogram : (256,) int64 array
+        Gray-level counts (a new array, owned by the caller).
+    mean_level : float
+        The histogram's mean gray level: the paper's threshold.
+    noise_sigma : float
+        Robust sensor-noise sigma, gray levels, or 0 without ``with_noise``. For
+        Gaussian noise of sigma ``s`` two neighbours differ with sigma
+        ``s * sqrt(2)``, so the median ``|difference|`` is ``0.6745 * s * sqrt(2)``;
+        the median ignores the few large differences at real edges.
+    """
+    scanned = -(-gray.shape[0] // row_step)
+    noise_step = row_step * max(1, scanned // NOISE_ROWS) if with_noise else 0
+    histogram = np.empty(256, np.int64)
+    mean_level, sigma = _row_statistics(gray, row_step, noise_step, hist4, diff_hist, histogram)
+    return histogram, float(mean_level), float(sigma)
+
+
+def running_background(rows: np.ndarray, window_px: int, out: np.ndarray) -> np.ndarray:
+    """Mean of a ``window_px``-wide window along each row, centred on each pixel.
+
+    Parameters
+    ----------
+    rows : (n, cols) uint8 array
+        The processed rows (a strided view of the frame is fine).
+    window_px : int
+        Window width, px; wider than the widest target so the target barely moves it.
+    out : (n, cols) uint8 array
+        Receives the background (rounded to whole gray levels) and is returned.
+    """
+    return cv2.blur(rows, (window_px, 1), dst=out, borderType=cv2.BORDER_REFLECT_101)
+
+
+def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.ndarray | None,
+                contrast_offset: float, difference: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """1 where a pixel is on the target's side, else 0.
+
+    Parameters
+    ----------
+    rows : (n, cols) uint8 array
+        The processed rows.
+    sign : {DARK, BRIGHT}
+    threshold : float
+        Global gray-level threshold, used when ``background`` is None: dark targets
+        are ``< threshold``, bright ones ``> threshold`` (the paper's segmentation).
+    background : (n, cols) uint8 array or None
+        Local threshold from ``running_background``; a pixel is on target when it
+        is darker (brighter) than it by more than ``contrast_offset`` gray levels.
+    difference, mask : (n, cols) uint8 scratch arrays
+        ``mask`` receives the result and is returned.
+    """
+    if background is None:
+        if sign == DARK:
+            # g < t  <=>  g <= ceil(t) - 1 for integer g; OpenCV keeps g > floor(level).
+            level = math.ceil(threshold) - 1
+            return cv2.threshold(rows, level, 1, cv2.THRESH_BINARY_INV, dst=mask)[1]
+        return cv2.threshold(rows, math.floor(threshold), 1, cv2.THRESH_BINARY, dst=mask)[1]
+    if sign == DARK:
+        cv2.subtract(background, rows, dst=difference)
+    else:
+        cv2.subtract(rows, background, dst=difference)
+    # Saturated uint8 difference > floor(offset)  <=>  difference > offset.
+    return cv2.threshold(difference, math.floor(contrast_offset), 1, cv2.THRESH_BINARY,
+                         dst=mask)[1]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _emit(points, n, row, start, last, width_min, width_max):
+    width = last - start + 1
+    if width_min <= width <= width_max and n < points.shape[0]:
+        points[n, 0] = row
+        points[n, 1] = 0.5 * (start + last)
+        return n + 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _scan_mask(mask, row_step, width_min, width_max, gap_max, noisy_max, points):
+    n_rows, cols = mask.shape
+    flat = mask.reshape(-1)
+    n_words = flat.size // 8
+    words = flat[:n_words * 8].view(np.uint64)
+    n = 0
+    bypassed = 0
+    row = -1
+    row_begin = 0          # flat index of the current row's first pixel
+    row_end = 0            # flat index one past it
+    row_first_point = 0
+    start = -1
+    last = -1
+    i = 0
+    while i < flat.size:
+        if i % 8 == 0 and i // 8 < n_words:
+            word = words[i // 8]
+            if word == 0:
+                i += 8
+                continue
+            # Eight on-target pixels extending the open run within its row.
+            if word == _ONES and start >= 0 and last == i - row_begin - 1 and i + 8 <= row_end:
+                last += 8
+                i += 8
+                continue
+        if flat[i] == 0:
+            i += 1
+            continue
+        if i >= row_end:
+            if start >= 0:
+                n = _emit(points, n, row * row_step, start, last, width_min, width_max)
+                start = -1
+            if noisy_max > 0 and n - row_first_point > noisy_max:
+                n = row_first_point
+                bypassed += 1
+            row = i // cols
+            row_begin = row * cols
+            row_end = row_begin + cols
+            row_first_point = n
+        c = i - row_begin
+        if start >= 0 and c - last - 1 > gap_max:
+            n = _emit(points, n, row * row_step, start, last, width_min, width_max)
+            start = -1
+        if start < 0:
+            start = c
+        last = c
+        i += 1
+    if start >= 0:
+        n = _emit(points, n, row * row_step, start, last, width_min, width_max)
+    if row >= 0 and noisy_max > 0 and n - row_first_point > noisy_max:
+        n = row_first_point
+        bypassed += 1
+    return n, n_rows - bypassed, bypassed
+
+
+def scan_mask(mask: np.ndarray, *, row_step: int, width_min_px: int, width_max_px: int,
+              gap_max_px: int, noisy_row_max_points: int | None,
+              points: np.ndarray) -> tuple[int, int, int]:
+    """Run centres of a target mask, written to ``points``.
+
+    Parameters
+    ----------
+    mask : (n, cols) C-contiguous uint8 array of 0/1
+        Row ``k`` is frame row ``k * row_step``.
+    row_step : int
+    width_min_px, width_max_px : int
+        Inclusive limits on a run's length, px.
+    gap_max_px : int
+        Off-target gaps up to this length inside a run are bridged, px.
+    noisy_row_max_points : int or None
+        A row with more runs than this contributes none (the paper's noisy-row bypass).
+    points : (capacity, 2) float32 array
+        Receives ``(row, col)`` run centres in frame px, in scan order (top to
+        bottom, left to right). Runs beyond the capacity are dropped.
+
+    Returns
+    -------
+    n_points, rows_used, rows_bypassed : int
+    """
+    return _scan_mask(mask, row_step, width_min_px, width_max_px, gap_max_px,
+                      noisy_row_max_points or 0, points)
