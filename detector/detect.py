@@ -283,7 +283,8 @@ class Detector:
             n, rows_used, rows_bypassed = features.scan_mask(
                 mask, row_step=params.row_step, width_min_px=params.width_min_px,
                 width_max_px=params.width_max_px, gap_max_px=params.gap_max_px,
-                noisy_row_max_points=params.noisy_row_max_points, points=ws.points[slot])
+                noisy_row_max_points=params.noisy_row_max_points,
+                drop_edge_runs=params.drop_edge_runs, points=ws.points[slot])
             t1 = time.perf_counter()
             lines.append(self._link(ws, slot, name, n, rows_used, rows_bypassed,
                                     mean_level - sign * offset))
@@ -336,8 +337,8 @@ class Detector:
                 timings_ms: dict[str, float]) -> Detection:
         n = line.n_points
         pts = ws.points[slot][:n].copy()
-        mask = ws.masks[slot][:n].copy() if line.votes else np.zeros(n, np.bool_)
         found = line.votes >= MIN_LINE_POINTS
+        mask = ws.masks[slot][:n].copy() if found else np.zeros(n, np.bool_)
         scanned = line.rows_used + line.rows_bypassed
         position: dict[str, Any] = dict(steering_x_px=None, steering_offset=None,
                                         angle_deg=None, slope=None, intercept_px=None,

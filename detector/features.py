@@ -159,9 +159,10 @@ def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.nd
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _emit(points, n, row, start, last, width_min, width_max):
+def _emit(points, n, row, start, last, width_min, width_max, edge_last):
     width = last - start + 1
-    if width_min <= width <= width_max and n < points.shape[0]:
+    if (width_min <= width <= width_max and n < points.shape[0]
+            and (edge_last < 0 or (start > 0 and last < edge_last))):
         points[n, 0] = row
         points[n, 1] = 0.5 * (start + last)
         return n + 1
@@ -169,8 +170,10 @@ def _emit(points, n, row, start, last, width_min, width_max):
 
 
 @njit(cache=True, nogil=True)
-def _scan_mask(mask, row_step, width_min, width_max, gap_max, noisy_max, points):
+def _scan_mask(mask, row_step, width_min, width_max, gap_max, noisy_max, drop_edge_runs,
+               points):
     n_rows, cols = mask.shape
+    edge_last = cols - 1 if drop_edge_runs else -1
     flat = mask.reshape(-1)
     n_words = flat.size // 8
     words = flat[:n_words * 8].view(np.uint64)
@@ -199,7 +202,7 @@ def _scan_mask(mask, row_step, width_min, width_max, gap_max, noisy_max, points)
             continue
         if i >= row_end:
             if start >= 0:
-                n = _emit(points, n, row * row_step, start, last, width_min, width_max)
+                n = _emit(points, n, row * row_step, start, last, width_min, width_max, edge_last)
                 start = -1
             if noisy_max > 0 and n - row_first_point > noisy_max:
                 n = row_first_point
@@ -210,14 +213,14 @@ def _scan_mask(mask, row_step, width_min, width_max, gap_max, noisy_max, points)
             row_first_point = n
         c = i - row_begin
         if start >= 0 and c - last - 1 > gap_max:
-            n = _emit(points, n, row * row_step, start, last, width_min, width_max)
+            n = _emit(points, n, row * row_step, start, last, width_min, width_max, edge_last)
             start = -1
         if start < 0:
             start = c
         last = c
         i += 1
     if start >= 0:
-        n = _emit(points, n, row * row_step, start, last, width_min, width_max)
+        n = _emit(points, n, row * row_step, start, last, width_min, width_max, edge_last)
     if row >= 0 and noisy_max > 0 and n - row_first_point > noisy_max:
         n = row_first_point
         bypassed += 1
@@ -225,7 +228,7 @@ def _scan_mask(mask, row_step, width_min, width_max, gap_max, noisy_max, points)
 
 
 def scan_mask(mask: np.ndarray, *, row_step: int, width_min_px: int, width_max_px: int,
-              gap_max_px: int, noisy_row_max_points: int | None,
+              gap_max_px: int, noisy_row_max_points: int | None, drop_edge_runs: bool,
               points: np.ndarray) -> tuple[int, int, int]:
     """Run centres of a target mask, written to ``points``.
 
@@ -240,6 +243,9 @@ def scan_mask(mask: np.ndarray, *, row_step: int, width_min_px: int, width_max_p
         Off-target gaps up to this length inside a run are bridged, px.
     noisy_row_max_points : int or None
         A row with more runs than this contributes none (the paper's noisy-row bypass).
+    drop_edge_runs : bool
+        Ignore runs touching the first or last column: they are cut off by the
+        frame, so their centres are wrong, and a running background is biased there.
     points : (capacity, 2) float32 array
         Receives ``(row, col)`` run centres in frame px, in scan order (top to
         bottom, left to right). Runs beyond the capacity are dropped.
@@ -249,4 +255,4 @@ def scan_mask(mask: np.ndarray, *, row_step: int, width_min_px: int, width_max_p
     n_points, rows_used, rows_bypassed : int
     """
     return _scan_mask(mask, row_step, width_min_px, width_max_px, gap_max_px,
-                      noisy_row_max_points or 0, points)
+                      noisy_row_max_points or 0, drop_edge_runs, points)

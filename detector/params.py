@@ -56,6 +56,8 @@ class DetectorParams:
         "Longest run kept, px; allows for range and forward-scatter spreading", min=2, max=1024))
     gap_max_px: int = field(default=2, metadata=_doc(
         "Longest gap bridged inside one run, px (0 = none, as in the paper)", min=0, max=64))
+    drop_edge_runs: bool = field(default=True, metadata=_doc(
+        "Ignore runs that touch the left or right frame edge (cut off, so off-centre)"))
     noisy_row_max_points: int | None = field(default=6, metadata=_doc(
         "Rows with more feature points than this are bypassed (None = never)", min=1, max=4096))
     row_step: int = field(default=1, metadata=_doc(
@@ -100,7 +102,7 @@ class DetectorParams:
         """
         base = dict(
             polarity="dark", threshold_mode="mean", threshold_rows="all",
-            gap_max_px=0, noisy_row_max_points=6, row_step=1,
+            gap_max_px=0, drop_edge_runs=False, noisy_row_max_points=6, row_step=1,
             angle_max_deg=25.0, angle_step_deg=1.0, intercept_bin_px=8,
             intercept_window_bins=1, refine=False,
             min_votes=12, min_vote_fraction=0.0, min_peak_margin=0.0,
@@ -189,7 +191,7 @@ def _problems(p: DetectorParams) -> list[tuple[str, str]]:
         value = getattr(p, f.name)
         if f.name in choices:
             continue
-        if f.name == "refine":
+        if isinstance(f.default, bool):
             if not isinstance(value, bool):
                 out.append((f.name, f"must be true or false, got {value!r}"))
             continue

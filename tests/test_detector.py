@@ -1,0 +1,292 @@
+"""The detector core: exact recovery, the paper's behaviour, properties and bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from detector import Detector, DetectorParams
+from detector.detect import MIN_LINE_POINTS
+
+ROWS, COLS = 480, 640
+
+
+def line_frame(angle_deg: float, steering_x_px: float, *, width_px: float = 6.0,
+               contrast: float = 70.0, background: float = 150.0, noise_sigma: float = 2.0,
+               shape: tuple[int, int] = (ROWS, COLS), seed: int = 0) -> np.ndarray:
+    """A straight dark (contrast > 0) or bright (contrast < 0) bar with soft edges."""
+    rows, cols = shape
+    slope = math.tan(math.radians(angle_deg))
+    intercept = steering_x_px - slope * rows / 2
+    r, c = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    # Horizontal distance to the centreline: runs are measured along rows.
+    distance = np.abs(c - (slope * r + intercept))
+    profile = np.clip(width_px / 2 + 0.5 - distance, 0.0, 1.0)
+    image = background - contrast * profile
+    image += np.random.default_rng(seed).normal(0.0, noise_sigma, shape)
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+ANGLES = [-25.0, -18.0, -11.0, -4.0, 0.0, 3.0, 9.0, 17.0, 24.0, 25.0]
+
+
+@pytest.mark.parametrize("angle_deg", ANGLES)
+def test_paper_recovers_line_within_one_slope_step_and_one_bin(angle_deg):
+    params = DetectorParams.paper()
+    d = Detector(params).detect(line_frame(angle_deg, 301.0, noise_sigma=0.0))
+    assert d.found and d.reliable
+    assert abs(d.angle_deg - angle_deg) <= params.angle_step_deg + 1e-9
+    # The intercept of the true line lies in (or on the edge of) the peak's bin.
+    true_intercept = 301.0 - math.tan(math.radians(angle_deg)) * ROWS / 2
+    assert abs(d.intercept_px - true_intercept) <= params.intercept_bin_px
+
+
+@pytest.mark.parametrize("angle_deg", ANGLES)
+def test_default_refines_to_within_one_pixel(angle_deg):
+    d = Detector(DetectorParams.default()).detect(line_frame(angle_deg, 287.3))
+    assert d.found and d.reliable
+    assert abs(d.steering_x_px - 287.3) <= 1.0
+    assert abs(d.angle_deg - angle_deg) <= 0.5
+
+
+def test_bright_target_under_spotlight_polarity():
+    frame = line_frame(8.0, 400.0, contrast=-80.0, background=40.0)
+    dark = Detector(DetectorParams.default()).detect(frame, polarity="dark")
+    bright = Detector(DetectorParams.default()).detect(frame, polarity="bright")
+    auto = Detector(DetectorParams.default(polarity="auto")).detect(frame)
+    assert bright.reliable and abs(bright.steering_x_px - 400.0) <= 1.0
+    assert not dark.reliable
+    assert auto.polarity_used == "bright" and abs(auto.steering_x_px - 400.0) <= 1.0
+
+
+def test_ends_are_first_and_last_voter_and_steering_at_middle_row():
+    frame = line_frame(10.0, 320.0, noise_sigma=0.0)
+    frame[:100] = 150   # the cable is only visible from row 100 to row 399
+    frame[400:] = 150
+    d = Detector(DetectorParams.paper()).detect(frame)
+    (r0, c0), (r1, c1) = d.ends_px
+    voters = d.features[d.voter_mask]
+    assert (r0, c0) == tuple(voters[0]) and (r1, c1) == tuple(voters[-1])
+    assert r0 == 100 and r1 == 399
+    assert d.steering_x_px == pytest.approx(d.slope * ROWS / 2 + d.intercept_px)
+
+
+def test_paper_threshold_is_histogram_mean_of_whole_frame():
+    frame = line_frame(0.0, 320.0)
+    d = Detector(DetectorParams.paper(row_step=10)).detect(frame)
+    assert d.threshold == pytest.approx(frame.mean())
+    assert d.histogram.sum() == frame.size
+    assert np.array_equal(d.histogram, np.bincount(frame.ravel(), minlength=256))
+
+
+def test_default_threshold_uses_processed_rows_only():
+    frame = line_frame(0.0, 320.0)
+    d = Detector(DetectorParams.default(row_step=10)).detect(frame)
+    assert d.histogram.sum() == frame[::10].size
+    assert np.array_equal(d.histogram, np.bincount(frame[::10].ravel(), minlength=256))
+
+
+def test_runs_outside_width_limits_are_not_feature_points():
+    frame = np.full((ROWS, COLS), 150, np.uint8)
+    frame[:, 100:101] = 20   # 1 px: single-pixel noise
+    frame[:, 200:210] = 20   # 10 px: kept
+    frame[:, 400:500] = 20   # 100 px: wider than any cable
+    d = Detector(DetectorParams.paper(width_min_px=2, width_max_px=30)).detect(frame)
+    assert set(np.unique(d.features[:, 1])) == {204.5}
+    assert d.total_points == ROWS
+
+
+def test_noisy_rows_are_bypassed_and_contribute_no_points():
+    frame = line_frame(0.0, 320.0, noise_sigma=0.0)
+    noisy_rows = np.arange(50, 450, 7)
+    for r in noisy_rows:
+        frame[r, 10:630:6] = 30      # ~100 dark specks 2 px wide
+        frame[r, 11:630:6] = 30
+    params = DetectorParams.paper(noisy_row_max_points=6)
+    d = Detector(params).detect(frame)
+    assert d.rows_bypassed == len(noisy_rows)
+    assert d.rows_used == ROWS - len(noisy_rows)
+    assert not np.isin(d.features[:, 0], noisy_rows).any()
+    kept = Detector(params.replace(noisy_row_max_points=None)).detect(frame)
+    assert kept.rows_bypassed == 0 and kept.total_points > d.total_points + 50 * len(noisy_rows)
+
+
+@pytest.mark.parametrize("row_step", [1, 5, 10])
+def test_row_step_processes_one_row_in_n(row_step):
+    d = Detector(DetectorParams.paper(row_step=row_step)).detect(
+        line_frame(5.0, 320.0, noise_sigma=0.0))
+    assert d.rows_used + d.rows_bypassed == math.ceil(ROWS / row_step)
+    assert np.all(d.features[:, 0] % row_step == 0)
+    assert abs(d.steering_x_px - 320.0) <= 8
+
+
+def test_gap_tolerance_joins_split_runs():
+    frame = line_frame(0.0, 320.0, width_px=10, noise_sigma=0.0)
+    frame[:, 320] = 150  # a 1-px bright split down the middle of the cable
+    plain = Detector(DetectorParams.default(gap_max_px=0)).detect(frame)
+    bridged = Detector(DetectorParams.default(gap_max_px=2)).detect(frame)
+    assert plain.total_points == 2 * ROWS
+    assert bridged.total_points == ROWS
+    assert abs(bridged.steering_x_px - 320.0) <= 0.5
+
+
+def test_background_threshold_survives_strong_gradient_where_paper_fails():
+    r, c = np.mgrid[0:ROWS, 0:COLS]
+    # The cable lies where the background is darker than the frame's mean.
+    frame = line_frame(6.0, 180.0, background=100.0, contrast=45.0).astype(np.float64)
+    frame += 160.0 * c / COLS + 30 * np.sin(r / 60.0)
+    frame = np.clip(frame, 0, 255).astype(np.uint8)
+    paper = Detector(DetectorParams.paper()).detect(frame)
+    default = Detector(DetectorParams.default()).detect(frame)
+    assert default.reliable and abs(default.steering_x_px - 180.0) <= 2.0
+    assert not (paper.reliable and abs(paper.steering_x_px - 180.0) <= 2.0)
+
+
+def test_empty_and_noise_frames_are_not_reliable():
+    rng = np.random.default_rng(3)
+    det = Detector(DetectorParams.default())
+    flat = det.detect(np.full((ROWS, COLS), 128, np.uint8))
+    assert not flat.found and not flat.reliable and flat.steering_x_px is None
+    for seed in range(5):
+        noise = rng.normal(128, 10, (ROWS, COLS)).clip(0, 255).astype(np.uint8)
+        assert not det.detect(noise).reliable
+
+
+def test_accumulator_axes_and_votes_are_consistent():
+    d = Detector(DetectorParams.paper()).detect(line_frame(-7.0, 250.0))
+    assert d.accumulator.dtype == np.int32
+    assert d.accumulator.shape == (len(d.slopes_deg), len(d.intercepts_px))
+    assert d.slopes_deg[0] == -25.0 and d.slopes_deg[-1] == 25.0 and len(d.slopes_deg) == 51
+    assert np.allclose(np.diff(d.intercepts_px), 8.0)
+    assert d.accumulator.max() == d.votes == d.voter_mask.sum()
+    # Every point votes once per slope (all intercepts fall inside the table).
+    assert np.all(d.accumulator.sum(axis=1) == d.total_points)
+
+
+def test_detection_json_has_design_keys_and_nulls_when_not_found():
+    det = Detector()
+    found = det.detect(line_frame(3.0, 320.0)).to_dict()
+    missing = det.detect(np.full((ROWS, COLS), 90, np.uint8)).to_dict()
+    keys = {"found", "reliable", "steering_x_px", "steering_offset", "angle_deg", "slope",
+            "intercept_px", "ends_px", "votes", "total_points", "threshold", "polarity_used",
+            "rows_used", "rows_bypassed", "timings_ms"}
+    assert keys <= set(found) and "accumulator" not in found
+    json.dumps(found), json.dumps(missing)
+    assert missing["found"] is False and missing["reliable"] is False
+    for key in ("steering_x_px", "steering_offset", "angle_deg", "slope", "intercept_px",
+                "ends_px"):
+        assert missing[key] is None
+    assert set(found["timings_ms"]) == {"threshold", "features", "hough", "total"}
+    with_arrays = det.detect(line_frame(3.0, 320.0)).to_dict(arrays=True)
+    assert len(with_arrays["accumulator"]) == 51
+
+
+def test_steering_offset_sign_convention():
+    det = Detector()
+    left = det.detect(line_frame(0.0, 100.0))
+    right = det.detect(line_frame(0.0, 540.0))
+    assert left.steering_offset == pytest.approx((100 - 320) / 320, abs=0.01)
+    assert right.steering_offset == pytest.approx((540 - 320) / 320, abs=0.01)
+    tilted = det.detect(line_frame(12.0, 320.0))
+    (r0, c0), (r1, c1) = tilted.ends_px
+    assert tilted.angle_deg > 0 and c1 > c0  # lower end further right
+
+
+def test_colour_and_safe_dtypes_are_converted():
+    gray = line_frame(4.0, 300.0)
+    det = Detector()
+    reference = det.detect(gray)
+    bgr = np.repeat(gray[:, :, None], 3, axis=2)
+    assert det.detect(bgr).steering_x_px == pytest.approx(reference.steering_x_px)
+    assert det.detect(gray.astype(np.uint16)).steering_x_px == pytest.approx(
+        reference.steering_x_px)
+    assert det.detect(gray.astype(np.float32)).steering_x_px == pytest.approx(
+        reference.steering_x_px)
+
+
+@pytest.mark.parametrize("bad, words", [
+    (np.zeros((0, 10), np.uint8), "non-empty"),
+    (np.zeros((10,), np.uint8), "2-D"),
+    (np.zeros((4, 4, 4, 4), np.uint8), "2-D"),
+    (np.full((10, 10), np.nan, np.float32), "NaN"),
+    (np.full((10, 10), 300, np.int32), "0..255"),
+    (np.full((10, 10), -1.0), "0..255"),
+    (np.zeros((10, 10), np.complex64), "dtype"),
+    (np.zeros((10, 10), bool), "dtype"),
+    ([[1, 2], [3, 4]], "numpy array"),
+])
+def test_bad_arrays_raise_value_error_saying_what_was_expected(bad, words):
+    with pytest.raises(ValueError, match=words):
+        Detector().detect(bad)
+
+
+def test_unknown_polarity_is_rejected():
+    with pytest.raises(ValueError, match="polarity"):
+        Detector().detect(line_frame(0, 320), polarity="sideways")
+
+
+@pytest.mark.parametrize("changes, names", [
+    ({"width_min_px": 30, "width_max_px": 10}, ["width_min_px"]),
+    ({"row_step": 0}, ["row_step"]),
+    ({"angle_max_deg": 90.0}, ["angle_max_deg"]),
+    ({"width_min_px": 1}, ["width_min_px"]),
+    ({"polarity": "up", "intercept_bin_px": 0, "min_vote_fraction": 2.0},
+     ["polarity", "intercept_bin_px", "min_vote_fraction"]),
+    ({"row_step": 2.5}, ["row_step"]),
+    ({"refine": "yes"}, ["refine"]),
+    ({"contrast_min_gray": float("nan")}, ["contrast_min_gray"]),
+    ({"background_window_px": 30, "width_max_px": 40}, ["background_window_px"]),
+    ({"bogus": 1}, ["bogus"]),
+])
+def test_bad_params_are_rejected_naming_each_field(changes, names):
+    with pytest.raises(ValueError) as error:
+        DetectorParams.default().replace(**changes)
+    for name in names:
+        assert f"  {name}:" in str(error.value)
+
+
+def test_params_round_trip_through_json():
+    for params in (DetectorParams.paper(), DetectorParams.default(row_step=7)):
+        assert DetectorParams.from_dict(json.loads(json.dumps(params.to_dict()))) == params
+
+
+# --- properties ------------------------------------------------------------------------
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(angle=st.floats(-25, 25), steering=st.floats(80, 560), width=st.floats(3, 30),
+       contrast=st.floats(35, 90), seed=st.integers(0, 2**16))
+def test_property_random_lines_are_recovered(angle, steering, width, contrast, seed):
+    frame = line_frame(angle, steering, width_px=width, contrast=contrast, noise_sigma=4.0,
+                       seed=seed)
+    d = Detector(DetectorParams.default()).detect(frame)
+    assert d.reliable
+    assert abs(d.steering_x_px - steering) <= 2.0
+    assert abs(d.angle_deg - angle) <= 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(rows=st.integers(2, 90), cols=st.integers(2, 120), seed=st.integers(0, 2**16),
+       preset=st.sampled_from(["paper", "default"]), row_step=st.integers(1, 12),
+       polarity=st.sampled_from(["dark", "bright", "auto"]))
+def test_property_random_noise_gives_consistent_detections(rows, cols, seed, preset,
+                                                           row_step, polarity):
+    frame = np.random.default_rng(seed).integers(0, 256, (rows, cols), dtype=np.uint8)
+    d = Detector(DetectorParams.preset(preset, row_step=row_step)).detect(frame,
+                                                                            polarity=polarity)
+    assert 0 <= d.votes <= d.total_points == len(d.features) == len(d.voter_mask)
+    assert int(d.voter_mask.sum()) == d.votes
+    assert d.rows_used + d.rows_bypassed == math.ceil(rows / row_step)
+    if d.total_points:
+        assert d.features[:, 0].min() >= 0 and d.features[:, 0].max() < rows
+        assert d.features[:, 1].min() >= 0 and d.features[:, 1].max() <= cols - 1
+    assert d.found == (d.votes >= MIN_LINE_POINTS)
+    if d.found:
+        assert -1.0 <= d.steering_offset <= 1.0 and math.isfinite(d.steering_x_px)
+    else:
+        assert d.steering_x_px is None and not d.reliable
+    json.dumps(d.to_dict())
