@@ -99,17 +99,19 @@ def vote(points: np.ndarray, n_points: int, tables: HoughTables,
 def _window_peak(accumulator, window):
     n_slopes, n_bins = accumulator.shape
     best, best_s, best_b = -1, 0, 0
-    for s in range(n_slopes):
+    centre = n_slopes // 2
+    # Slopes are visited from vertical outwards, so a tie goes to the one nearest vertical.
+    for k in range(n_slopes):
+        s = centre + (k + 1) // 2 if k % 2 else centre - k // 2
+        row = accumulator[s]
         total = 0
         for b in range(n_bins):
-            total += accumulator[s, b]
+            total += row[b]
             if b >= window:
-                total -= accumulator[s, b - window]
-            # Ties go to the slope nearest vertical, then to the first window.
-            if total > best or (total == best and abs(2 * s - n_slopes + 1)
-                                < abs(2 * best_s - n_slopes + 1)):
-                best, best_s, best_b = total, s, max(b - window + 1, 0)
-    return best, best_s, best_b
+                total -= row[b - window]
+            if total > best:
+                best, best_s, best_b = total, s, b
+    return best, best_s, max(best_b - window + 1, 0)
 
 
 def window_peak(accumulator: np.ndarray, window_bins: int) -> tuple[int, int, int]:
