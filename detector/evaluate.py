@@ -1,0 +1,681 @@
+"""Accuracy against ground truth: ``python -m detector evaluate [--n N] [--json]``.
+
+Every method sees the same frames: a fixed, seeded, condition-balanced set of
+generated scenes (``synthetic.scene_set``) plus every ``frame_step``-th frame of
+each bundled clip. A clip is read from ``sample_videos/<name>.mp4`` and its
+``.json`` sidecar when both exist (so the codec's artefacts are part of the
+test); otherwise the same frames are regenerated in memory with
+``synthetic.video_frames``. The output says which.
+
+Methods: the paper preset, the default preset, and the OpenCV baseline
+(:class:`OpenCVBaseline`: blur, Canny, ``cv2.HoughLines`` within +-25 deg of
+vertical) twice: "opencv" with the common median rule for Canny's thresholds,
+and "opencv_n" with thresholds from the gradient noise level, because the
+median rule misses most low-contrast targets (see the class). Each is given
+the polarity the vehicle controller would announce (:func:`controller_polarity`).
+
+Scoring (one function, :func:`score_frame`, for every method)
+--------------------------------------------------------------
+Each frame falls in exactly one class (:func:`frame_kind`):
+
+* **positive**: a target within the paper's +-25 deg search range
+  (``truth.in_range``). A *hit* is found, reliable and within
+  ``HIT_TOLERANCE_FRACTION`` (2 %) of the frame width of the true steering
+  column. Steering and angle errors are taken over the *found* positives,
+  reliable or not.
+* **negative**: no target. A *false reliable* is a reliable line on it.
+* **tilt_out**: a target tilted beyond +-25 deg. It is neither a positive nor a
+  negative in the headline numbers: it lies outside the paper's search range,
+  so missing it is no failure, yet the line is really there, so a reliable
+  answer is not a false alarm either. Its reliable rate (how often a controller
+  is handed a steering value for such a frame) and its hit rate (how often that
+  value is right, e.g. after a refinement that leaves the search range) are
+  reported on their own.
+
+This module does no file I/O except :func:`read_sample_clip`, which reads a
+bundled clip; only :func:`main` prints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from itertools import islice
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+
+from .detect import Detector
+from .params import DetectorParams
+from .synthetic import CONDITIONS, VIDEO_SCENARIOS, SceneTruth, render_scene, scene_set, video_frames
+
+#: Bundled clips live beside the package, at the project's top level.
+SAMPLE_VIDEOS_DIR = Path(__file__).resolve().parent.parent / "sample_videos"
+
+#: A hit lies within this fraction of the frame width of the true steering column.
+HIT_TOLERANCE_FRACTION = 0.02
+
+#: Every this-many-th clip frame is scored: neighbouring frames are nearly equal,
+#: so this keeps the run short without losing the clips' variety.
+CLIP_FRAME_STEP = 3
+
+#: Frame size of the generated scene set (the bundled clips keep their own).
+SCENE_SHAPE = (480, 640)
+
+POSITIVE, NEGATIVE, TILT_OUT = "positive", "negative", "tilt_out"
+SCENES_SOURCE = "scenes"
+GENERATED_ORIGIN = "generated in memory"
+
+
+# --- the OpenCV baseline ----------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BaselineResult:
+    """What the scoring reads from a detection, as the baseline produces it.
+
+    Attributes
+    ----------
+    found, reliable : bool
+        Equal: a line is only returned above the vote threshold.
+    steering_x_px : float or None
+        Column of the line at the middle row, px.
+    angle_deg : float or None
+        Angle from vertical, degrees; positive when the lower end lies further right.
+    votes : int
+        Accumulator votes of the line (edge pixels on it).
+    timings_ms : dict
+        ``blur`` (including the median), ``canny``, ``hough`` and ``total``, ms.
+    """
+
+    found: bool
+    reliable: bool
+    steering_x_px: float | None
+    angle_deg: float | None
+    votes: int
+    timings_ms: dict[str, float]
+
+
+def rho_theta_to_line(rho_px: float, theta_rad: float) -> tuple[float, float]:
+    """Convert an OpenCV Hough line to the project's ``c = slope * r + intercept_px``.
+
+    OpenCV's line is ``x cos(theta) + y sin(theta) = rho`` with x the column and
+    y the row, so ``c = rho / cos(theta) - tan(theta) * r``.
+
+    Parameters
+    ----------
+    rho_px : float
+        Signed distance of the line from the top-left corner, px.
+    theta_rad : float
+        Angle of the line's normal from the column axis, radians; near 0 or pi
+        for a near-vertical line (never pi/2, which is horizontal).
+
+    Returns
+    -------
+    slope : float
+        Column px per row px.
+    intercept_px : float
+        Column of the line at row 0, px.
+    """
+    return -math.tan(theta_rad), rho_px / math.cos(theta_rad)
+
+
+CANNY_RULES: tuple[str, ...] = ("median", "noise")
+
+#: The "noise" rule's high Canny threshold, in multiples of the median gradient
+#: magnitude. Picked on scene_set seed 1 (disjoint from the evaluation's seed 0):
+#: 2.5-3 scored best; lower lets sensor noise through, higher loses faint targets.
+NOISE_RULE_FACTOR = 3.0
+
+#: Both rules take their statistic from one row in this many: a median barely
+#: changes, and the baseline should not pay for a full-frame pass it does not need.
+THRESHOLD_SAMPLE_ROW_STEP = 8
+
+
+class OpenCVBaseline:
+    """The textbook pipeline: 5x5 Gaussian blur, Canny, ``cv2.HoughLines``.
+
+    ``cv2.HoughLines`` (1 px, 1 deg) is called twice, for normals in [0, 25 deg]
+    and [155 deg, 180 deg), which is the +-25 deg band around vertical; the line
+    with more votes wins (OpenCV returns each call's strongest line first). The
+    vote threshold is a quarter of the frame height, so a returned line spans at
+    least a quarter of the frame in edge pixels and ``found`` and ``reliable``
+    mean the same.
+
+    Canny's thresholds follow one of two rules:
+
+    * ``"median"``: the common rule, 0.66 and 1.33 times the median gray level
+      of the blurred frame. It scales with the background's brightness, not
+      with the target's contrast: on a background of gray level 130 the high
+      threshold is 172, which a target needs about 85 gray levels of contrast
+      to reach, so faint targets yield no edges at all.
+    * ``"noise"``: high = ``NOISE_RULE_FACTOR`` times the median L1 gradient
+      magnitude (the sensor-noise level on a mostly empty frame), low = half
+      of it. A fairer baseline for low-contrast underwater frames.
+
+    Canny marks both edges of a cable, so the line is usually one of its edges:
+    the steering is off by about half the target's width, which is within the
+    hit tolerance for thin targets but not for wide ones.
+
+    Parameters
+    ----------
+    canny_rule : {"median", "noise"}
+    angle_max_deg : float
+        Largest line angle from vertical searched, degrees.
+    votes_fraction : float
+        Vote threshold as a fraction of the frame height.
+    """
+
+    def __init__(self, canny_rule: str = "median", angle_max_deg: float = 25.0,
+                 votes_fraction: float = 0.25):
+        if canny_rule not in CANNY_RULES:
+            raise ValueError(f"canny_rule must be one of {', '.join(CANNY_RULES)}, got {canny_rule!r}")
+        self.canny_rule = canny_rule
+        step = math.radians(1.0)
+        self._theta_step_rad = step
+        # OpenCV includes max_theta when the span is a whole number of steps; the second
+        # band stops half a step short of pi, whose line is theta = 0's, already searched.
+        self._theta_bands_rad = ((0.0, math.radians(angle_max_deg)),
+                                 (math.pi - math.radians(angle_max_deg), math.pi - step / 2))
+        self._votes_fraction = votes_fraction
+
+    def detect(self, gray: np.ndarray, polarity: str | None = None) -> BaselineResult:
+        """Find the strongest near-vertical edge line.
+
+        Parameters
+        ----------
+        gray : (rows, cols) uint8 array
+        polarity : ignored; edges have no polarity. Accepted so every method is
+            called the same way.
+        """
+        start = time.perf_counter()
+        rows = gray.shape[0]
+        blurred = cv2.GaussianBlur(gray, (5, 5), 0)
+        lower, upper = (_median_rule(blurred) if self.canny_rule == "median"
+                        else _noise_rule(blurred))
+        after_blur = time.perf_counter()
+        edges = cv2.Canny(blurred, lower, upper)
+        after_canny = time.perf_counter()
+        best = None
+        for low, high in self._theta_bands_rad:
+            lines = cv2.HoughLinesWithAccumulator(edges, 1.0, self._theta_step_rad,
+                                                  int(rows * self._votes_fraction),
+                                                  min_theta=low, max_theta=high)
+            if lines is not None and len(lines):
+                rho, theta, votes = (float(v) for v in lines.reshape(-1, 3)[0])
+                if best is None or votes > best[2]:
+                    best = (rho, theta, votes)
+        end = time.perf_counter()
+        timings = {"blur": (after_blur - start) * 1e3, "canny": (after_canny - after_blur) * 1e3,
+                   "hough": (end - after_canny) * 1e3, "total": (end - start) * 1e3}
+        if best is None:
+            return BaselineResult(False, False, None, None, 0, timings)
+        slope, intercept = rho_theta_to_line(best[0], best[1])
+        return BaselineResult(True, True, slope * rows / 2 + intercept,
+                              math.degrees(math.atan(slope)), int(best[2]), timings)
+
+
+def _median_rule(blurred: np.ndarray) -> tuple[float, float]:
+    """Canny thresholds 0.66 and 1.33 times the median gray level, on a subsample of rows."""
+    sample = blurred[::THRESHOLD_SAMPLE_ROW_STEP]
+    cumulative = cv2.calcHist([sample], [0], None, [256], [0, 256]).ravel().cumsum()
+    median = float(np.searchsorted(cumulative, cumulative[-1] / 2))
+    return max(0.0, 0.66 * median), min(255.0, 1.33 * median)
+
+
+def _noise_rule(blurred: np.ndarray) -> tuple[float, float]:
+    """Canny thresholds from the median L1 gradient magnitude, on a subsample of rows.
+
+    The magnitude is Canny's own (3x3 Sobel, |gx| + |gy|), so the scales match. It
+    saturates at 255 in uint8, which leaves the median (a noise level of a few
+    gray levels) exact.
+    """
+    sample = blurred[::THRESHOLD_SAMPLE_ROW_STEP]
+    magnitude = cv2.add(cv2.convertScaleAbs(cv2.Sobel(sample, cv2.CV_16S, 1, 0)),
+                        cv2.convertScaleAbs(cv2.Sobel(sample, cv2.CV_16S, 0, 1)))
+    cumulative = cv2.calcHist([magnitude], [0], None, [256], [0, 256]).ravel().cumsum()
+    median = float(np.searchsorted(cumulative, cumulative[-1] / 2))
+    upper = NOISE_RULE_FACTOR * max(median, 1.0)
+    return upper / 2, upper
+
+
+class LineMethod(Protocol):
+    """Anything scored here: ``Detector`` and ``OpenCVBaseline``."""
+
+    def detect(self, gray: np.ndarray, polarity: str | None = None) -> Any: ...
+
+
+def evaluation_methods() -> dict[str, LineMethod]:
+    """The rows of the table, by name: both presets and the OpenCV baseline with each Canny rule."""
+    return {"paper": Detector(DetectorParams.paper()),
+            "default": Detector(DetectorParams.default()),
+            "opencv": OpenCVBaseline("median"),
+            "opencv_n": OpenCVBaseline("noise")}
+
+
+@contextlib.contextmanager
+def single_threaded_opencv() -> Iterator[None]:
+    """Run OpenCV on one thread inside the block (fair timing on one core), then restore."""
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(previous)
+
+
+# --- frames -------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ClipSource:
+    """Where one clip's frames came from.
+
+    Attributes
+    ----------
+    name : str
+        The ``VIDEO_SCENARIOS`` key.
+    origin : str
+        ``"sample_videos/<name>.mp4"`` or ``GENERATED_ORIGIN``.
+    frame_step : int
+        Every ``frame_step``-th frame is scored.
+    """
+
+    name: str
+    origin: str
+    frame_step: int
+
+
+def controller_polarity(truth: SceneTruth) -> str:
+    """The polarity the vehicle controller would announce for this frame.
+
+    The controller knows its lights (the paper's constraint 2c), not whether a
+    target is present: "bright" under the spotlight, "dark" in natural light,
+    on negatives too.
+    """
+    return "bright" if truth.lighting == "spotlight" else "dark"
+
+
+def frame_kind(truth: SceneTruth) -> str:
+    """``POSITIVE``, ``NEGATIVE`` or ``TILT_OUT`` (see the module docstring)."""
+    if not truth.has_target:
+        return NEGATIVE
+    return POSITIVE if truth.in_range else TILT_OUT
+
+
+def truth_from_dict(data: dict[str, Any]) -> SceneTruth:
+    """Inverse of ``SceneTruth.to_dict`` (a sidecar's per-frame entry)."""
+    ends = data.get("ends_px")
+    return SceneTruth(**{**data, "conditions": tuple(data["conditions"]),
+                         "ends_px": None if ends is None else (tuple(ends[0]), tuple(ends[1]))})
+
+
+def read_sample_clip(name: str, frame_step: int,
+                     directory: Path = SAMPLE_VIDEOS_DIR) -> Iterator[tuple[np.ndarray, SceneTruth]]:
+    """Every ``frame_step``-th frame of a bundled clip with its sidecar truth.
+
+    Reads ``<directory>/<name>.mp4`` and ``<name>.json``; stops at the shorter
+    of the two.
+
+    Yields
+    ------
+    gray : (rows, cols) uint8 array
+    truth : SceneTruth
+    """
+    sidecar = json.loads((directory / f"{name}.json").read_text())
+    capture = cv2.VideoCapture(str(directory / f"{name}.mp4"))
+    try:
+        for index, truth in enumerate(sidecar["frames"]):
+            if index % frame_step:
+                if not capture.grab():
+                    return
+                continue
+            ok, frame = capture.read()
+            if not ok:
+                return
+            yield cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame, \
+                truth_from_dict(truth)
+    finally:
+        capture.release()
+
+
+def clip_sources(frame_step: int = CLIP_FRAME_STEP,
+                 directory: Path = SAMPLE_VIDEOS_DIR) -> list[ClipSource]:
+    """One ``ClipSource`` per video scenario: the bundled file when it exists."""
+    sources = []
+    for name in VIDEO_SCENARIOS:
+        bundled = (directory / f"{name}.mp4").is_file() and (directory / f"{name}.json").is_file()
+        origin = f"{directory.name}/{name}.mp4" if bundled else GENERATED_ORIGIN
+        sources.append(ClipSource(name, origin, frame_step))
+    return sources
+
+
+def clip_frames(source: ClipSource,
+                directory: Path = SAMPLE_VIDEOS_DIR) -> Iterator[tuple[np.ndarray, SceneTruth]]:
+    """The scored frames of one clip, from its file or regenerated."""
+    if source.origin == GENERATED_ORIGIN:
+        return islice(video_frames(source.name), 0, None, source.frame_step)
+    return read_sample_clip(source.name, source.frame_step, directory)
+
+
+def scene_frames(n: int, seed: int) -> Iterator[tuple[np.ndarray, SceneTruth]]:
+    """The ``n`` generated evaluation scenes, rendered one at a time."""
+    for spec in scene_set(n, seed=seed, shape=SCENE_SHAPE):
+        yield render_scene(spec)
+
+
+# --- scoring ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FrameOutcome:
+    """One method's result on one frame, reduced to what the scores need.
+
+    Attributes
+    ----------
+    source : str
+        ``"scenes"`` or the clip name.
+    conditions : tuple of str
+        The truth's condition tags.
+    kind : str
+        ``POSITIVE``, ``NEGATIVE`` or ``TILT_OUT``.
+    found, reliable : bool
+    steering_error_px, angle_error_deg : float or None
+        Absolute errors, for found frames with a target (positive or tilt_out).
+    tolerance_px : float
+        Hit tolerance for this frame's width, px.
+    ms : float
+        Wall time of the ``detect`` call, ms.
+    """
+
+    source: str
+    conditions: tuple[str, ...]
+    kind: str
+    found: bool
+    reliable: bool
+    steering_error_px: float | None
+    angle_error_deg: float | None
+    tolerance_px: float
+    ms: float
+
+    @property
+    def hit(self) -> bool:
+        return (self.kind != NEGATIVE and self.found and self.reliable
+                and self.steering_error_px <= self.tolerance_px)
+
+
+def score_frame(method: LineMethod, gray: np.ndarray, truth: SceneTruth, source: str) -> FrameOutcome:
+    """Run one method on one frame and compare with the truth."""
+    start = time.perf_counter()
+    result = method.detect(gray, polarity=controller_polarity(truth))
+    ms = (time.perf_counter() - start) * 1e3
+    kind = frame_kind(truth)
+    measured = kind != NEGATIVE and result.found
+    return FrameOutcome(
+        source=source, conditions=tuple(truth.conditions), kind=kind,
+        found=bool(result.found), reliable=bool(result.reliable),
+        steering_error_px=abs(result.steering_x_px - truth.steering_x_px) if measured else None,
+        angle_error_deg=abs(result.angle_deg - truth.angle_deg) if measured else None,
+        tolerance_px=HIT_TOLERANCE_FRACTION * gray.shape[1], ms=ms)
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Summary of a set of frame outcomes. Rates and errors are None on no frames.
+
+    Attributes
+    ----------
+    n_positives : int
+    hit_rate : float or None
+        Hits over positives.
+    median_steering_error_px, p90_steering_error_px : float or None
+        Over found positives, px.
+    median_angle_error_deg : float or None
+        Over found positives, degrees.
+    n_negatives : int
+    false_reliable_rate : float or None
+        Reliable lines over negatives.
+    n_tilt_out : int
+    tilt_out_reliable_rate, tilt_out_hit_rate : float or None
+        Reliable lines, and hits, over frames with a target beyond +-25 deg.
+    mean_ms : float or None
+        Mean wall time per frame, ms.
+    """
+
+    n_positives: int
+    hit_rate: float | None
+    median_steering_error_px: float | None
+    p90_steering_error_px: float | None
+    median_angle_error_deg: float | None
+    n_negatives: int
+    false_reliable_rate: float | None
+    n_tilt_out: int
+    tilt_out_reliable_rate: float | None
+    tilt_out_hit_rate: float | None
+    mean_ms: float | None
+
+
+def _rate(flags: Sequence[bool]) -> float | None:
+    return float(np.mean(flags)) if len(flags) else None
+
+
+def _percentile(values: Sequence[float], q: float) -> float | None:
+    return float(np.percentile(values, q)) if len(values) else None
+
+
+def summarise(outcomes: Sequence[FrameOutcome]) -> Scores:
+    """Scores of any subset of outcomes: a method's whole run, a condition, a source."""
+    positives = [o for o in outcomes if o.kind == POSITIVE]
+    negatives = [o for o in outcomes if o.kind == NEGATIVE]
+    tilted = [o for o in outcomes if o.kind == TILT_OUT]
+    found = [o for o in positives if o.found]
+    steering = [o.steering_error_px for o in found]
+    return Scores(
+        n_positives=len(positives), hit_rate=_rate([o.hit for o in positives]),
+        median_steering_error_px=_percentile(steering, 50),
+        p90_steering_error_px=_percentile(steering, 90),
+        median_angle_error_deg=_percentile([o.angle_error_deg for o in found], 50),
+        n_negatives=len(negatives), false_reliable_rate=_rate([o.reliable for o in negatives]),
+        n_tilt_out=len(tilted), tilt_out_reliable_rate=_rate([o.reliable for o in tilted]),
+        tilt_out_hit_rate=_rate([o.hit for o in tilted]),
+        mean_ms=float(np.mean([o.ms for o in outcomes])) if outcomes else None)
+
+
+@dataclass(frozen=True)
+class MethodReport:
+    """One method's scores overall, per condition tag and per frame source."""
+
+    name: str
+    overall: Scores
+    by_condition: dict[str, Scores]
+    by_source: dict[str, Scores]
+
+
+@dataclass(frozen=True)
+class EvaluationReport:
+    """The whole evaluation: what was scored and each method's scores.
+
+    Attributes
+    ----------
+    n_scenes, seed : int
+        The generated scene set.
+    clips : list of ClipSource
+    frames_by_source : dict
+        Frames scored per source (``"scenes"`` and each clip name).
+    conditions : list of str
+        Condition tags seen, in ``CONDITIONS`` order, then any others.
+    methods : list of MethodReport
+    hit_tolerance_fraction : float
+    """
+
+    n_scenes: int
+    seed: int
+    clips: list[ClipSource]
+    frames_by_source: dict[str, int]
+    conditions: list[str]
+    methods: list[MethodReport]
+    hit_tolerance_fraction: float = HIT_TOLERANCE_FRACTION
+    outcomes: dict[str, list[FrameOutcome]] = field(default_factory=dict, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe dict, without the per-frame outcomes."""
+        return {
+            "n_scenes": self.n_scenes, "seed": self.seed,
+            "hit_tolerance_fraction": self.hit_tolerance_fraction,
+            "clips": [asdict(c) for c in self.clips],
+            "frames_by_source": dict(self.frames_by_source),
+            "conditions": list(self.conditions),
+            "methods": [{"name": m.name, **asdict(m.overall),
+                         "by_condition": {k: asdict(v) for k, v in m.by_condition.items()},
+                         "by_source": {k: asdict(v) for k, v in m.by_source.items()}}
+                        for m in self.methods],
+        }
+
+
+def _ordered_conditions(outcomes: Sequence[FrameOutcome]) -> list[str]:
+    seen = {tag for o in outcomes for tag in o.conditions}
+    return [c for c in CONDITIONS if c in seen] + sorted(seen - set(CONDITIONS))
+
+
+def _method_report(name: str, outcomes: list[FrameOutcome], conditions: list[str],
+                   sources: list[str]) -> MethodReport:
+    return MethodReport(
+        name=name, overall=summarise(outcomes),
+        by_condition={c: summarise([o for o in outcomes if c in o.conditions]) for c in conditions},
+        by_source={s: summarise([o for o in outcomes if o.source == s]) for s in sources})
+
+
+def run_evaluation(n: int = 400, seed: int = 0, include_clips: bool = True) -> EvaluationReport:
+    """Score every method on the same frames.
+
+    Parameters
+    ----------
+    n : int
+        Number of generated scenes.
+    seed : int
+        Seed of the scene set.
+    include_clips : bool
+        Also score the bundled clips (every ``CLIP_FRAME_STEP``-th frame).
+
+    Returns
+    -------
+    EvaluationReport
+    """
+    methods = evaluation_methods()
+    clips = clip_sources() if include_clips else []
+    frame_sources = [(SCENES_SOURCE, scene_frames(n, seed))]
+    frame_sources += [(clip.name, clip_frames(clip)) for clip in clips]
+    outcomes: dict[str, list[FrameOutcome]] = {name: [] for name in methods}
+    frames_by_source: dict[str, int] = {}
+    with single_threaded_opencv():
+        for detector in methods.values():
+            if isinstance(detector, Detector):
+                detector.warmup()  # keep JIT compilation out of the per-frame times
+        for source, frames in frame_sources:
+            count = 0
+            for gray, truth in frames:
+                for name, method in methods.items():
+                    outcomes[name].append(score_frame(method, gray, truth, source))
+                count += 1
+            frames_by_source[source] = count
+    conditions = _ordered_conditions(next(iter(outcomes.values())))
+    return EvaluationReport(
+        n_scenes=n, seed=seed, clips=clips, frames_by_source=frames_by_source,
+        conditions=conditions,
+        methods=[_method_report(name, o, conditions, list(frames_by_source))
+                 for name, o in outcomes.items()],
+        outcomes=outcomes)
+
+
+# --- output ---------------------------------------------------------------------------------
+
+def _fmt(value: float | None, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def _format_headline(report: EvaluationReport) -> list[str]:
+    first = report.methods[0].overall
+    tolerance = report.hit_tolerance_fraction * 100
+    width = max(len(m.name) for m in report.methods)
+    lines = [f"{'method':<{width}} {'hit':>6} {'med err':>8} {'p90 err':>8} {'med ang':>9} "
+             f"{'false rel':>9} {'tilt rel':>8} {'tilt hit':>8} {'ms/frame':>8}"]
+    for m in report.methods:
+        s = m.overall
+        lines.append(f"{m.name:<{width}} {_fmt(s.hit_rate, '.3f'):>6} "
+                     f"{_fmt(s.median_steering_error_px, '.1f'):>6}px "
+                     f"{_fmt(s.p90_steering_error_px, '.1f'):>6}px "
+                     f"{_fmt(s.median_angle_error_deg, '.2f'):>6}deg "
+                     f"{_fmt(s.false_reliable_rate, '.3f'):>9} "
+                     f"{_fmt(s.tilt_out_reliable_rate, '.3f'):>8} "
+                     f"{_fmt(s.tilt_out_hit_rate, '.3f'):>8} {_fmt(s.mean_ms, '.2f'):>8}")
+    lines.append(f"hit = found, reliable and within {tolerance:g}% of the frame width, over "
+                 f"{first.n_positives} in-range positives; errors over found positives; "
+                 f"false rel over {first.n_negatives} negatives; tilt = tilt_out, "
+                 f"{first.n_tilt_out} frames with a target beyond +-25 deg, in neither.")
+    lines.append("opencv: 5x5 blur, Canny at 0.66/1.33 x median gray level, cv2.HoughLines "
+                 "within +-25 deg; opencv_n: the same with Canny thresholds from the gradient "
+                 "noise level.")
+    return lines
+
+
+def _format_breakdown(report: EvaluationReport, title: str, keys: Sequence[str],
+                      attribute: str) -> list[str]:
+    """A table of hit rates (positives) and false-reliable rates (negatives) per key.
+
+    Keys with neither (a tag only tilt_out frames carry) are left out.
+    """
+    names = [m.name for m in report.methods]
+    cell = max(7, *(len(n) for n in names))
+    width = max(len(title), *(len(k) for k in keys))
+    cells = " ".join(f"{n:>{cell}}" for n in names)
+    group = (cell + 1) * len(names) - 1
+    lines = [f"{title:<{width}} {'pos':>5} {cells}   {'neg':>5} {cells}",
+             f"{'':<{width}} {'':>5} {'hit rate':^{group}}   {'':>5} {'false reliable':^{group}}"]
+    for key in keys:
+        scores = [getattr(m, attribute)[key] for m in report.methods]
+        if not scores[0].n_positives and not scores[0].n_negatives:
+            continue
+        hits = " ".join(f"{_fmt(s.hit_rate, '.3f'):>{cell}}" for s in scores)
+        false = " ".join(f"{_fmt(s.false_reliable_rate, '.3f'):>{cell}}" for s in scores)
+        lines.append(f"{key:<{width}} {scores[0].n_positives:>5} {hits}   "
+                     f"{scores[0].n_negatives:>5} {false}")
+    return lines
+
+
+def format_table(report: EvaluationReport) -> str:
+    """The evaluation as plain-text tables: headline, by condition, by source."""
+    sources = [f"{report.frames_by_source.get(SCENES_SOURCE, 0)} generated scenes "
+               f"(seed {report.seed})"]
+    sources += [f"clip {c.name}: {report.frames_by_source.get(c.name, 0)} frames "
+                f"(1 in {c.frame_step}) from {c.origin}" for c in report.clips]
+    lines = ["frames: " + "; ".join(sources), ""]
+    lines += _format_headline(report)
+    lines += ["", *_format_breakdown(report, "condition", report.conditions, "by_condition")]
+    lines += ["", *_format_breakdown(report, "source", list(report.frames_by_source),
+                                     "by_source")]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m detector evaluate [--n N] [--seed S] [--no-clips] [--json]``."""
+    parser = argparse.ArgumentParser(prog="python -m detector evaluate",
+                                     description="Accuracy on generated scenes and the bundled clips.")
+    parser.add_argument("--n", type=int, default=400, help="number of generated scenes (400)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the scene set (0)")
+    parser.add_argument("--no-clips", action="store_true", help="score the generated scenes only")
+    parser.add_argument("--json", action="store_true", help="machine-readable output")
+    args = parser.parse_args(argv)
+    if args.n < 1:
+        parser.error("--n must be at least 1")
+    report = run_evaluation(n=args.n, seed=args.seed, include_clips=not args.no_clips)
+    print(json.dumps(report.to_dict(), indent=2) if args.json else format_table(report))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

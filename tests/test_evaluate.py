@@ -1,0 +1,212 @@
+"""Evaluation: the OpenCV baseline's geometry, the scoring rules and the report's shape.
+
+These check correctness, not accuracy targets or timings.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from detector import evaluate
+from detector.detect import Detector
+from detector.evaluate import (GENERATED_ORIGIN, HIT_TOLERANCE_FRACTION, NEGATIVE, POSITIVE,
+                               TILT_OUT, FrameOutcome, OpenCVBaseline, clip_frames, clip_sources,
+                               controller_polarity, frame_kind, read_sample_clip,
+                               rho_theta_to_line, score_frame, summarise, truth_from_dict)
+from detector.params import DetectorParams
+from detector.synthetic import VIDEO_SCENARIOS, SceneSpec, render_scene, scene_set
+
+
+@pytest.mark.parametrize("theta_deg", [0.0, 7.0, 25.0, 155.0, 172.0, 179.0])
+def test_rho_theta_to_line_puts_the_line_on_opencvs_line(theta_deg):
+    theta = math.radians(theta_deg)
+    rho = 123.0 if theta_deg < 90 else -123.0
+    slope, intercept = rho_theta_to_line(rho, theta)
+    for r in (0.0, 100.0, 479.0):
+        c = slope * r + intercept
+        # OpenCV: x (column) cos(theta) + y (row) sin(theta) = rho.
+        assert c * math.cos(theta) + r * math.sin(theta) == pytest.approx(rho, abs=1e-9)
+
+
+# The median rule's high threshold follows the background (1.33 x 130), so it needs
+# a much stronger target than the noise rule to produce edges at all.
+@pytest.mark.parametrize("rule, contrast", [("median", 110.0), ("noise", 40.0)])
+@pytest.mark.parametrize("angle_deg", [-22.0, -12.0, -4.0, 0.0, 4.0, 12.0, 22.0])
+def test_baseline_recovers_a_clean_line_within_the_hit_tolerance(angle_deg, rule, contrast):
+    steering = 280.0 + 4 * angle_deg  # off centre, so a sign error would show
+    gray, truth = render_scene(SceneSpec(angle_deg=angle_deg, steering_x_px=steering,
+                                         width_px=6.0, contrast=contrast, seed=3))
+    result = OpenCVBaseline(rule).detect(gray)
+    assert result.found and result.reliable
+    assert abs(result.steering_x_px - truth.steering_x_px) <= HIT_TOLERANCE_FRACTION * 640
+    assert abs(result.angle_deg - angle_deg) <= 1.5
+
+
+def test_baseline_misses_a_faint_line_with_the_median_rule_only():
+    gray, _ = render_scene(SceneSpec(steering_x_px=300.0, width_px=6.0, contrast=40.0, seed=3))
+    assert not OpenCVBaseline("median").detect(gray).found
+    assert OpenCVBaseline("noise").detect(gray).found
+
+
+@pytest.mark.parametrize("rule", ["median", "noise"])
+def test_baseline_finds_nothing_on_a_noisy_blank_frame(rule):
+    gray, _ = render_scene(SceneSpec(target="none", noise_sigma=3.0, seed=5))
+    result = OpenCVBaseline(rule).detect(gray)
+    assert not result.found and not result.reliable
+    assert result.steering_x_px is None and result.timings_ms["total"] > 0
+
+
+def test_baseline_ignores_lines_beyond_its_angle_range():
+    gray, _ = render_scene(SceneSpec(angle_deg=45.0, steering_x_px=320.0, contrast=60.0))
+    result = OpenCVBaseline("noise").detect(gray)
+    assert not result.found or abs(result.angle_deg) <= 25.0 + 1e-6
+
+
+def test_baseline_rejects_an_unknown_rule():
+    with pytest.raises(ValueError, match="canny_rule"):
+        OpenCVBaseline("otsu")
+
+
+@pytest.mark.parametrize("lighting, polarity", [("natural", "dark"), ("spotlight", "bright")])
+def test_controller_polarity_follows_the_lights_even_without_a_target(lighting, polarity):
+    for target in ("cable", "none"):
+        _, truth = render_scene(SceneSpec(target=target, lighting=lighting, shape=(96, 128)))
+        assert controller_polarity(truth) == polarity
+
+
+def _outcome(kind, found=True, reliable=True, error=1.0, conditions=("natural",)):
+    measured = kind != NEGATIVE and found
+    return FrameOutcome("scenes", conditions, kind, found, reliable,
+                        error if measured else None, 0.5 if measured else None,
+                        tolerance_px=12.8, ms=2.0)
+
+
+def test_summarise_scores_positives_negatives_and_tilt_out_apart():
+    outcomes = [
+        _outcome(POSITIVE, error=2.0),                   # hit
+        _outcome(POSITIVE, error=20.0),                  # found, reliable, too far: miss
+        _outcome(POSITIVE, reliable=False, error=1.0),   # unreliable: miss, error still counted
+        _outcome(POSITIVE, found=False, reliable=False),  # not found: miss, no error
+        _outcome(NEGATIVE, reliable=True),
+        _outcome(NEGATIVE, reliable=False),
+        _outcome(NEGATIVE, found=False, reliable=False),
+        _outcome(NEGATIVE, found=False, reliable=False),
+        _outcome(TILT_OUT, reliable=True, error=1.0),    # tilt_out: its own rates only
+        _outcome(TILT_OUT, reliable=True, error=50.0),
+    ]
+    s = summarise(outcomes)
+    assert s.n_positives == 4 and s.hit_rate == pytest.approx(0.25)
+    assert s.median_steering_error_px == pytest.approx(2.0)
+    assert s.p90_steering_error_px == pytest.approx(np.percentile([2.0, 20.0, 1.0], 90))
+    assert s.n_negatives == 4 and s.false_reliable_rate == pytest.approx(0.25)
+    assert s.n_tilt_out == 2 and s.tilt_out_reliable_rate == 1.0
+    assert s.tilt_out_hit_rate == pytest.approx(0.5)
+    assert s.mean_ms == pytest.approx(2.0)
+
+
+def test_summarise_of_nothing_is_all_none():
+    s = summarise([])
+    assert s.n_positives == s.n_negatives == s.n_tilt_out == 0
+    assert s.hit_rate is s.false_reliable_rate is s.median_steering_error_px is s.mean_ms is None
+
+
+def test_frame_kind_and_truth_round_trip():
+    kinds = set()
+    for spec in scene_set(48, seed=0):
+        if spec.condition in ("clean", "tilt_out", "negative"):
+            _, truth = render_scene(spec)
+            assert truth_from_dict(json.loads(json.dumps(truth.to_dict()))) == truth
+            kinds.add(frame_kind(truth))
+    assert kinds == {POSITIVE, NEGATIVE, TILT_OUT}
+
+
+def test_default_preset_hits_clean_scenes():
+    clean = [s for s in scene_set(240, seed=0) if s.condition == "clean"]
+    assert len(clean) >= 10
+    detector = Detector(DetectorParams.default())
+    outcomes = []
+    for spec in clean:
+        gray, truth = render_scene(spec)
+        outcomes.append(score_frame(detector, gray, truth, "scenes"))
+    assert summarise(outcomes).hit_rate >= 0.9
+
+
+@pytest.fixture(scope="module")
+def small_report():
+    return evaluate.run_evaluation(n=32, seed=0, include_clips=False)
+
+
+def test_run_evaluation_scores_every_method_on_the_same_frames(small_report):
+    report = small_report
+    assert [m.name for m in report.methods] == ["paper", "default", "opencv", "opencv_n"]
+    assert report.frames_by_source == {"scenes": 32}
+    counts = {(m.overall.n_positives, m.overall.n_negatives, m.overall.n_tilt_out)
+              for m in report.methods}
+    assert len(counts) == 1 and sum(next(iter(counts))) == 32
+    for m in report.methods:
+        s = m.overall
+        assert 0.0 <= s.hit_rate <= 1.0 and 0.0 <= s.false_reliable_rate <= 1.0
+        assert s.mean_ms > 0
+        assert set(m.by_condition) == set(report.conditions)
+        assert "clean" in report.conditions and "negative" in report.conditions
+
+
+def test_report_serialises_and_formats(small_report):
+    data = json.loads(json.dumps(small_report.to_dict()))
+    assert {m["name"] for m in data["methods"]} == {"paper", "default", "opencv", "opencv_n"}
+    assert "clean" in data["methods"][1]["by_condition"]
+    text = evaluate.format_table(small_report)
+    for word in ("paper", "default", "opencv_n", "clean", "negative", "32 generated scenes"):
+        assert word in text
+
+
+def test_main_json_parses(capsys):
+    assert evaluate.main(["--n", "16", "--no-clips", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["n_scenes"] == 16 and len(data["methods"]) == 4
+
+
+def _write_clip(directory, name, n_frames=7):
+    """A tiny clip and sidecar as ``make-videos`` writes them; returns the frames."""
+    truths, frames = [], []
+    for k in range(n_frames):
+        gray, truth = render_scene(SceneSpec(shape=(96, 128), steering_x_px=20.0 + 12 * k,
+                                             contrast=80.0, seed=k))
+        frames.append(gray)
+        truths.append(truth.to_dict())
+    writer = cv2.VideoWriter(str(directory / f"{name}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                             30.0, (128, 96), isColor=False)
+    assert writer.isOpened()
+    for gray in frames:
+        writer.write(gray)
+    writer.release()
+    (directory / f"{name}.json").write_text(json.dumps({"fps": 30.0, "frames": truths}))
+    return frames
+
+
+def test_read_sample_clip_pairs_every_nth_frame_with_its_truth(tmp_path):
+    frames = _write_clip(tmp_path, "clip")
+    read = list(read_sample_clip("clip", 3, tmp_path))
+    assert [t.steering_x_px for _, t in read] == [20.0, 56.0, 92.0]
+    for (gray, _), index in zip(read, (0, 3, 6)):
+        assert gray.shape == (96, 128) and gray.dtype == np.uint8
+        # The codec is lossy; the frame must still be the right one, not a neighbour.
+        errors = [np.abs(gray.astype(int) - f.astype(int)).mean() for f in frames]
+        assert int(np.argmin(errors)) == index
+
+
+def test_clips_come_from_files_when_bundled_and_are_regenerated_otherwise(tmp_path):
+    bundled, missing = list(VIDEO_SCENARIOS)[:2]
+    _write_clip(tmp_path, bundled)
+    sources = {c.name: c for c in clip_sources(3, tmp_path)}
+    assert set(sources) == set(VIDEO_SCENARIOS)
+    assert sources[bundled].origin == f"{tmp_path.name}/{bundled}.mp4"
+    assert sources[missing].origin == GENERATED_ORIGIN
+    assert len(list(clip_frames(sources[bundled], tmp_path))) == 3
+    first_gray, first_truth = next(iter(clip_frames(sources[missing], tmp_path)))
+    assert first_gray.shape == (480, 640) and first_truth.has_target
