@@ -58,7 +58,8 @@ def _make_videos(args: argparse.Namespace) -> int:
         clip, sidecar = out / f"{name}.mp4", out / f"{name}.json"
         writer = None
         truths = []
-        for frame, truth in video_frames(name, fps=args.fps):
+        for frame, truth in video_frames(name, n_frames=round(args.seconds * args.fps),
+                                         fps=args.fps):
             if writer is None:
                 rows, cols = frame.shape
                 writer = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"mp4v"), args.fps,
@@ -105,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     videos = commands.add_parser("make-videos", help="write the bundled sample clips")
     videos.add_argument("--out", default=str(SAMPLE_VIDEOS_DIR))
     videos.add_argument("--fps", type=float, default=30.0)
+    videos.add_argument("--seconds", type=float, default=6.0,
+                        help="clip length; 6 s keeps the bundled clips near 5 MB in all")
     videos.add_argument("names", nargs="*", metavar="SCENARIO")
     videos.set_defaults(run=_make_videos)
     return parser
