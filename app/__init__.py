@@ -1,0 +1,1 @@
+"""cabletrack's live service: sources -> detector worker -> sinks (Rerun, WebSocket/MJPEG, REST)."""

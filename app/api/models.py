@@ -1,0 +1,225 @@
+"""Request and response bodies of the REST API (they are also its OpenAPI schema)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from detector.params import field_specs
+
+_SPEC_TYPES: dict[str, Any] = {"int": int, "float": float, "bool": bool}
+
+
+def _field_type(spec: dict[str, Any]) -> Any:
+    kind = Literal[tuple(spec["choices"])] if spec["type"] == "choice" else _SPEC_TYPES[spec["type"]]
+    return kind | None if spec["nullable"] else kind
+
+
+DetectorParamsModel = create_model(
+    "DetectorParamsModel",
+    __doc__="Every detector parameter (see GET /api/params/fields for bounds and meaning).",
+    **{s["name"]: (_field_type(s), Field(s["default"], description=s["doc"])) for s in field_specs()},
+)
+
+ParamsPatch = create_model(
+    "ParamsPatch",
+    __doc__="Any subset of the detector parameters; omitted fields keep their value.",
+    __config__=ConfigDict(extra="forbid"),
+    **{s["name"]: (_field_type(s) | None, Field(None, description=s["doc"])) for s in field_specs()},
+)
+
+
+class ParamsResponse(BaseModel):
+    version: int = Field(description="Bumped by every change; each frame carries the version it used")
+    source: str = Field(description="Who made the last change: startup, rest, ui, viser, lighting or preset")
+    changed: dict[str, Any] = Field(description="Fields the last change altered, with their new values")
+    changed_at: float = Field(description="Unix time of the last change, s")
+    params: DetectorParamsModel  # type: ignore[valid-type]
+
+
+class FieldSpec(BaseModel):
+    name: str
+    type: Literal["int", "float", "bool", "choice"]
+    default: Any
+    doc: str
+    nullable: bool
+    min: float | None = None
+    max: float | None = None
+    choices: list[str] | None = None
+
+
+class LightingRequest(BaseModel):
+    mode: Literal["natural", "artificial"] = Field(
+        description="natural: the target is darker than the water; artificial (spotlight): brighter")
+
+
+class LightingResponse(BaseModel):
+    mode: Literal["natural", "artificial"] | None = Field(description="None while polarity is auto")
+    polarity: Literal["dark", "bright", "auto"]
+    version: int
+
+
+class DetectionFields(BaseModel):
+    """The detection JSON (DESIGN.md); position fields are null when no line is found."""
+
+    found: bool
+    reliable: bool
+    steering_x_px: float | None = None
+    steering_offset: float | None = None
+    angle_deg: float | None = None
+    slope: float | None = None
+    intercept_px: float | None = None
+    ends_px: list[list[float]] | None = Field(None, description="[[r0, c0], [r1, c1]]: first and last voter")
+    votes: int | None = None
+    total_points: int | None = None
+    threshold: float | None = None
+    contrast_offset: float | None = None
+    polarity_used: Literal["dark", "bright"] | None = None
+    rows_used: int | None = None
+    rows_bypassed: int | None = None
+    vote_fraction: float | None = None
+    peak_margin: float | None = None
+    frame_shape: list[int] | None = None
+    timings_ms: dict[str, float] | None = None
+
+
+class SteeringResponse(DetectionFields):
+    frame_index: int | None = Field(description="Frames processed this run before this one; null before the first")
+    source_frame: int | None = Field(description="Position of the frame within its source")
+    captured_at: float | None = Field(description="Unix time the frame was read, s")
+    video_time_s: float | None = Field(description="Media time of the frame; null for live sources")
+    source_fps: float | None
+    params_version: int | None
+    age_ms: float | None = Field(description="Time since the frame was read, ms")
+    stale: bool = Field(description="True when age_ms exceeds --stale-after-ms or no frame arrived yet")
+
+
+class DetectResponse(DetectionFields):
+    image_shape: list[int] = Field(description="[rows, cols] of the uploaded image")
+    params_version: int | None = Field(description="Version of the live params used; null with query overrides")
+    overrides: dict[str, Any] = Field(description="Params overridden by the query")
+
+
+class PresetInfo(BaseModel):
+    name: str
+    builtin: bool
+
+
+class PresetList(BaseModel):
+    presets: list[PresetInfo]
+
+
+class Preset(PresetInfo):
+    params: DetectorParamsModel  # type: ignore[valid-type]
+
+
+class PresetSaveRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    params: dict[str, Any] | None = Field(
+        None, description="Params to store, applied over the defaults; omit to store the live params")
+
+
+class SourceStatus(BaseModel):
+    spec: str | None = Field(description="The source as given")
+    kind: Literal["sample", "file", "camera", "stream", "folder", "synthetic"] | None
+    state: Literal["idle", "opening", "playing", "paused", "reconnecting", "ended", "error"]
+    message: str | None = Field(description="Why the source is in error or reconnecting")
+    fps: float | None
+    frame_count: int | None
+    position: int | None = Field(description="Source position of the last processed frame")
+    seekable: bool
+    live: bool
+    paced: bool = Field(description="False with --as-fast-as-possible")
+    reconnect_attempts: int
+
+
+class SourceRequest(BaseModel):
+    source: str = Field(description="File, folder, camera index, URL, sample clip name or synthetic:<scenario>",
+                        examples=["sway_drift", "synthetic:turbid", "0", "rtsp://camera/stream"])
+
+
+class SourceControl(BaseModel):
+    action: Literal["pause", "resume", "step", "seek"]
+    frame: int | None = Field(None, ge=0, description="Target frame of a seek")
+
+
+class RecordingInfo(BaseModel):
+    id: str
+    path: str
+    active: bool
+    started_at: float
+    stopped_at: float | None
+    frames: int = Field(description="Frames written during this run")
+    bytes: int | None
+    error: str | None
+
+
+class RecordingList(BaseModel):
+    active: RecordingInfo | None
+    last_error: str | None = Field(description="Why the last recording stopped or failed to start, if it did")
+    recordings: list[RecordingInfo]
+
+
+class RecordingRequest(BaseModel):
+    action: Literal["start", "stop"]
+    name: str | None = Field(None, pattern=r"^[A-Za-z0-9_-]{1,64}$",
+                             description="File name without .rrd; default: rec-<date>-<time>")
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    source_state: str
+    uptime_s: float
+    frames: int
+
+
+class Percentiles(BaseModel):
+    p50: float
+    p95: float
+    p99: float
+    max: float
+
+
+class SinkMetrics(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    queued: int
+    delivered: int
+    dropped: int
+    errors: int
+    last_error: str | None
+    alive: bool
+
+
+class Metrics(BaseModel):
+    frames: int = Field(description="Frames processed this run")
+    fps: float = Field(description="Processed frames per second, over the last ~120 frames")
+    source_fps: float | None
+    detector_errors: int
+    latency_ms: Percentiles | None = Field(description="Frame read to steering available")
+    detect_ms: Percentiles | None
+    detector_share: float | None = Field(description="Detector time as a fraction of the frame period")
+    sinks: dict[str, SinkMetrics]
+    rss_mb: float
+
+
+class UiUrls(BaseModel):
+    web_url: str
+    docs_url: str
+    viser_url: str | None = Field(description="Null until a viser panel runs")
+    rerun_web_url: str | None = Field(description="Null when the web viewer is off")
+    rerun_grpc_url: str
+
+
+class RerunInfo(BaseModel):
+    grpc_url: str
+    web_viewer_url: str | None
+    web_viewer_ready: bool
+    web_viewer_error: str | None
+    memory_limit: str
+    recording_id: str
+    active_recording: RecordingInfo | None
+
+
+class ErrorBody(BaseModel):
+    detail: Any

@@ -1,0 +1,21 @@
+"""GET /api/steering: the newest result, for the vehicle controller."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, Response
+
+from app.api.deps import get_service
+from app.api.models import SteeringResponse
+from app.service import Service
+
+router = APIRouter(tags=["steering"])
+
+
+@router.get("/steering", response_model=SteeringResponse, summary="Latest steering, with its age")
+def get_steering(service: Service = Depends(get_service)) -> Response:
+    """The latest frame's detection, pre-serialized by the worker, plus ``age_ms`` and ``stale``.
+
+    Ignore the steering when ``stale`` is true (no fresh frame) or ``reliable`` is false.
+    """
+    # A ready-made body skips model validation: this is the hot path of a 100 Hz poller.
+    return Response(service.pipeline.steering.json(), media_type="application/json")

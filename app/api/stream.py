@@ -1,0 +1,39 @@
+"""Live frames for browsers: JSON over WebSocket and annotated MJPEG."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect
+from fastapi.responses import StreamingResponse
+
+from app.api.deps import get_service
+from app.service import Service
+
+router = APIRouter(tags=["stream"])
+BOUNDARY = "frame"
+
+
+@router.websocket("/ws")
+async def frames_ws(websocket: WebSocket):
+    """One JSON message per processed frame: the detection plus ``frame_index``, ``captured_at``
+    and ``params_version``. A client that reads slowly skips to the newest frame."""
+    hub = websocket.app.state.service.stream
+    await websocket.accept()
+    try:
+        async for message in hub.messages.follow():
+            await websocket.send_text(message)
+        await websocket.close(1001, "server shutting down")
+    except (WebSocketDisconnect, RuntimeError, OSError):
+        pass  # the client went away
+
+
+@router.get("/stream.mjpg", response_class=StreamingResponse,
+            responses={200: {"content": {f"multipart/x-mixed-replace; boundary={BOUNDARY}": {}}}})
+async def mjpeg(service: Service = Depends(get_service)):
+    """The annotated frames: features (voters green, others orange), the line (red), its ends
+    (yellow) and the steering marker (magenta) on the middle row."""
+    async def parts():
+        async for jpeg in service.stream.jpegs.follow():
+            yield (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n".encode()
+                   + jpeg + b"\r\n")
+    return StreamingResponse(parts(), media_type=f"multipart/x-mixed-replace; boundary={BOUNDARY}",
+                             headers={"Cache-Control": "no-store"})

@@ -1,0 +1,78 @@
+"""``cabletrack serve``: the live app. Flags override CABLETRACK_* environment variables."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from app.settings import Settings
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cabletrack", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+    serve = commands.add_parser("serve", help="run the live service",
+                                description="Stream a source through the detector to Rerun, REST and WebSocket.")
+    serve.add_argument("--source", help="video file, camera index, stream URL, image folder, sample clip name "
+                                        "or synthetic:<scenario> (default: a bundled sample clip)")
+    serve.add_argument("--host", help="interface to bind (default 127.0.0.1)")
+    serve.add_argument("--port", type=int, help="HTTP port (default 8000)")
+    serve.add_argument("--rerun-grpc-port", type=int, help="Rerun gRPC port (default 9876)")
+    serve.add_argument("--viser-port", type=int, help="viser panel port (default 8080)")
+    serve.add_argument("--record", type=Path, metavar="PATH", help="record the whole run to this .rrd file")
+    serve.add_argument("--data-dir", type=Path, help="presets, recordings and caches (default ./data)")
+    serve.add_argument("--preset", help="initial params: paper, default or a saved preset")
+    serve.add_argument("--as-fast-as-possible", action="store_true", default=None,
+                       help="do not pace files at their own frame rate")
+    serve.add_argument("--stale-after-ms", type=float, help="steering older than this is stale (default 500)")
+    serve.add_argument("--max-upload-mb", type=float, help="largest image for POST /api/detect (default 25)")
+    serve.add_argument("--no-rerun-web-viewer", dest="rerun_web_viewer", action="store_false", default=None,
+                       help="do not serve the Rerun web viewer at /rerun/")
+    serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    overrides = {k: v for k, v in vars(args).items() if v is not None and k not in ("command", "log_level")}
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as exc:
+        print(f"cabletrack: bad setting\n{exc}", file=sys.stderr)
+        return 2
+    from app.main import make_server
+    try:
+        server = make_server(settings, args.log_level)
+    except ValueError as exc:
+        print(f"cabletrack: {exc}", file=sys.stderr)
+        return 2
+    service = server.service
+    original_startup = server.startup
+
+    async def startup_then_print(sockets=None):
+        await original_startup(sockets)
+        if server.started:
+            print_urls(service)
+    server.startup = startup_then_print
+    server.run()
+    return 0
+
+
+def print_urls(service) -> None:
+    urls = service.urls()
+    lines = [f"  web page          {urls['web_url']}",
+             f"  API docs          {urls['docs_url']}",
+             f"  steering          {service.settings.base_url}/api/steering",
+             f"  annotated video   {service.settings.base_url}/api/stream.mjpg",
+             f"  Rerun web viewer  {urls['rerun_web_url'] or 'off'}",
+             f"  Rerun gRPC        {urls['rerun_grpc_url']}   (native viewer: rerun {urls['rerun_grpc_url']})",
+             f"  viser panel       {urls['viser_url'] or 'not running'}"]
+    if service.settings.token is not None:
+        lines.append(f"  token             {service.settings.token.get_secret_value()}  "
+                     "(send 'Authorization: Bearer <token>' on every change)")
+    print("cabletrack is serving:\n" + "\n".join(lines), flush=True)

@@ -1,0 +1,103 @@
+"""The FastAPI app: REST and WebSocket under /api, the Rerun web viewer at /rerun/, web/ at /."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import secrets
+from contextlib import asynccontextmanager
+
+import uvicorn
+from fastapi import FastAPI, HTTPException, status
+from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import SecretStr
+from starlette.concurrency import run_in_threadpool
+
+from app.api import detect, params, presets, recordings, source, steering, stream, system
+from app.service import Service
+from app.settings import WEB_DIR, Settings
+
+log = logging.getLogger("cabletrack")
+GRACEFUL_SHUTDOWN_S = 3
+
+FALLBACK_PAGE = """<!doctype html><meta charset="utf-8"><title>cabletrack</title>
+<h1>cabletrack</h1><p>The web page is not installed (no web/index.html). Meanwhile:</p>
+<ul><li><a href="/docs">API docs</a></li><li><a href="/api/steering">steering</a></li>
+<li><a href="/api/stream.mjpg">annotated video (MJPEG)</a></li><li><a href="/api/ui">viewer URLs</a></li></ul>
+"""
+
+
+def ensure_token(settings: Settings) -> str | None:
+    """Off loopback, state-changing calls must not be open to the network: make up a token
+    when none is configured. Returns the generated token, if any."""
+    if settings.host_is_loopback or settings.token is not None:
+        return None
+    token = secrets.token_urlsafe(24)
+    settings.token = SecretStr(token)
+    log.warning("host %s is not loopback and no CABLETRACK_TOKEN is set: generated token %s", settings.host, token)
+    return token
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI):
+    service: Service = app.state.service
+    service.start(asyncio.get_running_loop())
+    try:
+        yield
+    finally:
+        await run_in_threadpool(service.stop)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+    ensure_token(settings)
+    app = FastAPI(title="cabletrack", lifespan=lifespan,
+                  description="Real-time cable and chain following (after the 1989 EAVE-WEST paper): "
+                              "steering, parameters, sources, recordings and live streams.")
+    app.state.service = Service(settings)
+    for module in (steering, params, presets, source, recordings, detect, system, stream):
+        app.include_router(module.router, prefix="/api")
+
+    @app.get("/rerun/{path:path}", include_in_schema=False)
+    def rerun_viewer(path: str):
+        assets = app.state.service.web_assets
+        if not settings.rerun_web_viewer:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, "the Rerun web viewer is off (--no-rerun-web-viewer)")
+        if not assets.ready:
+            raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, assets.error
+                                or "the Rerun web viewer files are still being prepared; retry in a few seconds",
+                                headers={"Retry-After": "5"})
+        name = path or "index.html"
+        target = (assets.directory / name).resolve()
+        if target.parent != assets.directory.resolve() or not target.is_file():
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no viewer file {name!r}")
+        return FileResponse(target, media_type="text/html" if "." not in name else None)
+
+    if (WEB_DIR / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
+    else:
+        @app.get("/", include_in_schema=False, response_class=HTMLResponse)
+        def fallback_page():
+            return FALLBACK_PAGE
+    return app
+
+
+class Server(uvicorn.Server):
+    """uvicorn waits for open responses before the app's shutdown; MJPEG and WebSocket
+    streams never end by themselves, so end them first."""
+
+    def __init__(self, config: uvicorn.Config, service: Service):
+        super().__init__(config)
+        self.service = service
+
+    async def shutdown(self, sockets=None):
+        self.service.begin_shutdown()
+        await super().shutdown(sockets)
+
+
+def make_server(settings: Settings, log_level: str = "info") -> Server:
+    app = create_app(settings)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
+                            timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S, lifespan="on")
+    return Server(config, app.state.service)

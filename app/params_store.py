@@ -1,0 +1,181 @@
+"""The one source of truth for detector parameters, and the presets kept on disk.
+
+Every writer (REST, the web page, viser, the vehicle's lighting call, a preset load)
+goes through :class:`ParamsStore`, which validates with ``DetectorParams``, bumps a
+version and tells every subscriber. The worker picks the new version up between frames.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Literal
+
+from detector import DetectorParams
+from detector.params import FIELD_NAMES, PRESETS
+
+log = logging.getLogger("cabletrack.params")
+
+ChangeSource = Literal["startup", "rest", "ui", "viser", "lighting", "preset"]
+PRESET_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_FLOAT_FIELDS = frozenset(f.name for f in fields(DetectorParams) if isinstance(f.default, float))
+
+
+class ParamsError(ValueError):
+    """Invalid parameters, with one ``(field, problem)`` pair per bad field."""
+
+    def __init__(self, errors: list[tuple[str, str]]):
+        self.errors = errors
+        super().__init__("; ".join(f"{name}: {problem}" for name, problem in errors))
+
+
+def field_errors(exc: ValueError) -> list[tuple[str, str]]:
+    """``DetectorParams``' message lists ``  field: problem`` one per line; split it up."""
+    errors = []
+    for line in str(exc).splitlines()[1:]:
+        name, _, problem = line.strip().partition(": ")
+        if problem:
+            errors.append((name, problem))
+    return errors or [("params", str(exc))]
+
+
+def build_params(base: DetectorParams, changes: dict[str, Any]) -> DetectorParams:
+    """``base`` with ``changes``, validated; raises :class:`ParamsError` listing every bad field."""
+    # JSON has one number type: 20 for a float field must not leave an int in the params.
+    coerced = {name: float(value) if name in _FLOAT_FIELDS and type(value) is int else value
+               for name, value in changes.items()}
+    try:
+        return base.replace(**coerced)
+    except ValueError as exc:
+        raise ParamsError(field_errors(exc)) from None
+    except TypeError as exc:  # an unhashable value such as a list for a choice field
+        raise ParamsError([("params", str(exc))]) from None
+
+
+@dataclass(frozen=True)
+class ParamsState:
+    """One version of the params and how it came about."""
+
+    version: int
+    params: DetectorParams
+    source: str
+    changed: dict[str, Any]
+    changed_at: float  # unix s
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"version": self.version, "params": self.params.to_dict(), "source": self.source,
+                "changed": self.changed, "changed_at": self.changed_at}
+
+
+class ParamsStore:
+    """Versioned, thread-safe params. Reading the current state takes no lock."""
+
+    def __init__(self, initial: DetectorParams, source: str = "startup"):
+        self._lock = threading.Lock()
+        self._state = ParamsState(1, initial, source, initial.to_dict(), time.time())
+        self._subscribers: list[Callable[[ParamsState], None]] = []
+
+    @property
+    def state(self) -> ParamsState:
+        return self._state
+
+    def update(self, changes: dict[str, Any], source: str) -> ParamsState:
+        """Apply a partial update; the store is unchanged when any field is bad."""
+        with self._lock:
+            params = build_params(self._state.params, changes)
+            return self._commit(params, source)
+
+    def replace(self, params: DetectorParams, source: str) -> ParamsState:
+        with self._lock:
+            return self._commit(params, source)
+
+    def subscribe(self, callback: Callable[[ParamsState], None]) -> Callable[[], None]:
+        """Call ``callback(state)`` after every change (in the writer's thread: keep it quick).
+        Returns the function that unsubscribes."""
+        with self._lock:
+            self._subscribers.append(callback)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                if callback in self._subscribers:
+                    self._subscribers.remove(callback)
+        return unsubscribe
+
+    def _commit(self, params: DetectorParams, source: str) -> ParamsState:
+        old = self._state.params.to_dict()
+        changed = {k: v for k, v in params.to_dict().items() if old[k] != v}
+        state = ParamsState(self._state.version + 1, params, source, changed, time.time())
+        self._state = state
+        log.info("params v%d from %s: %s", state.version, source,
+                 ", ".join(f"{k}={v!r}" for k, v in changed.items()) or "no change")
+        for callback in list(self._subscribers):
+            try:
+                callback(state)
+            except Exception:  # a broken subscriber must not undo or block the change
+                log.exception("params subscriber %r failed", callback)
+        return state
+
+
+def validate_preset_name(name: str) -> str:
+    if not PRESET_NAME.match(name):
+        raise ValueError(f"bad name {name!r}: use 1-64 letters, digits, '_' or '-'")
+    return name
+
+
+class PresetStore:
+    """Named params as JSON files in one folder; ``paper`` and ``default`` are built in."""
+
+    def __init__(self, directory: Path):
+        self.directory = directory
+
+    def names(self) -> list[str]:
+        saved = sorted(p.stem for p in self.directory.glob("*.json") if PRESET_NAME.match(p.stem))
+        return list(PRESETS) + [n for n in saved if n not in PRESETS]
+
+    def is_builtin(self, name: str) -> bool:
+        return name in PRESETS
+
+    def load(self, name: str) -> DetectorParams:
+        """Raises ``KeyError`` for an unknown preset and ``ParamsError`` for a bad file."""
+        validate_preset_name(name)
+        if name in PRESETS:
+            return DetectorParams.preset(name)
+        path = self._path(name)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise KeyError(name) from None
+        except (OSError, ValueError) as exc:
+            raise ParamsError([("preset", f"{path.name} is unreadable: {exc}")]) from None
+        if not isinstance(data, dict):
+            raise ParamsError([("preset", f"{path.name} does not hold a JSON object")])
+        return build_params(DetectorParams.default(), {k: v for k, v in data.items() if k in FIELD_NAMES})
+
+    def save(self, name: str, params: DetectorParams) -> None:
+        validate_preset_name(name)
+        if name in PRESETS:
+            raise PermissionError(f"{name!r} is a built-in preset; save under another name")
+        self.directory.mkdir(parents=True, exist_ok=True)
+        path = self._path(name)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(params.to_dict(), indent=2) + "\n")
+        os.replace(tmp, path)  # a reader never sees half a file
+
+    def delete(self, name: str) -> None:
+        validate_preset_name(name)
+        if name in PRESETS:
+            raise PermissionError(f"{name!r} is a built-in preset and cannot be deleted")
+        try:
+            self._path(name).unlink()
+        except FileNotFoundError:
+            raise KeyError(name) from None
+
+    def _path(self, name: str) -> Path:
+        return self.directory / f"{name}.json"

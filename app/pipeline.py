@@ -1,0 +1,413 @@
+"""The worker: read a frame, make it gray, detect, publish to the steering store and every sink.
+
+One thread owns the source and the detector, so neither needs a lock. Other threads
+talk to it through commands (switch source, pause, step, seek) that it runs between
+frames, and through the params store, whose version it checks before every frame.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from app.params_store import ParamsStore
+from app.sinks.base import QueuedSink
+from app.sources import FrameSource, SourceDropped, SourceError, SourceFrame, SourceSpec, open_source
+from detector import Detection, Detector, DetectorParams, as_gray
+
+log = logging.getLogger("cabletrack.pipeline")
+
+SourceState = Literal["idle", "opening", "playing", "paused", "reconnecting", "ended", "error"]
+RECONNECT_MAX_DELAY_S = 10.0
+_DETECTION_KEYS = tuple(k for k in Detection.__dataclass_fields__ if k not in Detection._ARRAYS)
+
+
+def json_default(value: Any) -> Any:
+    """numpy scalars and arrays as plain JSON."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
+def dumps(value: Any) -> str:
+    return json.dumps(value, default=json_default, separators=(",", ":"), allow_nan=False)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameResult:
+    """Everything known about one processed frame. Sinks must treat it as read-only."""
+
+    frame_index: int            # counts processed frames over the whole run
+    source_frame: int           # position within the source (jumps on seek and loop)
+    captured_at: float          # unix s, when the frame was read
+    captured_monotonic: float   # perf_counter s of the same moment, for latencies
+    video_time_s: float | None
+    source_fps: float
+    gray: np.ndarray
+    detection: Detection
+    params: DetectorParams
+    params_version: int
+    truth: dict[str, Any] | None
+    stage_ms: dict[str, float]  # read, gray, detect, total (read to steering available)
+    summary: dict[str, Any]     # JSON-safe: frame fields plus the detection dict
+
+
+def empty_summary() -> dict[str, Any]:
+    """The steering answer before any frame: nothing found, every position null."""
+    out: dict[str, Any] = {"frame_index": None, "source_frame": None, "captured_at": None,
+                           "video_time_s": None, "source_fps": None, "params_version": None}
+    out.update({k: None for k in _DETECTION_KEYS})
+    out.update(found=False, reliable=False)
+    return out
+
+
+class SteeringStore:
+    """The newest result as pre-serialized JSON, so a read costs a clock call and a format."""
+
+    def __init__(self, stale_after_ms: float):
+        self.stale_after_ms = stale_after_ms
+        self._latest: tuple[str, float | None] = (dumps(empty_summary())[:-1], None)
+
+    def update(self, result: FrameResult) -> None:
+        # One tuple assignment: readers never see a body from one frame and a time from another.
+        self._latest = (dumps(result.summary)[:-1], result.captured_monotonic)
+
+    def json(self) -> str:
+        body, captured = self._latest
+        if captured is None:
+            return body + ',"age_ms":null,"stale":true}'
+        age_ms = (time.perf_counter() - captured) * 1e3
+        stale = "true" if age_ms > self.stale_after_ms else "false"
+        return f'{body},"age_ms":{age_ms:.3f},"stale":{stale}}}'
+
+
+@dataclass
+class _Command:
+    action: str
+    args: dict[str, Any]
+    done: threading.Event = field(default_factory=threading.Event)
+    error: Exception | None = None
+
+
+class Pipeline:
+    """Owns the worker thread. ``sinks`` receive every ``FrameResult`` through ``offer``."""
+
+    def __init__(self, store: ParamsStore, *, stale_after_ms: float = 500.0,
+                 as_fast_as_possible: bool = False, loop: bool = True, folder_fps: float = 10.0,
+                 open_source_fn: Callable[..., FrameSource] = open_source):
+        self.store = store
+        self.steering = SteeringStore(stale_after_ms)
+        self.as_fast_as_possible = as_fast_as_possible
+        self._open_options = {"loop": loop, "folder_fps": folder_fps}
+        self._open_source = open_source_fn
+        self._sinks: list[QueuedSink] = []
+        self._commands: deque[_Command] = deque()
+        self._wake = threading.Event()
+        self._stopping = False
+        self._thread: threading.Thread | None = None
+        # Worker-owned state; the status fields are read by other threads without a lock.
+        self._spec: SourceSpec | None = None
+        self._source: FrameSource | None = None
+        self.state: SourceState = "idle"
+        self.message: str | None = None
+        self._step_pending = False
+        self._reconnect_attempts = 0
+        self._reconnect_at = 0.0
+        self._clock: tuple[float, int] | None = None  # (perf_counter s, frames since) for pacing
+        self._frame_index = 0
+        self._last_position: int | None = None
+        self._frame_times: deque[float] = deque(maxlen=120)
+        self._latency_ms: deque[float] = deque(maxlen=2000)
+        self._detect_ms: deque[float] = deque(maxlen=2000)
+        self.detector_errors = 0
+
+    # --- sinks -------------------------------------------------------------------------------
+    def add_sink(self, sink: QueuedSink) -> None:
+        self._sinks = [*self._sinks, sink]  # copy-on-write: the worker iterates without a lock
+
+    def remove_sink(self, sink: QueuedSink) -> None:
+        self._sinks = [s for s in self._sinks if s is not sink]
+
+    @property
+    def sinks(self) -> list[QueuedSink]:
+        return self._sinks
+
+    # --- lifecycle -----------------------------------------------------------------------------
+    def start(self, spec: SourceSpec | None) -> None:
+        self._thread = threading.Thread(target=self._run, name="pipeline", daemon=True)
+        self._thread.start()
+        if spec is not None:
+            self._submit("switch", spec=spec)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self._stopping = True
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    # --- commands (any thread) ---------------------------------------------------------------------
+    def switch(self, spec: SourceSpec, wait_s: float = 3.0) -> None:
+        """Play ``spec`` instead of the current source; waits until it opened (or failed)."""
+        self._run_command("switch", wait_s, spec=spec)
+
+    def control(self, action: str, frame: int | None = None, wait_s: float = 3.0) -> None:
+        """pause | resume | step | seek. Raises ``RuntimeError`` (wrong state) or ``ValueError``."""
+        self._run_command(action, wait_s, frame=frame)
+
+    def _run_command(self, action: str, wait_s: float, **args: Any) -> None:
+        command = self._submit(action, **args)
+        if command.done.wait(wait_s) and command.error is not None:
+            raise command.error
+
+    def _submit(self, action: str, **args: Any) -> _Command:
+        command = _Command(action, args)
+        self._commands.append(command)
+        self._wake.set()
+        return command
+
+    def status(self) -> dict[str, Any]:
+        source, spec = self._source, self._spec
+        return {
+            "spec": spec.spec if spec else None, "kind": spec.kind if spec else None,
+            "state": self.state, "message": self.message,
+            "fps": source.fps if source else None,
+            "frame_count": source.frame_count if source else None,
+            "position": self._last_position,
+            "seekable": bool(source and source.seekable),
+            "live": bool(source and source.live),
+            "paced": not self.as_fast_as_possible,
+            "reconnect_attempts": self._reconnect_attempts,
+        }
+
+    def metrics(self) -> dict[str, Any]:
+        times = list(self._frame_times)
+        fps = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 2 and times[-1] > times[0] else 0.0
+        detect = np.array(self._detect_ms) if self._detect_ms else None
+        frame_period_ms = 1e3 / fps if fps else None
+        return {
+            "frames": self._frame_index, "fps": fps, "detector_errors": self.detector_errors,
+            "latency_ms": _percentiles(self._latency_ms),
+            "detect_ms": _percentiles(self._detect_ms),
+            "detector_share": (float(detect.mean()) / frame_period_ms
+                               if detect is not None and frame_period_ms else None),
+            "sinks": {s.name: s.metrics() for s in self._sinks},
+        }
+
+    # --- the worker ----------------------------------------------------------------------------------
+    def _run(self) -> None:
+        state = self.store.state
+        self._detector = Detector(state.params)
+        self._params_version = state.version
+        self._detector.warmup()
+        while not self._stopping:
+            self._run_commands()
+            if not self._ready_to_read():
+                self._wait(self._idle_wait_s())
+                continue
+            if not self._paced_wait():
+                continue
+            frame = self._read()
+            if frame is not None:
+                self._process(frame)
+        self._close_source()
+
+    def _wait(self, seconds: float) -> bool:
+        """Sleep up to ``seconds``; True if a command or stop woke us early."""
+        woken = self._wake.wait(seconds)
+        self._wake.clear()
+        return woken
+
+    def _idle_wait_s(self) -> float:
+        if self.state == "reconnecting":
+            return max(0.0, self._reconnect_at - time.perf_counter())
+        return 1.0
+
+    def _ready_to_read(self) -> bool:
+        if self.state == "reconnecting" and time.perf_counter() >= self._reconnect_at:
+            self._open(self._spec, reconnect=True)
+        if self.state == "playing":
+            return True
+        return self.state == "paused" and self._step_pending
+
+    def _paced_wait(self) -> bool:
+        """Hold the frame until its due time; False if a command arrived meanwhile."""
+        source = self._source
+        if self.as_fast_as_possible or source.live or self._step_pending:
+            return True
+        now = time.perf_counter()
+        if self._clock is None or now - self._due_time() > 0.5:  # start, or too far behind to catch up
+            self._clock = (now, 0)
+        delay = self._due_time() - now
+        if delay > 0 and self._wait(delay):
+            return False
+        return True
+
+    def _due_time(self) -> float:
+        start, frames = self._clock
+        return start + frames / self._source.fps
+
+    def _read(self) -> SourceFrame | None:
+        try:
+            frame = self._source.read()
+        except SourceDropped as exc:
+            self._close_source()
+            self._schedule_reconnect(str(exc))
+            return None
+        except Exception as exc:  # SourceError or anything the decoder throws
+            self._close_source()
+            self._set_state("error", str(exc) if isinstance(exc, SourceError)
+                            else f"{type(exc).__name__}: {exc}")
+            return None
+        if frame is None:
+            self._set_state("ended", "the source has no more frames")
+            return None
+        if self._clock is not None:
+            self._clock = (self._clock[0], self._clock[1] + 1)
+        return frame
+
+    def _process(self, frame: SourceFrame) -> None:
+        t_read = time.perf_counter()
+        captured_at = time.time()
+        state = self.store.state
+        if state.version != self._params_version:  # params apply between frames, never mid-frame
+            self._detector.params = state.params
+            self._params_version = state.version
+        try:
+            gray = as_gray(frame.image)
+            t_gray = time.perf_counter()
+            detection = self._detector.detect(gray)
+        except Exception as exc:
+            self.detector_errors += 1
+            if self.detector_errors <= 5:
+                log.exception("detector failed on %s frame %d", self._spec.spec, frame.position)
+            self.message = f"detector failed: {type(exc).__name__}: {exc}"
+            return
+        finally:
+            if self._step_pending:
+                self._step_pending = False
+        t_detect = time.perf_counter()
+        index = self._frame_index
+        summary = {"frame_index": index, "source_frame": frame.position, "captured_at": captured_at,
+                   "video_time_s": frame.video_time_s, "source_fps": self._source.fps,
+                   "params_version": state.version, **detection.to_dict()}
+        stage_ms = {"gray": (t_gray - t_read) * 1e3, "detect": (t_detect - t_gray) * 1e3}
+        result = FrameResult(index, frame.position, captured_at, t_read, frame.video_time_s,
+                             self._source.fps, gray, detection, state.params, state.version,
+                             frame.truth, stage_ms, summary)
+        self.steering.update(result)
+        stage_ms["total"] = (time.perf_counter() - t_read) * 1e3
+        for sink in self._sinks:
+            sink.offer(result)
+        self._frame_index = index + 1
+        self._last_position = frame.position
+        self._frame_times.append(t_read)
+        self._latency_ms.append(stage_ms["total"])
+        self._detect_ms.append(stage_ms["detect"])
+
+    # --- commands, in the worker -------------------------------------------------------------------------
+    def _run_commands(self) -> None:
+        while self._commands:
+            command = self._commands.popleft()
+            try:
+                getattr(self, f"_do_{command.action}")(**command.args)
+            except Exception as exc:
+                command.error = exc
+            command.done.set()
+
+    def _do_switch(self, spec: SourceSpec) -> None:
+        self._close_source()
+        self._spec = spec
+        self._reconnect_attempts = 0
+        self._open(spec, reconnect=False)
+
+    def _do_pause(self, frame: int | None) -> None:
+        self._require_source("pause")
+        if self.state == "playing":
+            self._set_state("paused", None)
+
+    def _do_resume(self, frame: int | None) -> None:
+        self._require_source("resume")
+        if self.state == "ended":
+            self._source.seek(0)
+        if self.state in ("paused", "ended"):
+            self._clock = None
+            self._set_state("playing", None)
+
+    def _do_step(self, frame: int | None) -> None:
+        self._require_source("step")
+        if self.state == "ended":
+            self._source.seek(0)
+        self._set_state("paused", None)
+        self._step_pending = True
+
+    def _do_seek(self, frame: int | None) -> None:
+        self._require_source("seek")
+        if not self._source.seekable:
+            raise RuntimeError(f"a {self._source.kind} source cannot seek")
+        if frame is None:
+            raise ValueError("seek needs a frame number")
+        self._source.seek(frame)
+        self._clock = None
+        if self.state != "playing":  # show the frame sought to
+            self._set_state("paused", None)
+            self._step_pending = True
+
+    def _require_source(self, action: str) -> None:
+        if self._source is None or self.state not in ("playing", "paused", "ended"):
+            raise RuntimeError(f"cannot {action}: the source is {self.state}"
+                               + (f" ({self.message})" if self.message else ""))
+
+    # --- source state ----------------------------------------------------------------------------------------
+    def _open(self, spec: SourceSpec, reconnect: bool) -> None:
+        if not reconnect:
+            self._set_state("opening", None)
+        try:
+            self._source = self._open_source(spec, **self._open_options)
+        except SourceDropped as exc:
+            self._schedule_reconnect(str(exc))
+            return
+        except Exception as exc:
+            self._set_state("error", str(exc) if isinstance(exc, SourceError)
+                            else f"{type(exc).__name__}: {exc}")
+            return
+        self._reconnect_attempts = 0
+        self._clock = None
+        self._set_state("playing", None)
+
+    def _schedule_reconnect(self, message: str) -> None:
+        delay = min(0.5 * 2 ** self._reconnect_attempts, RECONNECT_MAX_DELAY_S)
+        self._reconnect_attempts += 1
+        self._reconnect_at = time.perf_counter() + delay
+        self._set_state("reconnecting", f"{message}; retry {self._reconnect_attempts} in {delay:.1f} s")
+
+    def _close_source(self) -> None:
+        if self._source is not None:
+            try:
+                self._source.close()
+            finally:
+                self._source = None
+
+    def _set_state(self, state: SourceState, message: str | None) -> None:
+        if (state, message) != (self.state, self.message):
+            spec = self._spec.spec if self._spec else "-"
+            level = logging.WARNING if state in ("error", "reconnecting") else logging.INFO
+            log.log(level, "source %s: %s -> %s%s", spec, self.state, state,
+                    f" ({message})" if message else "")
+        self.state, self.message = state, message
+
+
+def _percentiles(samples: deque[float]) -> dict[str, float] | None:
+    if not samples:
+        return None
+    p50, p95, p99 = np.percentile(np.fromiter(samples, float), [50, 95, 99])
+    return {"p50": float(p50), "p95": float(p95), "p99": float(p99), "max": float(max(samples))}

@@ -1,0 +1,112 @@
+"""Wires the parts of one server run together; the app's lifespan starts and stops it."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+import psutil
+
+from app.params_store import ParamsStore, PresetStore
+from app.pipeline import Pipeline
+from app.rerun_web import WebViewerAssets
+from app.settings import Settings
+from app.sinks.base import QueuedSink
+from app.sinks.rerun_sink import RerunSink
+from app.sinks.stream import StreamHub
+from app.sources import SourceNotFound, default_spec, resolve
+
+log = logging.getLogger("cabletrack")
+
+
+class Service:
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        self.presets = PresetStore(settings.presets_dir)
+        try:
+            initial = self.presets.load(settings.preset)
+        except KeyError:
+            raise ValueError(f"unknown preset {settings.preset!r}; known: {', '.join(self.presets.names())}") from None
+        self.store = ParamsStore(initial)
+        self.pipeline = Pipeline(self.store, stale_after_ms=settings.stale_after_ms,
+                                 as_fast_as_possible=settings.as_fast_as_possible,
+                                 loop=settings.loop, folder_fps=settings.folder_fps)
+        self.stream = StreamHub(settings.jpeg_quality)
+        self.rerun: RerunSink | None = None
+        self.web_assets = WebViewerAssets(settings.data_dir / "cache")
+        self.extra_urls: dict[str, str] = {}  # e.g. {"viser_url": ...}, set by UIs that start later
+        self.started_at = time.time()
+        self._process = psutil.Process(os.getpid())
+        self._unsubscribe = None
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        s = self.settings
+        self.stream.bind_loop(loop)
+        self.rerun = RerunSink(bind_host=s.host, grpc_port=s.rerun_grpc_port, memory_limit=s.rerun_memory_limit,
+                               recordings_dir=s.recordings_dir, min_free_mb=s.record_min_free_mb,
+                               jpeg_quality=s.jpeg_quality, cors_origins=self._cors_origins(),
+                               max_frames=s.sink_queue_frames)
+        for sink in (self.stream, self.rerun):
+            self.add_sink(sink)
+        self._unsubscribe = self.store.subscribe(self.rerun.notify)
+        self.rerun.notify(self.store.state)
+        if s.record is not None:
+            try:
+                self.rerun.start_recording(Path(s.record))
+            except OSError as exc:
+                log.error("--record: %s", exc)
+        if s.rerun_web_viewer:
+            self.web_assets.prepare_in_background()
+        try:
+            spec = resolve(s.source or default_spec())
+        except SourceNotFound as exc:
+            spec = None
+            self.pipeline.state, self.pipeline.message = "error", str(exc)
+            log.error("source: %s", exc)
+        self.pipeline.start(spec)
+
+    def add_sink(self, sink: QueuedSink) -> None:
+        """Attach a sink (the viser panel uses this too); it starts receiving the next frame."""
+        sink.start()
+        self.pipeline.add_sink(sink)
+
+    def begin_shutdown(self) -> None:
+        """End streaming responses first, so the HTTP server is not kept waiting on them."""
+        self.stream.shutdown_clients()
+
+    def stop(self) -> None:
+        self.begin_shutdown()
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+        self.pipeline.stop()
+        for sink in self.pipeline.sinks:
+            sink.close()
+
+    # --- what clients need to know -------------------------------------------------------------
+    def _cors_origins(self) -> list[str]:
+        # The web viewer page is served by this app, so its origin must reach the gRPC server.
+        origins = [self.settings.base_url]
+        if not self.settings.host_is_loopback:
+            origins.append(f"http://*:{self.settings.port}")
+        return origins
+
+    @property
+    def rerun_web_url(self) -> str | None:
+        if not self.settings.rerun_web_viewer or self.rerun is None:
+            return None
+        return f"{self.settings.base_url}/rerun/?url={quote(self.rerun.grpc_url, safe='')}"
+
+    def urls(self) -> dict[str, Any]:
+        base = self.settings.base_url
+        return {"web_url": f"{base}/", "docs_url": f"{base}/docs", "viser_url": self.extra_urls.get("viser_url"),
+                "rerun_web_url": self.rerun_web_url, "rerun_grpc_url": self.rerun.grpc_url if self.rerun else ""}
+
+    def metrics(self) -> dict[str, Any]:
+        source = self.pipeline.status()
+        return {**self.pipeline.metrics(), "source_fps": source["fps"],
+                "rss_mb": self._process.memory_info().rss / 1e6}

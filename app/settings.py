@@ -1,0 +1,72 @@
+"""Service settings: command-line flags override ``CABLETRACK_*`` environment variables."""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+SAMPLE_VIDEOS_DIR = PROJECT_ROOT / "sample_videos"
+WEB_DIR = PROJECT_ROOT / "web"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="CABLETRACK_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="Interface every server binds (HTTP, Rerun gRPC, viser)")
+    port: int = Field(8000, ge=1, le=65535, description="HTTP port of the API, the web page and the Rerun web viewer")
+    viser_port: int = Field(8080, ge=1, le=65535, description="Port of the viser panel")
+    rerun_grpc_port: int = Field(9876, ge=1, le=65535, description="Port of the live Rerun gRPC server")
+    rerun_web_viewer: bool = Field(True, description="Serve the Rerun web viewer at /rerun/")
+    rerun_memory_limit: str = Field("256MB", description="Live gRPC buffer for late viewers; oldest data goes first")
+    source: str | None = Field(None, description="Video file, camera index, stream URL, image folder, "
+                                                 "sample clip name or synthetic:<scenario>; default: a sample clip")
+    loop: bool = Field(True, description="Restart files and folders at their end")
+    folder_fps: float = Field(10.0, gt=0, le=1000, description="Frame rate of an image-folder source")
+    as_fast_as_possible: bool = Field(False, description="Do not pace files at their own fps")
+    record: Path | None = Field(None, description="Write a .rrd recording of the whole run to this path")
+    record_min_free_mb: float = Field(64.0, ge=0, description="Stop recording when the disk has less free space")
+    data_dir: Path = Field(Path("data"), description="Presets, recordings and cached viewer assets")
+    preset: str = Field("default", description="Initial params: paper, default or a saved preset")
+    stale_after_ms: float = Field(500.0, gt=0, description="Steering older than this is reported stale")
+    max_upload_mb: float = Field(25.0, gt=0, description="Largest image accepted by POST /api/detect")
+    token: SecretStr | None = Field(None, description="Bearer token required by every state-changing call")
+    sink_queue_frames: int = Field(4, ge=1, le=1000, description="Pending frames per sink before the oldest is dropped")
+    jpeg_quality: int = Field(80, ge=10, le=100, description="JPEG quality of Rerun images and MJPEG frames")
+
+    @field_validator("preset")
+    @classmethod
+    def _preset_name(cls, value: str) -> str:
+        from app.params_store import validate_preset_name
+        validate_preset_name(value)
+        return value
+
+    @property
+    def host_is_loopback(self) -> bool:
+        if self.host == "localhost":
+            return True
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False
+
+    @property
+    def url_host(self) -> str:
+        """The host as it goes into a URL (a wildcard bind is reached through loopback here)."""
+        host = {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(self.host, self.host)
+        return f"[{host}]" if ":" in host else host
+
+    @property
+    def base_url(self) -> str:
+        return f"http://{self.url_host}:{self.port}"
+
+    @property
+    def presets_dir(self) -> Path:
+        return self.data_dir / "presets"
+
+    @property
+    def recordings_dir(self) -> Path:
+        return self.data_dir / "recordings"

@@ -1,0 +1,113 @@
+"""The sink contract: ``offer`` never blocks the worker; a full queue drops its oldest frame.
+
+A sink subclasses :class:`QueuedSink` and implements ``handle_frame`` (and, if it wants
+them, ``handle_event`` for params changes and commands, and ``tick`` for periodic work).
+Everything a sink does happens in its one thread, so per-thread state such as Rerun's
+``set_time`` stays consistent.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from typing import Any
+
+log = logging.getLogger("cabletrack.sinks")
+
+
+class QueuedSink:
+    #: seconds between ``tick`` calls, also when no frame arrives
+    tick_interval_s: float = 0.5
+
+    def __init__(self, name: str, max_frames: int = 4):
+        self.name = name
+        self._frames: deque[Any] = deque(maxlen=max_frames)
+        # Events (params changes, commands) are rare and must not be dropped for a frame.
+        self._events: deque[Any] = deque(maxlen=10_000)
+        self._wake = threading.Condition()
+        self._stopping = False
+        self._thread: threading.Thread | None = None
+        self.delivered = 0
+        self.dropped = 0
+        self.errors = 0
+        self.last_error: str | None = None
+
+    # --- called from other threads --------------------------------------------------------
+    def offer(self, frame: Any) -> None:
+        with self._wake:
+            if len(self._frames) == self._frames.maxlen:
+                self.dropped += 1
+            self._frames.append(frame)
+            self._wake.notify()
+
+    def notify(self, event: Any) -> None:
+        with self._wake:
+            self._events.append(event)
+            self._wake.notify()
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name=f"sink-{self.name}", daemon=True)
+        self._thread.start()
+
+    def close(self, timeout_s: float = 3.0) -> None:
+        with self._wake:
+            self._stopping = True
+            self._wake.notify()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                log.warning("sink %s did not stop within %.1f s", self.name, timeout_s)
+
+    def metrics(self) -> dict[str, Any]:
+        return {"queued": len(self._frames), "delivered": self.delivered, "dropped": self.dropped,
+                "errors": self.errors, "last_error": self.last_error,
+                "alive": self._thread is not None and self._thread.is_alive()}
+
+    # --- the sink's own thread ---------------------------------------------------------------
+    def handle_frame(self, frame: Any) -> None:
+        raise NotImplementedError
+
+    def handle_event(self, event: Any) -> None:
+        pass
+
+    def tick(self) -> None:
+        pass
+
+    def on_stop(self) -> None:
+        pass
+
+    def _run(self) -> None:
+        next_tick = time.monotonic() + self.tick_interval_s
+        while True:
+            with self._wake:
+                while not (self._stopping or self._events or self._frames):
+                    if not self._wake.wait(max(0.0, next_tick - time.monotonic())):
+                        break
+                if self._stopping:
+                    break
+                event = self._events.popleft() if self._events else None
+                frame = self._frames.popleft() if event is None and self._frames else None
+            if event is not None:
+                self._guard(self.handle_event, event)
+            elif frame is not None:
+                if self._guard(self.handle_frame, frame):
+                    self.delivered += 1
+            if time.monotonic() >= next_tick:
+                self._guard(self.tick)
+                next_tick = time.monotonic() + self.tick_interval_s
+        self._guard(self.on_stop)
+
+    def _guard(self, fn, *args) -> bool:
+        """Run one step; a failure is counted and logged, and the sink goes on."""
+        try:
+            fn(*args)
+            return True
+        except Exception as exc:
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            if self.errors <= 5 or self.errors % 100 == 0:
+                log.exception("sink %s: %s failed (%d errors so far)", self.name,
+                              getattr(fn, "__name__", fn), self.errors)
+            return False

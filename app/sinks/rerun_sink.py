@@ -1,0 +1,350 @@
+"""Rerun: the live gRPC stream for viewers, and ``.rrd`` recordings, logged from one thread.
+
+One recording (one recording id) per server run. The live gRPC server and each ``.rrd``
+file are fed by separate ``RecordingStream`` objects that share that recording id:
+``set_sinks`` replaces a stream's sinks, so adding a file to the live stream would restart
+the gRPC server and drop the buffer of late-joining viewers.
+
+``set_time`` is per thread, so every ``log`` call for these streams happens in this sink's
+thread; recording start/stop arrive as events and are answered through a future.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import threading
+import time
+import uuid
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from app.params_store import ParamsState, PRESET_NAME
+from app.pipeline import FrameResult
+from app.sinks.base import QueuedSink
+
+log = logging.getLogger("cabletrack.rerun")
+
+APPLICATION_ID = "cabletrack"
+VOTER_RGB = (60, 220, 60)
+OTHER_POINT_RGB = (255, 165, 0)
+LINE_RGB = (255, 40, 40)
+TRUTH_RGB = (80, 160, 255)
+END_RGB = (255, 255, 0)
+STEERING_RGB = (255, 0, 255)
+THRESHOLD_RGB = (255, 60, 60)
+FLUSH_INTERVAL_S = 1.0
+FLUSH_TIMEOUT_S = 2.0
+_CLEARED = ("camera/line", "camera/ends", "camera/steering")
+
+
+def blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="camera", name="camera: features, line, steering"),
+                rrb.TextLogView(origin="params", name="params changes"),
+                row_shares=[4, 1],
+            ),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="hough", name="Hough accumulator (down: angle deg, across: intercept px)"),
+                rrb.BarChartView(origin="histogram", name="gray-level histogram (red: threshold)"),
+                rrb.Tabs(
+                    rrb.TimeSeriesView(origin="stats", contents=["$origin/steering_x_px"], name="steering px"),
+                    rrb.TimeSeriesView(origin="stats", contents=["$origin/votes", "$origin/total_points"],
+                                       name="votes / points"),
+                    rrb.TimeSeriesView(origin="stats/ms", name="ms per stage"),
+                    rrb.TimeSeriesView(origin="stats", contents=["$origin/fps"], name="fps"),
+                    rrb.TimeSeriesView(origin="stats", contents=["$origin/threshold"], name="threshold"),
+                ),
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline="frame"),
+        collapse_panels=False,
+    )
+
+
+def colormapped(accumulator: np.ndarray) -> np.ndarray:
+    """The accumulator as an RGB heatmap (viridis, scaled to its own peak)."""
+    peak = int(accumulator.max())
+    scaled = (accumulator * (255.0 / peak)).astype(np.uint8) if peak > 0 else np.zeros(accumulator.shape, np.uint8)
+    return cv2.cvtColor(cv2.applyColorMap(scaled, cv2.COLORMAP_VIRIDIS), cv2.COLOR_BGR2RGB)
+
+
+def hough_axes(slopes_deg: np.ndarray, intercepts_px: np.ndarray) -> rr.Points2D:
+    """Tick labels for the accumulator image: angles down the left edge, intercepts along the bottom."""
+    n_slopes, n_intercepts = len(slopes_deg), len(intercepts_px)
+    rows = sorted({0, int(np.argmin(np.abs(slopes_deg))), n_slopes - 1})
+    cols = np.linspace(0, n_intercepts - 1, 5).round().astype(int)
+    positions = [(0.0, i + 0.5) for i in rows] + [(j + 0.5, float(n_slopes)) for j in cols]
+    labels = [f"{slopes_deg[i]:+.0f} deg" for i in rows] + [f"{intercepts_px[j]:.0f} px" for j in cols]
+    return rr.Points2D(positions, labels=labels, radii=0.3, colors=(255, 255, 255), show_labels=True)
+
+
+def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple[str, Any]]:
+    """Every entity logged for one frame, built once and logged to each stream."""
+    d = r.detection
+    rows, cols = r.gray.shape
+    out: list[tuple[str, Any]] = [("camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))]
+    # Points sit on pixel centres: pixel (r, c) spans [c, c+1) x [r, r+1) in the 2D view.
+    xy = d.features[:, ::-1] + 0.5
+    colors = np.where(d.voter_mask[:, None], np.array(VOTER_RGB, np.uint8), np.array(OTHER_POINT_RGB, np.uint8))
+    out.append(("camera/features", rr.Points2D(xy, colors=colors, radii=1.5)))
+    if d.found:
+        ends = np.array([[d.intercept_px, 0.0], [d.slope * rows + d.intercept_px, float(rows)]])
+        out.append(("camera/line", rr.LineStrips2D([ends + [0.5, 0.0]], colors=LINE_RGB, radii=1.0)))
+        if d.ends_px is not None:
+            (r0, c0), (r1, c1) = d.ends_px
+            out.append(("camera/ends", rr.Points2D([(c0 + 0.5, r0 + 0.5), (c1 + 0.5, r1 + 0.5)],
+                                                   colors=END_RGB, radii=5.0, labels=["first voter", "last voter"])))
+        out.append(("camera/steering", rr.Points2D(
+            [(d.steering_x_px + 0.5, rows / 2)], colors=STEERING_RGB, radii=7.0,
+            labels=[f"steer {d.steering_offset:+.2f}{'' if d.reliable else ' (unreliable)'}"])))
+    else:
+        out.extend((path, rr.Clear(recursive=False)) for path in _CLEARED)
+    truth = r.truth
+    if truth and truth.get("has_target") and truth.get("slope") is not None:
+        line = [(truth["intercept_px"] + 0.5, 0.0), (truth["slope"] * rows + truth["intercept_px"] + 0.5, float(rows))]
+        out.append(("camera/truth", rr.LineStrips2D([line], colors=TRUTH_RGB, radii=0.5, labels=["truth"])))
+    elif truth is not None:
+        out.append(("camera/truth", rr.Clear(recursive=False)))
+
+    out.append(("hough/accumulator", rr.Image(colormapped(d.accumulator), color_model="RGB")))
+    if d.accumulator.size and d.accumulator.max() > 0:
+        i, j = np.unravel_index(int(np.argmax(d.accumulator)), d.accumulator.shape)
+        out.append(("hough/peak", rr.Points2D(
+            [(j + 0.5, i + 0.5)], radii=1.2, colors=(255, 60, 60),
+            labels=[f"peak {d.slopes_deg[i]:+.0f} deg, {d.intercepts_px[j]:.0f} px: {int(d.accumulator[i, j])} votes"])))
+    else:
+        out.append(("hough/peak", rr.Clear(recursive=False)))
+
+    out.append(("histogram/counts", rr.BarChart(d.histogram, color=(180, 180, 180))))
+    marker = np.zeros(len(d.histogram), np.int64)
+    marker[int(np.clip(round(d.threshold), 0, len(marker) - 1))] = max(int(d.histogram.max()), 1)
+    out.append(("histogram/threshold", rr.BarChart(marker, color=THRESHOLD_RGB)))
+
+    scalars: dict[str, float | None] = {
+        "stats/steering_x_px": d.steering_x_px, "stats/steering_offset": d.steering_offset,
+        "stats/angle_deg": d.angle_deg, "stats/votes": d.votes, "stats/total_points": d.total_points,
+        "stats/threshold": d.threshold, "stats/rows_used": d.rows_used, "stats/fps": fps,
+        **{f"stats/ms/{stage}": ms for stage, ms in d.timings_ms.items()},
+        "stats/ms/capture_to_steering": r.stage_ms.get("total"),
+    }
+    out.extend((path, rr.Scalars(float(v))) for path, v in scalars.items() if v is not None)
+    return out
+
+
+@dataclass
+class Recording:
+    id: str
+    path: Path
+    started_at: float
+    stopped_at: float | None = None
+    frames: int = 0
+    error: str | None = None
+    stream: rr.RecordingStream | None = field(default=None, repr=False)
+    last_flush: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return self.stream is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        try:
+            size = self.path.stat().st_size
+        except OSError:
+            size = None
+        return {"id": self.id, "path": str(self.path), "active": self.active, "started_at": self.started_at,
+                "stopped_at": self.stopped_at, "frames": self.frames, "bytes": size, "error": self.error}
+
+
+@dataclass
+class _RecordingCommand:
+    action: str  # start | stop
+    path: Path | None = None
+    result: Future = field(default_factory=Future)
+
+
+class RerunSink(QueuedSink):
+    tick_interval_s = 0.25
+
+    def __init__(self, *, bind_host: str, grpc_port: int, memory_limit: str, recordings_dir: Path,
+                 min_free_mb: float = 64.0, jpeg_quality: int = 80, cors_origins: list[str] | None = None,
+                 max_frames: int = 4):
+        super().__init__("rerun", max_frames)
+        self.recording_id = str(uuid.uuid4())
+        self.recordings_dir = recordings_dir
+        self.min_free_mb = min_free_mb
+        self.jpeg_quality = jpeg_quality
+        self.memory_limit = memory_limit
+        self.live = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        self._server = rr.GrpcServerSink(bind_ip=bind_host, port=grpc_port, server_memory_limit=memory_limit,
+                                         cors_allow_origin=cors_origins or [])
+        self.live.set_sinks(self._server, default_blueprint=blueprint())
+        self.grpc_url = self._server.uri
+        self._recordings: dict[str, Recording] = {}
+        self._active: Recording | None = None
+        self._axes_logged: dict[int, tuple] = {}
+        self._last_rate: tuple[int, float] | None = None  # (frame_index, captured_monotonic)
+        self.last_recording_error: str | None = None
+        self._last_params: ParamsState | None = None
+
+    # --- API side (other threads) --------------------------------------------------------------
+    def start_recording(self, path: Path, timeout_s: float = 10.0) -> dict[str, Any]:
+        return self._command(_RecordingCommand("start", path), timeout_s)
+
+    def stop_recording(self, timeout_s: float = 10.0) -> dict[str, Any]:
+        return self._command(_RecordingCommand("stop"), timeout_s)
+
+    def _command(self, command: _RecordingCommand, timeout_s: float) -> dict[str, Any]:
+        self.notify(command)
+        return command.result.result(timeout_s)
+
+    def recordings(self) -> list[dict[str, Any]]:
+        """This run's recordings plus any ``.rrd`` already in the recordings folder."""
+        known = dict(self._recordings)
+        if self.recordings_dir.is_dir():
+            for path in sorted(self.recordings_dir.glob("*.rrd")):
+                if path.stem not in known and PRESET_NAME.match(path.stem):
+                    known[path.stem] = Recording(path.stem, path, path.stat().st_mtime, path.stat().st_mtime)
+        return [rec.to_dict() for rec in known.values()]
+
+    def recording_path(self, recording_id: str) -> Path | None:
+        rec = self._recordings.get(recording_id)
+        if rec is not None:
+            return rec.path
+        path = self.recordings_dir / f"{recording_id}.rrd"
+        return path if path.is_file() else None
+
+    @property
+    def active_recording(self) -> dict[str, Any] | None:
+        rec = self._active
+        return rec.to_dict() if rec is not None else None
+
+    # --- the sink thread ---------------------------------------------------------------------------
+    def handle_frame(self, r: FrameResult) -> None:
+        ok, jpeg = cv2.imencode(".jpg", r.gray, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise RuntimeError("JPEG encoding failed")
+        fps = None
+        if self._last_rate is not None and r.captured_monotonic > self._last_rate[1]:
+            fps = (r.frame_index - self._last_rate[0]) / (r.captured_monotonic - self._last_rate[1])
+        self._last_rate = (r.frame_index, r.captured_monotonic)
+        entities = frame_entities(r, jpeg.tobytes(), fps)
+        for stream in self._streams():
+            stream.set_time("frame", sequence=r.frame_index)
+            stream.set_time("capture_time", timestamp=r.captured_at)
+            if r.video_time_s is not None:
+                stream.set_time("video_time", duration=r.video_time_s)
+            key = (len(r.detection.slopes_deg), float(r.detection.slopes_deg[0]), len(r.detection.intercepts_px),
+                   float(r.detection.intercepts_px[0]))
+            if self._axes_logged.get(id(stream)) != key:
+                stream.log("hough/axes", hough_axes(r.detection.slopes_deg, r.detection.intercepts_px))
+                self._axes_logged[id(stream)] = key
+            for path, entity in entities:
+                stream.log(path, entity)
+        if self._active is not None:
+            self._active.frames += 1
+
+    def handle_event(self, event: Any) -> None:
+        if isinstance(event, ParamsState):
+            self._last_params = event
+            self._log_params(event, self._streams())
+        elif isinstance(event, _RecordingCommand):
+            try:
+                event.result.set_result(self._start(event.path) if event.action == "start" else self._stop())
+            except Exception as exc:
+                event.result.set_exception(exc)
+
+    def tick(self) -> None:
+        rec = self._active
+        if rec is None or time.monotonic() - rec.last_flush < FLUSH_INTERVAL_S:
+            return
+        rec.last_flush = time.monotonic()
+        free_mb = shutil.disk_usage(rec.path.parent).free / 1e6
+        if free_mb < self.min_free_mb:
+            self._fail(rec, f"disk full: {free_mb:.0f} MB free, below the {self.min_free_mb:.0f} MB kept free")
+            return
+        try:
+            # Regular flushes keep the file readable up to the last second if the server is killed.
+            rec.stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except Exception as exc:
+            self._fail(rec, f"write failed (disk full or unwritable?): {exc}")
+
+    def on_stop(self) -> None:
+        if self._active is not None:
+            self._stop()
+        self.live.flush(timeout_sec=1.0)
+        self.live.disconnect()
+
+    # --- recordings, in the sink thread -----------------------------------------------------------------
+    def _streams(self) -> list[rr.RecordingStream]:
+        return [self.live] if self._active is None else [self.live, self._active.stream]
+
+    def _start(self, path: Path) -> dict[str, Any]:
+        if self._active is not None:
+            raise RuntimeError(f"recording {self._active.id!r} is running; stop it first")
+        rec = Recording(path.stem, path, time.time())
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            stream.set_sinks(rr.FileSink(str(path)), default_blueprint=blueprint())
+        except Exception as exc:
+            rec.error = self.last_recording_error = f"cannot write {path}: {exc}"
+            rec.stopped_at = time.time()
+            self._recordings[rec.id] = rec
+            log.error("recording %s: %s", rec.id, rec.error)
+            raise OSError(rec.error) from None
+        rec.stream, rec.last_flush = stream, time.monotonic()
+        if self._last_params is not None:  # the file starts with the params it was made with
+            self._log_params(self._last_params, [stream])
+        self._recordings[rec.id] = self._active = rec
+        self.last_recording_error = None
+        log.info("recording %s started: %s", rec.id, path)
+        return rec.to_dict()
+
+    def _stop(self) -> dict[str, Any]:
+        rec = self._active
+        if rec is None:
+            raise LookupError("no recording is running")
+        self._active = None
+        stream, rec.stream = rec.stream, None
+        rec.stopped_at = time.time()
+        self._axes_logged.pop(id(stream), None)
+        if not _close_stream(stream):
+            rec.error = self.last_recording_error = "the file did not finish writing in time"
+        log.info("recording %s stopped: %d frames, %s", rec.id, rec.frames, rec.path)
+        return rec.to_dict()
+
+    def _fail(self, rec: Recording, message: str) -> None:
+        """Stop a recording that can no longer write; the live stream carries on."""
+        log.error("recording %s stopped: %s", rec.id, message)
+        self._active = None
+        stream, rec.stream = rec.stream, None
+        rec.error = self.last_recording_error = message
+        rec.stopped_at = time.time()
+        self._axes_logged.pop(id(stream), None)
+        # A sink that failed to write may never finish closing: abandon it in a daemon thread.
+        threading.Thread(target=stream.disconnect, name="rerun-abandon", daemon=True).start()
+
+    def _log_params(self, state: ParamsState, streams: list[rr.RecordingStream]) -> None:
+        changes = ", ".join(f"{k}={v!r}" for k, v in state.changed.items()) or "no change"
+        entry = rr.TextLog(f"v{state.version} from {state.source}: {changes}", level="INFO")
+        for stream in streams:
+            stream.log("params", entry)
+
+
+def _close_stream(stream: rr.RecordingStream, timeout_s: float = 5.0) -> bool:
+    """Flush and close a file stream (writing its footer) without hanging on a broken disk."""
+    closer = threading.Thread(target=stream.disconnect, name="rerun-close", daemon=True)
+    closer.start()
+    closer.join(timeout_s)
+    return not closer.is_alive()

@@ -1,0 +1,129 @@
+"""Frames for browsers: one JSON message per frame over WebSocket, annotated JPEGs over MJPEG.
+
+The sink thread does the expensive part once per frame (JSON, drawing, JPEG) and only
+for channels that have clients. Each channel keeps just its newest value: a slow client
+skips to the newest frame instead of queueing, so memory does not grow with a client
+that never reads.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from typing import Any
+
+import cv2
+import numpy as np
+
+from app.pipeline import FrameResult, dumps
+from app.sinks.base import QueuedSink
+from detector import Detection
+
+# BGR colours of the overlay
+VOTER_BGR = (60, 220, 60)
+OTHER_POINT_BGR = (0, 165, 255)
+LINE_BGR = (40, 40, 255)
+END_BGR = (0, 255, 255)
+STEERING_BGR = (255, 0, 255)
+CENTRE_BGR = (200, 200, 200)
+
+
+def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
+    """The frame in colour with features (voters green, others orange), the line, its ends,
+    the image centre and the steering marker on the middle row."""
+    image = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+    rows, cols = gray.shape
+    if len(d.features):
+        points = np.rint(d.features).astype(np.int32)
+        r, c = points[:, 0].clip(0, rows - 1), points[:, 1].clip(0, cols - 1)
+        voters = d.voter_mask.astype(bool)
+        image[r[~voters], c[~voters]] = OTHER_POINT_BGR
+        image[r[voters], c[voters]] = VOTER_BGR
+    middle = rows // 2
+    cv2.line(image, (cols // 2, middle - 12), (cols // 2, middle + 12), CENTRE_BGR, 1)
+    if d.found:
+        top = (int(round(d.intercept_px)), 0)
+        bottom = (int(round(d.slope * (rows - 1) + d.intercept_px)), rows - 1)
+        cv2.line(image, top, bottom, LINE_BGR, 1, cv2.LINE_AA)
+        for r_end, c_end in d.ends_px or ():
+            cv2.circle(image, (int(round(c_end)), int(round(r_end))), 5, END_BGR, 1, cv2.LINE_AA)
+        x = int(round(d.steering_x_px))
+        cv2.drawMarker(image, (x, middle), STEERING_BGR, cv2.MARKER_TRIANGLE_UP, 14, 2)
+        label = f"{d.steering_offset:+.2f} {'ok' if d.reliable else 'unreliable'}"
+        cv2.putText(image, label, (min(max(x - 40, 0), cols - 130), middle + 26),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.5, STEERING_BGR, 1, cv2.LINE_AA)
+    else:
+        cv2.putText(image, "no line", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, LINE_BGR, 1, cv2.LINE_AA)
+    return image
+
+
+class Latest:
+    """The newest value for any number of asyncio readers, published from the event loop."""
+
+    def __init__(self) -> None:
+        self._seq = 0
+        self._value: Any = None
+        self._changed = asyncio.Event()
+        self._closed = False
+        self.readers = 0
+
+    def publish(self, value: Any) -> None:
+        self._seq += 1
+        self._value = value
+        changed, self._changed = self._changed, asyncio.Event()
+        changed.set()
+
+    def close(self) -> None:
+        self._closed = True
+        self._changed.set()
+
+    async def follow(self) -> AsyncIterator[Any]:
+        """Yield each new value; a reader that falls behind gets only the newest."""
+        self.readers += 1
+        try:
+            seen = self._seq
+            while not self._closed:
+                if self._seq == seen:
+                    await self._changed.wait()
+                    continue
+                seen = self._seq
+                yield self._value
+        finally:
+            self.readers -= 1
+
+
+class StreamHub(QueuedSink):
+    """The WebSocket and MJPEG channels. Call ``bind_loop`` from the event loop before start."""
+
+    def __init__(self, jpeg_quality: int = 80, max_frames: int = 2):
+        super().__init__("stream", max_frames)
+        self.jpeg_quality = jpeg_quality
+        self.messages = Latest()  # str: one JSON object per frame
+        self.jpegs = Latest()     # bytes: annotated JPEG
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def bind_loop(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+
+    def handle_frame(self, result: FrameResult) -> None:
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        if self.messages.readers:
+            loop.call_soon_threadsafe(self.messages.publish, dumps(result.summary))
+        if self.jpegs.readers:
+            ok, jpeg = cv2.imencode(".jpg", annotate(result.gray, result.detection),
+                                    [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+            if ok:
+                loop.call_soon_threadsafe(self.jpegs.publish, jpeg.tobytes())
+
+    def shutdown_clients(self) -> None:
+        """End every open WebSocket and MJPEG response so the server can stop promptly."""
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(self.messages.close)
+            loop.call_soon_threadsafe(self.jpegs.close)
+
+    def metrics(self) -> dict[str, Any]:
+        return {**super().metrics(), "ws_clients": self.messages.readers,
+                "mjpeg_clients": self.jpegs.readers}

@@ -1,0 +1,277 @@
+"""Frame sources: video files, cameras, stream URLs, image folders and the live synthetic scene.
+
+A source spec is one string:
+
+- ``sway_drift`` or ``sample:sway_drift``: a bundled clip in ``sample_videos/`` (with its truth);
+- ``synthetic:<scenario>``: the generator, endless, with ground truth;
+- ``0``, ``1``, ...: a camera index;
+- ``rtsp://...``, ``http(s)://...`` and other URLs: anything ``cv2.VideoCapture`` opens;
+- a folder: its images in name order; any other path: a video file.
+
+``resolve`` turns a spec into a :class:`SourceSpec` (``SourceNotFound`` when nothing
+matches); ``open_source`` opens it, which may be slow for cameras and streams, so the
+worker does that in its own thread.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+
+from app.settings import SAMPLE_VIDEOS_DIR
+
+SourceKind = Literal["sample", "file", "camera", "stream", "folder", "synthetic"]
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+DEFAULT_SAMPLES = ("sway_drift", "lighting_switch", "lost_found", "turbid", "chain_seafloor")
+_URL = re.compile(r"^[a-z][a-z0-9+.-]*://", re.IGNORECASE)
+
+
+class SourceNotFound(LookupError):
+    """The spec names nothing that exists."""
+
+
+class SourceError(RuntimeError):
+    """The source is broken (does not open, or ends corrupt); retrying will not help."""
+
+
+class SourceDropped(RuntimeError):
+    """A camera or stream stopped delivering; worth retrying."""
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    kind: SourceKind
+    target: str  # path, URL, camera index or scenario
+    spec: str    # as the user wrote it
+
+
+@dataclass(frozen=True)
+class SourceFrame:
+    image: np.ndarray
+    position: int               # frame number within the source
+    video_time_s: float | None  # media time of the frame; None for live sources
+    truth: dict[str, Any] | None = None
+
+
+def default_spec() -> str:
+    """The first bundled clip, else the live synthetic scene (before the clips are made)."""
+    for name in DEFAULT_SAMPLES:
+        if (SAMPLE_VIDEOS_DIR / f"{name}.mp4").is_file():
+            return f"sample:{name}"
+    return "synthetic:sway_drift"
+
+
+def resolve(spec: str) -> SourceSpec:
+    spec = spec.strip()
+    if not spec:
+        raise SourceNotFound("empty source: give a file, folder, camera index, URL, "
+                             "sample clip name or synthetic:<scenario>")
+    kind, _, rest = spec.partition(":")
+    if kind == "synthetic":
+        from detector.synthetic import VIDEO_SCENARIOS
+        if rest not in VIDEO_SCENARIOS:
+            raise SourceNotFound(f"unknown synthetic scenario {rest!r}; choose one of "
+                                 f"{', '.join(VIDEO_SCENARIOS)}")
+        return SourceSpec("synthetic", rest, spec)
+    sample = rest if kind == "sample" else spec
+    if re.fullmatch(r"[A-Za-z0-9_-]{1,64}", sample) and (SAMPLE_VIDEOS_DIR / f"{sample}.mp4").is_file():
+        return SourceSpec("sample", str(SAMPLE_VIDEOS_DIR / f"{sample}.mp4"), spec)
+    if kind == "sample":
+        names = sorted(p.stem for p in SAMPLE_VIDEOS_DIR.glob("*.mp4"))
+        raise SourceNotFound(f"no sample clip {rest!r}; available: {', '.join(names) or 'none'}")
+    if spec.isdigit():
+        return SourceSpec("camera", spec, spec)
+    if _URL.match(spec):
+        return SourceSpec("stream", spec, spec)
+    path = Path(spec).expanduser()
+    if path.is_dir():
+        return SourceSpec("folder", str(path), spec)
+    if path.is_file():
+        return SourceSpec("file", str(path), spec)
+    raise SourceNotFound(f"no such file, folder, camera, URL, sample clip or scenario: {spec!r}")
+
+
+class FrameSource:
+    """Base of every source. ``read`` returns the next frame or ``None`` at the end."""
+
+    kind: SourceKind
+    fps: float
+    frame_count: int | None = None
+    seekable = False
+    live = False  # paced by the device, not by us
+
+    def __init__(self, spec: SourceSpec):
+        self.spec = spec
+
+    def read(self) -> SourceFrame | None:
+        raise NotImplementedError
+
+    def seek(self, frame: int) -> None:
+        raise SourceError(f"{self.kind} sources cannot seek")
+
+    def close(self) -> None:
+        pass
+
+
+class VideoFileSource(FrameSource):
+    seekable = True
+
+    def __init__(self, spec: SourceSpec, loop: bool):
+        super().__init__(spec)
+        self.kind = spec.kind
+        self.loop = loop
+        self._cap = cv2.VideoCapture(spec.target)
+        if not self._cap.isOpened():
+            raise SourceError(f"cannot open {spec.target}: not a video OpenCV can read")
+        self.fps = self._cap.get(cv2.CAP_PROP_FPS) or 30.0
+        count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        self.frame_count = count if count > 0 else None
+        self._position = 0
+        self._truth = _sidecar_truth(Path(spec.target))
+        if not self._grab_first():
+            raise SourceError(f"{spec.target} opens but yields no frame: the file is empty or corrupt")
+
+    def _grab_first(self) -> bool:
+        ok, self._pending = self._cap.read()
+        return ok
+
+    def read(self) -> SourceFrame | None:
+        image, self._pending = (self._pending if self._pending is not None else self._next_image()), None
+        if image is None:
+            return None
+        position = self._position
+        self._position += 1
+        truth = self._truth[position] if self._truth and position < len(self._truth) else None
+        return SourceFrame(image, position, position / self.fps, truth)
+
+    def _next_image(self) -> np.ndarray | None:
+        ok, image = self._cap.read()
+        if ok:
+            return image
+        if self.frame_count is not None and self._position < self.frame_count - 1:
+            raise SourceError(f"{self.spec.target} ends corrupt: no frame {self._position} "
+                              f"of {self.frame_count}")
+        if not self.loop:
+            return None
+        self.seek(0)
+        ok, image = self._cap.read()
+        if not ok:
+            raise SourceError(f"{self.spec.target}: frame 0 is unreadable after looping")
+        return image
+
+    def seek(self, frame: int) -> None:
+        if frame < 0 or (self.frame_count is not None and frame >= self.frame_count):
+            raise ValueError(f"frame must be in 0..{(self.frame_count or 1) - 1}, got {frame}")
+        self._cap.set(cv2.CAP_PROP_POS_FRAMES, frame)
+        self._position = frame
+        self._pending = None
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+class CaptureSource(FrameSource):
+    """A camera index or a stream URL. Any failure is :class:`SourceDropped`: the worker retries."""
+
+    live = True
+
+    def __init__(self, spec: SourceSpec):
+        super().__init__(spec)
+        self.kind = spec.kind
+        target: int | str = int(spec.target) if spec.kind == "camera" else spec.target
+        self._cap = cv2.VideoCapture(target)
+        if not self._cap.isOpened():
+            self._cap.release()
+            raise SourceDropped(f"cannot open {spec.kind} {spec.target}")
+        self.fps = self._cap.get(cv2.CAP_PROP_FPS) or 30.0
+        self._position = 0
+
+    def read(self) -> SourceFrame | None:
+        ok, image = self._cap.read()
+        if not ok:
+            raise SourceDropped(f"{self.spec.kind} {self.spec.target} stopped delivering frames")
+        self._position += 1
+        return SourceFrame(image, self._position - 1, None)
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+class ImageFolderSource(FrameSource):
+    kind = "folder"
+    seekable = True
+
+    def __init__(self, spec: SourceSpec, fps: float, loop: bool):
+        super().__init__(spec)
+        self.fps = fps
+        self.loop = loop
+        self._paths = sorted(p for p in Path(spec.target).iterdir()
+                             if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+        if not self._paths:
+            raise SourceError(f"{spec.target} holds no {'/'.join(IMAGE_SUFFIXES)} images")
+        self.frame_count = len(self._paths)
+        self._position = 0
+
+    def read(self) -> SourceFrame | None:
+        if self._position >= len(self._paths):
+            if not self.loop:
+                return None
+            self._position = 0
+        path = self._paths[self._position]
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise SourceError(f"{path} is not a readable image")
+        position = self._position
+        self._position += 1
+        return SourceFrame(image, position, position / self.fps)
+
+    def seek(self, frame: int) -> None:
+        if not 0 <= frame < len(self._paths):
+            raise ValueError(f"frame must be in 0..{len(self._paths) - 1}, got {frame}")
+        self._position = frame
+
+
+class SyntheticSource(FrameSource):
+    """The generator's scripted clip, continued forever: a live scene with truth."""
+
+    kind = "synthetic"
+
+    def __init__(self, spec: SourceSpec, fps: float = 30.0, shape: tuple[int, int] = (480, 640)):
+        from detector.synthetic import video_frames
+        super().__init__(spec)
+        self.fps = fps
+        self._frames = video_frames(spec.target, n_frames=2**62, shape=shape, fps=fps)
+        self._position = itertools.count()
+
+    def read(self) -> SourceFrame | None:
+        gray, truth = next(self._frames)
+        position = next(self._position)
+        return SourceFrame(gray, position, position / self.fps, truth.to_dict())
+
+
+def open_source(spec: SourceSpec, *, loop: bool = True, folder_fps: float = 10.0) -> FrameSource:
+    """Open ``spec``. Raises ``SourceError`` (broken) or ``SourceDropped`` (retry later)."""
+    if spec.kind in ("sample", "file"):
+        return VideoFileSource(spec, loop)
+    if spec.kind in ("camera", "stream"):
+        return CaptureSource(spec)
+    if spec.kind == "folder":
+        return ImageFolderSource(spec, folder_fps, loop)
+    return SyntheticSource(spec)
+
+
+def _sidecar_truth(video: Path) -> list[dict[str, Any]] | None:
+    """Per-frame truth from ``<clip>.json`` next to a clip, if there is one."""
+    sidecar = video.with_suffix(".json")
+    try:
+        frames = json.loads(sidecar.read_text())["frames"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return frames if isinstance(frames, list) else None
