@@ -208,18 +208,32 @@ class Pipeline:
         state = self.store.state
         self._detector = Detector(state.params)
         self._params_version = state.version
-        self._detector.warmup()
+        try:
+            self._detector.warmup()
+        except Exception:  # the first frames will show the same failure in detector_errors
+            log.exception("detector warmup failed")
         while not self._stopping:
-            self._run_commands()
-            if not self._ready_to_read():
-                self._wait(self._idle_wait_s())
-                continue
-            if not self._paced_wait():
-                continue
-            frame = self._read()
-            if frame is not None:
-                self._process(frame)
+            try:
+                self._step()
+            except Exception:  # a bug here must not end the worker: log, breathe, go on
+                log.exception("pipeline step failed")
+                self._wait(0.1)
         self._close_source()
+
+    def _step(self) -> None:
+        self._run_commands()
+        if not self._ready_to_read():
+            self._wait(self._idle_wait_s())
+            return
+        if not self._paced_wait():
+            return
+        frame = self._read()
+        if frame is not None:
+            self._process(frame)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
 
     def _wait(self, seconds: float) -> bool:
         """Sleep up to ``seconds``; True if a command or stop woke us early."""

@@ -168,7 +168,7 @@ class RecordingRequest(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"] = Field(description="degraded when the worker thread is not running")
     source_state: str
     uptime_s: float
     frames: int

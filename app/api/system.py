@@ -16,7 +16,7 @@ router = APIRouter(tags=["system"])
 @router.get("/health", response_model=Health)
 def health(service: Service = Depends(get_service)):
     """The server answers; the source may still be in error (see ``source_state``)."""
-    return {"status": "ok", "source_state": service.pipeline.state,
+    return {"status": "ok" if service.pipeline.alive else "degraded", "source_state": service.pipeline.state,
             "uptime_s": time.time() - service.started_at, "frames": service.pipeline.metrics()["frames"]}
 
 
