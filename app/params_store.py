@@ -50,13 +50,18 @@ def build_params(base: DetectorParams, changes: dict[str, Any]) -> DetectorParam
     """``base`` with ``changes``, validated; raises :class:`ParamsError` listing every bad field."""
     # JSON has one number type: 20 for a float field must not leave an int in the params.
     coerced = {name: float(value) if name in _FLOAT_FIELDS and type(value) is int else value
-               for name, value in changes.items()}
+               for name, value in changes.items() if name in FIELD_NAMES}
+    errors = [(name, f"unknown parameter; known: {', '.join(FIELD_NAMES)}")
+              for name in changes if name not in FIELD_NAMES]
     try:
-        return base.replace(**coerced)
+        params = base.replace(**coerced)
     except ValueError as exc:
-        raise ParamsError(field_errors(exc)) from None
+        errors += field_errors(exc)
     except TypeError as exc:  # an unhashable value such as a list for a choice field
-        raise ParamsError([("params", str(exc))]) from None
+        errors.append(("params", str(exc)))
+    if errors:
+        raise ParamsError(errors)
+    return params
 
 
 @dataclass(frozen=True)

@@ -22,11 +22,26 @@ DetectorParamsModel = create_model(
     **{s["name"]: (_field_type(s), Field(s["default"], description=s["doc"])) for s in field_specs()},
 )
 
+_JSON_TYPES = {"int": "integer", "float": "number", "bool": "boolean", "choice": "string"}
+
+
+def _patch_schema(spec: dict[str, Any]) -> dict[str, Any]:
+    schema: dict[str, Any] = {"type": [_JSON_TYPES[spec["type"]], "null"] if spec["nullable"]
+                              else _JSON_TYPES[spec["type"]]}
+    schema.update({k: spec[k] for k in ("min", "max") if k in spec})
+    if "choices" in spec:
+        schema["enum"] = spec["choices"]
+    return {{"min": "minimum", "max": "maximum"}.get(k, k): v for k, v in schema.items()}
+
+
+# Fields are typed for the docs only: DetectorParams validates, so a bad type and a bad
+# range in one request both come back, one entry per field.
 ParamsPatch = create_model(
     "ParamsPatch",
     __doc__="Any subset of the detector parameters; omitted fields keep their value.",
-    __config__=ConfigDict(extra="forbid"),
-    **{s["name"]: (_field_type(s) | None, Field(None, description=s["doc"])) for s in field_specs()},
+    __config__=ConfigDict(extra="allow"),
+    **{s["name"]: (Any, Field(None, description=s["doc"], json_schema_extra=_patch_schema(s)))
+       for s in field_specs()},
 )
 
 
