@@ -19,6 +19,10 @@ from .params import POLARITIES, PRESETS, DetectorParams
 #: Bundled clips live beside the package, at the project's top level.
 SAMPLE_VIDEOS_DIR = Path(__file__).resolve().parent.parent / "sample_videos"
 
+#: Sub-commands implemented by their own module's ``main(argv)``.
+DELEGATED = {"evaluate": "accuracy on generated scenes and the bundled clips",
+             "bench": "speed against the OpenCV baseline"}
+
 
 def _detect(args: argparse.Namespace) -> int:
     detector = Detector(DetectorParams.preset(args.preset))
@@ -78,13 +82,6 @@ def _make_videos(args: argparse.Namespace) -> int:
     return 0
 
 
-def _delegate(module_name: str):
-    def run(args: argparse.Namespace) -> int:
-        module = importlib.import_module(f"detector.{module_name}")
-        return module.main(args.rest)
-    return run
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m detector", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -97,11 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--json", action="store_true", help="one JSON object per line")
     detect.set_defaults(run=_detect)
 
-    for name, text in (("evaluate", "accuracy on generated scenes and the bundled clips"),
-                       ("bench", "speed against the OpenCV baseline")):
-        sub = commands.add_parser(name, help=text, add_help=False)
-        sub.add_argument("rest", nargs=argparse.REMAINDER)
-        sub.set_defaults(run=_delegate(name))
+    for name, text in DELEGATED.items():
+        commands.add_parser(name, help=f"{text} (see: python -m detector {name} --help)")
 
     videos = commands.add_parser("make-videos", help="write the bundled sample clips")
     videos.add_argument("--out", default=str(SAMPLE_VIDEOS_DIR))
@@ -114,6 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in DELEGATED:
+        # These modules own their options; argparse cannot forward a tail of flags.
+        return importlib.import_module(f"detector.{argv[0]}").main(argv[1:])
     args = build_parser().parse_args(argv)
     return args.run(args)
 

@@ -16,7 +16,11 @@ from .params import DetectorParams
 #: A line needs at least two points; below that nothing is reported as found.
 MIN_LINE_POINTS = 2
 
-_SIGNS = {"dark": features.DARK, "bright": features.BRIGHT}
+POLARITY_SIGNS = {"dark": features.DARK, "bright": features.BRIGHT}
+
+#: Least-squares passes when ``params.refine``: fit the voters, re-take the points near
+#: the fit, and fit those again.
+REFINE_ITERATIONS = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,8 +63,8 @@ class Detection:
         non-voters; 0 when there is no peak.
     features : (N, 2) float32 array
         ``(row, col)`` feature points; ``voter_mask`` (N,) bool flags the voters.
-    accumulator : (n_slopes, n_intercepts) int32 array
-        Votes, with axes ``slopes_deg`` (degrees) and ``intercepts_px`` (bin centres, px).
+    accumulator : (n_slopes, n_intercepts) int32 array, or None
+        Votes (None when detected ``with_accumulator=False``), with axes ``slopes_deg`` (degrees) and ``intercepts_px`` (bin centres, px).
     histogram : (256,) int64 array
         Gray-level counts of the rows the threshold was taken from.
     frame_shape : (rows, cols)
@@ -87,7 +91,7 @@ class Detection:
     peak_margin: float
     features: np.ndarray
     voter_mask: np.ndarray
-    accumulator: np.ndarray
+    accumulator: np.ndarray | None
     slopes_deg: np.ndarray
     intercepts_px: np.ndarray
     histogram: np.ndarray
@@ -104,7 +108,7 @@ class Detection:
             value = getattr(self, name)
             if name in self._ARRAYS:
                 if arrays:
-                    out[name] = value.tolist()
+                    out[name] = None if value is None else value.tolist()
                 continue
             if name == "ends_px" and value is not None:
                 value = [list(value[0]), list(value[1])]
@@ -114,26 +118,6 @@ class Detection:
                 value = dict(value)
             out[name] = value
         return out
-
-
-@dataclass(frozen=True)
-class _Line:
-    """A candidate line for one polarity, before it becomes a Detection."""
-
-    polarity: str
-    threshold: float
-    n_points: int
-    rows_used: int
-    rows_bypassed: int
-    votes: int
-    slope: float
-    intercept_px: float
-    mask: np.ndarray
-    margin: float
-
-    @property
-    def score(self) -> float:
-        return self.votes * self.margin
 
 
 class _Workspace:
@@ -150,10 +134,15 @@ class _Workspace:
         self.points = [np.zeros((capacity, 2), np.float32) for _ in range(2)]
         self.masks = [np.zeros(capacity, np.bool_) for _ in range(2)]
         self.accumulators = [np.zeros(self.tables.shape, np.int32) for _ in range(2)]
+        self.scratch = np.zeros(self.tables.shape, np.int32)
+        self.shape = (rows, cols)
         self.hist4 = np.zeros((4, 256), np.int64)
         self.diff_hist = np.zeros(256, np.int64)
-        self.background, self.difference, self.mask = (
-            np.zeros((scanned_rows, cols), np.uint8) for _ in range(3))
+        self.background, self.difference = (
+            np.zeros((scanned_rows, cols), np.uint8) for _ in range(2))
+        # The scan reads whole 64-bit words; padding columns stay 0 and mean "off target".
+        self.mask_padded = np.zeros((scanned_rows, -(-cols // 8) * 8), np.uint8)
+        self.mask = self.mask_padded[:, :cols]
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
@@ -231,13 +220,13 @@ class Detector:
 
     def warmup(self) -> None:
         """Compile every kernel now, so the first live frame is not stalled by the JIT."""
-        rows, cols = 48, 64
-        frame = np.full((rows, cols), 150, np.uint8)
+        frame = np.full((48, 64), 150, np.uint8)
         frame[:, 30:34] = 40
         for params in (self._params.replace(polarity="auto"), DetectorParams.paper()):
             Detector(params).detect(frame)
 
-    def detect(self, image: np.ndarray, polarity: str | None = None) -> Detection:
+    def detect(self, image: np.ndarray, polarity: str | None = None, *,
+               with_accumulator: bool = True) -> Detection:
         """Find the longest near-vertical linear cluster of feature points.
 
         Parameters
@@ -245,6 +234,9 @@ class Detector:
         image : (rows, cols) uint8 array, or a BGR(A) colour array
         polarity : {"dark", "bright", "auto"} or None
             Overrides ``params.polarity`` for this frame.
+        with_accumulator : bool
+            Copy the accumulator into the result. Without it ``accumulator`` is
+            None and a frame allocates nothing in proportion to the accumulator.
 
         Raises
         ------
@@ -254,16 +246,16 @@ class Detector:
         start = time.perf_counter()
         params = self._params
         polarity = params.polarity if polarity is None else polarity
-        if polarity not in ("dark", "bright", "auto"):
+        if polarity not in POLARITY_SIGNS and polarity != "auto":
             raise ValueError(f"polarity must be dark, bright or auto, got {polarity!r}")
         gray = as_gray(image)
         rows, cols = gray.shape
         ws = self._workspace_for(params, rows, cols)
 
         processed = gray[::params.row_step]
-        stats_step = 1 if params.threshold_rows == "all" else params.row_step
         histogram, mean_level, sigma = features.row_statistics(
-            gray, stats_step, params.threshold_mode == "background", ws.hist4, ws.diff_hist)
+            gray, 1 if params.threshold_rows == "all" else params.row_step,
+            params.threshold_mode == "background", ws.hist4, ws.diff_hist)
         if params.threshold_mode == "mean":
             offset, background = 0.0, None
         else:
@@ -274,26 +266,30 @@ class Detector:
 
         candidates = ("dark", "bright") if polarity == "auto" else (polarity,)
         features_s = hough_s = 0.0
-        lines = []
+        found = []
         for slot, name in enumerate(candidates):
             t0 = time.perf_counter()
-            sign = _SIGNS[name]
-            mask = features.target_mask(processed, sign, mean_level, background, offset,
-                                        ws.difference, ws.mask)
-            n, rows_used, rows_bypassed = features.scan_mask(
-                mask, row_step=params.row_step, width_min_px=params.width_min_px,
-                width_max_px=params.width_max_px, gap_max_px=params.gap_max_px,
-                noisy_row_max_points=params.noisy_row_max_points,
+            features.target_mask(processed, POLARITY_SIGNS[name], mean_level, background,
+                                 offset, ws.difference, ws.mask)
+            scan = features.scan_mask(
+                ws.mask_padded, cols=cols, row_step=params.row_step,
+                width_min_px=params.width_min_px, width_max_px=params.width_max_px,
+                gap_max_px=params.gap_max_px, noisy_row_max_points=params.noisy_row_max_points,
                 drop_edge_runs=params.drop_edge_runs, points=ws.points[slot])
             t1 = time.perf_counter()
-            lines.append(self._link(ws, slot, name, n, rows_used, rows_bypassed,
-                                    mean_level - sign * offset))
+            line = hough.link(ws.points[slot], scan[0], ws.tables, ws.accumulators[slot],
+                              ws.scratch, params.intercept_window_bins,
+                              REFINE_ITERATIONS if params.refine else 0, ws.masks[slot])
+            found.append((slot, name, scan, line))
             features_s += t1 - t0
             hough_s += time.perf_counter() - t1
-        best = max(range(len(lines)), key=lambda k: (self._is_reliable(lines[k]), lines[k].score))
+        slot, name, scan, line = max(found, key=lambda c: self._rank(c[2], c[3]))
         timings = {"threshold": (after_threshold - start) * 1e3, "features": features_s * 1e3,
-                   "hough": hough_s * 1e3, "total": (time.perf_counter() - start) * 1e3}
-        return self._report(ws, best, lines[best], offset, histogram, rows, cols, timings)
+                   "hough": hough_s * 1e3}
+        detection = self._report(ws, slot, name, scan, line, mean_level, offset, histogram,
+                                 with_accumulator, timings)
+        timings["total"] = (time.perf_counter() - start) * 1e3
+        return detection
 
     # --- internals ------------------------------------------------------------------
     def _workspace_for(self, params: DetectorParams, rows: int, cols: int) -> _Workspace:
@@ -304,63 +300,57 @@ class Detector:
             self._workspace_key = key
         return self._workspace
 
-    def _link(self, ws: _Workspace, slot: int, polarity: str, n: int, rows_used: int,
-              rows_bypassed: int, threshold: float) -> _Line:
-        """Hough vote, peak, voters, optional refinement and the runner-up margin."""
-        params, tables = self._params, ws.tables
-        points, mask, acc = ws.points[slot], ws.masks[slot], ws.accumulators[slot]
-        window = params.intercept_window_bins
-        hough.vote(points, n, tables, acc)
-        peak_votes, s, b = hough.window_peak(acc, window)
-        votes = hough.voters(points, n, tables, s, b, window, mask) if n else 0
-        slope = float(tables.slopes[s])
-        intercept = tables.intercept_min_px + (b + window / 2) * tables.intercept_bin_px
-        if params.refine and votes >= MIN_LINE_POINTS:
-            slope, intercept, votes = hough.refine(points, n, mask, slope, intercept,
-                                                   window * tables.intercept_bin_px / 2)
-        margin = 0.0
-        if votes >= MIN_LINE_POINTS:
-            rest = hough.runner_up(points, n, mask, tables, acc, window)
-            margin = max(0.0, 1.0 - rest / votes)
-        return _Line(polarity, threshold, n, rows_used, rows_bypassed, votes, slope,
-                     intercept, mask, margin)
+    def _reliability(self, scan: tuple[int, int, int], line: hough.Link
+                     ) -> tuple[bool, float, float]:
+        """``(reliable, vote_fraction, peak_margin)`` of a candidate line.
 
-    def _is_reliable(self, line: _Line) -> bool:
+        A refined line that left the searched angle range is never reliable: the
+        Hough transform did not compare it with its rivals at that angle.
+        """
         p = self._params
-        scanned = line.rows_used + line.rows_bypassed
-        return (line.votes >= max(p.min_votes, MIN_LINE_POINTS)
-                and line.votes >= p.min_vote_fraction * scanned
-                and line.margin >= p.min_peak_margin)
+        if line.votes < MIN_LINE_POINTS:
+            return False, 0.0, 0.0
+        scanned_rows = scan[1] + scan[2]
+        fraction = line.votes / scanned_rows
+        margin = max(0.0, 1.0 - line.runner_up / line.votes)
+        in_range = abs(math.degrees(math.atan(line.slope))) <= p.angle_max_deg + p.angle_step_deg
+        reliable = (in_range and line.votes >= p.min_votes
+                    and fraction >= p.min_vote_fraction and margin >= p.min_peak_margin)
+        return reliable, fraction, margin
 
-    def _report(self, ws: _Workspace, slot: int, line: _Line, offset: float,
-                histogram: np.ndarray, rows: int, cols: int,
-                timings_ms: dict[str, float]) -> Detection:
-        n = line.n_points
-        pts = ws.points[slot][:n].copy()
+    def _rank(self, scan: tuple[int, int, int], line: hough.Link) -> tuple[bool, float]:
+        """Order of candidates for polarity "auto": reliable first, then votes x margin."""
+        reliable, _, margin = self._reliability(scan, line)
+        return reliable, line.votes * margin
+
+    def _report(self, ws: _Workspace, slot: int, polarity: str, scan: tuple[int, int, int],
+                line: hough.Link, mean_level: float, offset: float, histogram: np.ndarray,
+                with_accumulator: bool, timings_ms: dict[str, float]) -> Detection:
+        n, rows_used, rows_bypassed = scan
+        rows, cols = ws.shape
+        reliable, fraction, margin = self._reliability(scan, line)
         found = line.votes >= MIN_LINE_POINTS
+        points = ws.points[slot][:n].copy()
         mask = ws.masks[slot][:n].copy() if found else np.zeros(n, np.bool_)
-        scanned = line.rows_used + line.rows_bypassed
         position: dict[str, Any] = dict(steering_x_px=None, steering_offset=None,
                                         angle_deg=None, slope=None, intercept_px=None,
                                         ends_px=None)
         if found:
             steering = line.slope * (rows / 2) + line.intercept_px
-            voter_rows = np.flatnonzero(mask)
-            first, last = pts[voter_rows[0]], pts[voter_rows[-1]]
+            first, last = points[line.first_voter], points[line.last_voter]
             position = dict(
-                steering_x_px=float(steering),
-                steering_offset=float(np.clip((steering - cols / 2) / (cols / 2), -1.0, 1.0)),
+                steering_x_px=steering,
+                steering_offset=min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2))),
                 angle_deg=math.degrees(math.atan(line.slope)),
-                slope=float(line.slope), intercept_px=float(line.intercept_px),
+                slope=line.slope, intercept_px=line.intercept_px,
                 ends_px=((float(first[0]), float(first[1])), (float(last[0]), float(last[1]))))
+        sign = POLARITY_SIGNS[polarity]
         return Detection(
-            found=found, reliable=found and self._is_reliable(line), **position,
-            votes=int(line.votes) if found else 0, total_points=int(n),
-            threshold=float(line.threshold), contrast_offset=float(offset),
-            polarity_used=line.polarity, rows_used=int(line.rows_used),
-            rows_bypassed=int(line.rows_bypassed),
-            vote_fraction=float(line.votes / scanned) if found and scanned else 0.0,
-            peak_margin=float(line.margin) if found else 0.0,
-            features=pts, voter_mask=mask, accumulator=ws.accumulators[slot].copy(),
+            found=found, reliable=reliable, **position,
+            votes=line.votes if found else 0, total_points=n,
+            threshold=mean_level - sign * offset, contrast_offset=offset,
+            polarity_used=polarity, rows_used=rows_used, rows_bypassed=rows_bypassed,
+            vote_fraction=fraction, peak_margin=margin, features=points, voter_mask=mask,
+            accumulator=ws.accumulators[slot].copy() if with_accumulator else None,
             slopes_deg=ws.tables.slopes_deg, intercepts_px=ws.tables.intercepts_px,
             histogram=histogram, frame_shape=(rows, cols), timings_ms=timings_ms)

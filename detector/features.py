@@ -9,8 +9,9 @@ in three steps, each on the processed rows only:
 2. ``running_background`` and ``target_mask``: 1 where a pixel is on the
    target's side, with OpenCV's SIMD primitives: a global threshold, or a
    running background along each row.
-3. ``scan_mask``: the run-length scan, compiled with numba. It skips eight
-   off-target pixels at a time, so its cost follows the target pixels, not the frame.
+3. ``scan_mask``: the run-length scan, compiled with numba. It reads the mask
+   64 bits (eight pixels) at a time and only stops where the mask changes, so
+   its cost follows the number of run ends, not the frame's area.
 
 All steps write into caller-owned buffers: a frame allocates nothing in
 proportion to its size.
@@ -28,9 +29,13 @@ DARK, BRIGHT = 1, -1
 """Polarity signs: the target lies below (DARK) or above (BRIGHT) the threshold."""
 
 #: Noise is estimated on at most this many evenly spaced processed rows.
-NOISE_ROWS = 16
+NOISE_ROWS = 8
 
-_ONES = np.uint64(0x0101010101010101)
+_DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_DEBRUIJN_INDEX = np.zeros(64, np.int64)
+for _bit in range(64):
+    _DEBRUIJN_INDEX[((1 << _bit) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _bit
+del _bit
 
 
 @njit(cache=True, nogil=True)
@@ -170,72 +175,66 @@ def _emit(points, n, row, start, last, width_min, width_max, edge_last):
 
 
 @njit(cache=True, nogil=True)
-def _scan_mask(mask, row_step, width_min, width_max, gap_max, noisy_max, drop_edge_runs,
+def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, drop_edge_runs,
                points):
-    n_rows, cols = mask.shape
+    n_rows, padded = mask.shape
+    words_per_row = padded // 8
+    words = mask.reshape(-1).view(np.uint64)
     edge_last = cols - 1 if drop_edge_runs else -1
-    flat = mask.reshape(-1)
-    n_words = flat.size // 8
-    words = flat[:n_words * 8].view(np.uint64)
+    eight = np.uint64(8)
+    one = np.uint64(1)
     n = 0
     bypassed = 0
-    row = -1
-    row_begin = 0          # flat index of the current row's first pixel
-    row_end = 0            # flat index one past it
-    row_first_point = 0
-    start = -1
-    last = -1
-    i = 0
-    while i < flat.size:
-        if i % 8 == 0 and i // 8 < n_words:
-            word = words[i // 8]
-            if word == 0:
-                i += 8
-                continue
-            # Eight on-target pixels extending the open run within its row.
-            if word == _ONES and start >= 0 and last == i - row_begin - 1 and i + 8 <= row_end:
-                last += 8
-                i += 8
-                continue
-        if flat[i] == 0:
-            i += 1
-            continue
-        if i >= row_end:
-            if start >= 0:
-                n = _emit(points, n, row * row_step, start, last, width_min, width_max, edge_last)
-                start = -1
+    for r in range(n_rows):
+        row_first_point = n
+        start = -1     # the open run, possibly bridging small gaps: [start, last]
+        last = -1
+        previous = np.uint64(0)
+        base = r * words_per_row
+        for w in range(words_per_row):
             if noisy_max > 0 and n - row_first_point > noisy_max:
-                n = row_first_point
-                bypassed += 1
-            row = i // cols
-            row_begin = row * cols
-            row_end = row_begin + cols
-            row_first_point = n
-        c = i - row_begin
-        if start >= 0 and c - last - 1 > gap_max:
-            n = _emit(points, n, row * row_step, start, last, width_min, width_max, edge_last)
-            start = -1
-        if start < 0:
-            start = c
-        last = c
-        i += 1
-    if start >= 0:
-        n = _emit(points, n, row * row_step, start, last, width_min, width_max, edge_last)
-    if row >= 0 and noisy_max > 0 and n - row_first_point > noisy_max:
-        n = row_first_point
-        bypassed += 1
+                break  # the row is bypassed whatever the rest of it holds
+            word = words[base + w]
+            # Byte k of `changes` is 1 where pixel 8w + k differs from the pixel before it.
+            changes = word ^ ((word << eight) | previous)
+            previous = word >> np.uint64(56)
+            while changes:
+                lowest = changes & (~changes + one)
+                changes ^= lowest
+                bit = _DEBRUIJN_INDEX[(lowest * _DEBRUIJN) >> np.uint64(58)]
+                c = w * 8 + (bit >> 3)
+                if (word >> np.uint64(bit)) & one:
+                    if start >= 0 and c - last - 1 > gap_max:
+                        n = _emit(points, n, r * row_step, start, last, width_min, width_max,
+                                  edge_last)
+                        start = -1
+                    if start < 0:
+                        start = c
+                else:
+                    last = c - 1
+        if previous and w == words_per_row - 1:
+            last = padded - 1
+        if start >= 0:
+            n = _emit(points, n, r * row_step, start, last, width_min, width_max, edge_last)
+        if noisy_max > 0 and n - row_first_point > noisy_max:
+            n = row_first_point
+            bypassed += 1
     return n, n_rows - bypassed, bypassed
 
 
-def scan_mask(mask: np.ndarray, *, row_step: int, width_min_px: int, width_max_px: int,
+def scan_mask(mask: np.ndarray, *, cols: int, row_step: int, width_min_px: int, width_max_px: int,
               gap_max_px: int, noisy_row_max_points: int | None, drop_edge_runs: bool,
               points: np.ndarray) -> tuple[int, int, int]:
     """Run centres of a target mask, written to ``points``.
 
     Parameters
     ----------
-    mask : (n, cols) C-contiguous uint8 array of 0/1
-        Row ``k`` is frame row ``k * row_step``.
+    mask : (n, padded_cols) C-contiguous uint8 array of 0/1
+        Row ``k`` is frame row ``k * row_step``. ``padded_cols`` is a multiple of 8
+        and the columns from ``cols`` on are 0, so the scan reads whole 64-bit
+        words and skips every word in which nothing changes.
+    cols : int
+        The frame's width, px.
     row_step : int
     width_min_px, width_max_px : int
         Inclusive limits on a run's length, px.
@@ -254,5 +253,5 @@ def scan_mask(mask: np.ndarray, *, row_step: int, width_min_px: int, width_max_p
     -------
     n_points, rows_used, rows_bypassed : int
     """
-    return _scan_mask(mask, row_step, width_min_px, width_max_px, gap_max_px,
+    return _scan_mask(mask, cols, row_step, width_min_px, width_max_px, gap_max_px,
                       noisy_row_max_points or 0, drop_edge_runs, points)

@@ -11,9 +11,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
+
+
+#: Fixed-point fraction bits of the look-up table; 2**16 keeps frames up to 32k px wide in int32.
+FIXED_BITS = 16
+FIXED_ONE = 1 << FIXED_BITS
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,8 +32,12 @@ class HoughTables:
         Line angle from vertical of each accumulator row, degrees.
     slopes : (n_slopes,) float64 array
         ``tan(slopes_deg)``, column px per row px.
-    slope_times_row : (n_slopes, rows) float32 array
-        ``slopes[s] * r``: the paper's look-up table.
+    row_bins : (rows, n_slopes) int32 array
+        The paper's slope look-up table, in fixed point: ``(slopes[s] * r +
+        intercept_min_px) / intercept_bin_px * 2**FIXED_BITS``. A point ``(r, c)``
+        votes at slope ``s`` in bin ``(fixed(c) - row_bins[r, s]) >> FIXED_BITS``
+        with ``fixed(c) = c / intercept_bin_px * 2**FIXED_BITS``: integer work
+        only. Row-major in ``r`` so one point's slopes are adjacent in memory.
     intercept_min_px : float
         Intercept at the lower edge of bin 0, px.
     intercept_bin_px : int
@@ -38,10 +48,15 @@ class HoughTables:
 
     slopes_deg: np.ndarray
     slopes: np.ndarray
-    slope_times_row: np.ndarray
+    row_bins: np.ndarray
     intercept_min_px: float
     intercept_bin_px: int
     intercepts_px: np.ndarray
+
+    @property
+    def fixed_scale(self) -> float:
+        """Multiplier from a column in px to fixed-point bins."""
+        return FIXED_ONE / self.intercept_bin_px
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -58,131 +73,96 @@ def build_tables(rows: int, cols: int, angles_deg: tuple[float, ...],
     """
     slopes_deg = np.asarray(angles_deg, dtype=np.float64)
     slopes = np.tan(np.radians(slopes_deg))
-    slope_times_row = (slopes[:, None] * np.arange(rows)[None, :]).astype(np.float32)
     reach = float(np.abs(slopes).max()) * (rows - 1)
     intercept_min = -reach
+    row_bins = np.rint((np.arange(rows)[:, None] * slopes[None, :] + intercept_min)
+                       * (FIXED_ONE / intercept_bin_px)).astype(np.int32)
     n_intercepts = int(math.floor((cols - 1 + 2 * reach) / intercept_bin_px)) + 1
     intercepts = intercept_min + (np.arange(n_intercepts) + 0.5) * intercept_bin_px
-    return HoughTables(slopes_deg, slopes, slope_times_row, intercept_min,
+    return HoughTables(slopes_deg, slopes, row_bins, intercept_min,
                        intercept_bin_px, intercepts)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _bin(points, k, row_bins, fixed_scale, s):
+    return (np.int64(points[k, 1] * fixed_scale) - row_bins[int(points[k, 0]), s]) >> FIXED_BITS
+
+
 @njit(cache=True, nogil=True)
-def _vote(points, n_points, slope_times_row, intercept_min, inv_bin, accumulator):
-    accumulator[:, :] = 0
+def _add_votes(points, n_points, mask, selected, row_bins, fixed_scale, accumulator, weight):
+    """Add ``weight`` for each point, or only for those with ``mask[k] == selected``."""
     n_slopes, n_bins = accumulator.shape
     for k in range(n_points):
-        r = int(points[k, 0])
-        c = points[k, 1]
+        if mask is not None and mask[k] != selected:
+            continue
+        column = np.int64(points[k, 1] * fixed_scale)
+        lut = row_bins[int(points[k, 0])]
         for s in range(n_slopes):
-            b = int((c - slope_times_row[s, r] - intercept_min) * inv_bin)
+            b = (column - lut[s]) >> FIXED_BITS
             if 0 <= b < n_bins:
-                accumulator[s, b] += 1
+                accumulator[s, b] += weight
 
 
-def vote(points: np.ndarray, n_points: int, tables: HoughTables,
-         accumulator: np.ndarray) -> None:
-    """Zero ``accumulator`` and add every point's votes to it.
-
-    Parameters
-    ----------
-    points : (capacity, 2) float32 array
-        ``(row, col)`` feature points; the first ``n_points`` are used.
-    tables : HoughTables
-    accumulator : (n_slopes, n_intercepts) int32 array, written in place.
-    """
-    _vote(points, n_points, tables.slope_times_row, tables.intercept_min_px,
-          1.0 / tables.intercept_bin_px, accumulator)
+@njit(cache=True, nogil=True)
+def _window_sums_max(row, window):
+    """Largest sum of ``window`` adjacent entries of ``row`` (0 if it has fewer)."""
+    best = 0
+    total = 0
+    for b in range(row.shape[0]):
+        total += row[b]
+        if b >= window:
+            total -= row[b - window]
+        best = max(best, total)
+    return best if row.shape[0] >= window else 0
 
 
 @njit(cache=True, nogil=True)
 def _window_peak(accumulator, window):
     n_slopes, n_bins = accumulator.shape
-    best, best_s, best_b = -1, 0, 0
     centre = n_slopes // 2
+    best, best_s = -1, centre
     # Slopes are visited from vertical outwards, so a tie goes to the one nearest vertical.
     for k in range(n_slopes):
         s = centre + (k + 1) // 2 if k % 2 else centre - k // 2
-        row = accumulator[s]
-        total = 0
-        for b in range(n_bins):
-            total += row[b]
-            if b >= window:
-                total -= row[b - window]
-            if total > best:
-                best, best_s, best_b = total, s, b
-    return best, best_s, max(best_b - window + 1, 0)
-
-
-def window_peak(accumulator: np.ndarray, window_bins: int) -> tuple[int, int, int]:
-    """The accumulator's peak, summing ``window_bins`` adjacent intercept bins.
-
-    Returns
-    -------
-    votes, slope_index, first_bin : int
-        The peak's vote count, its slope row and the first of its intercept bins.
-        With ``window_bins == 1`` this is the paper's single highest cell.
-    """
-    return _window_peak(accumulator, window_bins)
+        votes = _window_sums_max(accumulator[s], window)
+        if votes > best:
+            best, best_s = votes, s
+    # Only the winning slope needs the position of its best window.
+    row = accumulator[best_s]
+    total = 0
+    for b in range(n_bins):
+        total += row[b]
+        if b >= window:
+            total -= row[b - window]
+        if total == best:
+            return best, best_s, max(b - window + 1, 0)
+    return best, best_s, 0
 
 
 @njit(cache=True, nogil=True)
-def _voters(points, n_points, slope_times_row, intercept_min, inv_bin, slope_index,
-            first_bin, window, mask):
+def _voters(points, n_points, row_bins, fixed_scale, slope_index, first_bin, window, mask):
     count = 0
     for k in range(n_points):
-        r = int(points[k, 0])
-        b = int((points[k, 1] - slope_times_row[slope_index, r] - intercept_min) * inv_bin)
+        b = _bin(points, k, row_bins, fixed_scale, slope_index)
         inside = first_bin <= b < first_bin + window
         mask[k] = inside
         count += inside
     return count
 
 
-def voters(points: np.ndarray, n_points: int, tables: HoughTables, slope_index: int,
-           first_bin: int, window_bins: int, mask: np.ndarray) -> int:
-    """Flag the points that voted for a peak; returns how many did.
-
-    ``mask`` is a (capacity,) bool array; its first ``n_points`` entries are written.
-    """
-    return _voters(points, n_points, tables.slope_times_row, tables.intercept_min_px,
-                   1.0 / tables.intercept_bin_px, slope_index, first_bin, window_bins, mask)
-
-
 @njit(cache=True, nogil=True)
-def _add_votes(points, n_points, mask, slope_times_row, intercept_min, inv_bin,
-               accumulator, weight):
-    n_slopes, n_bins = accumulator.shape
-    for k in range(n_points):
-        if not mask[k]:
-            continue
-        r = int(points[k, 0])
-        for s in range(n_slopes):
-            b = int((points[k, 1] - slope_times_row[s, r] - intercept_min) * inv_bin)
-            if 0 <= b < n_bins:
-                accumulator[s, b] += weight
-
-
-@njit(cache=True, nogil=True)
-def _runner_up(points, n_points, mask, slope_times_row, intercept_min, inv_bin, accumulator,
+def _runner_up(points, n_points, mask, votes, row_bins, fixed_scale, accumulator, scratch,
                window):
-    _add_votes(points, n_points, mask, slope_times_row, intercept_min, inv_bin, accumulator, -1)
-    votes = _window_peak(accumulator, window)[0]
-    _add_votes(points, n_points, mask, slope_times_row, intercept_min, inv_bin, accumulator, 1)
-    return votes
-
-
-def runner_up(points: np.ndarray, n_points: int, mask: np.ndarray, tables: HoughTables,
-              accumulator: np.ndarray, window_bins: int) -> int:
-    """Votes of the best line among the points that did *not* vote for the peak.
-
-    The voters' votes are taken out of the accumulator, its peak is read, and
-    they are put back, so ``accumulator`` is unchanged on return. Unlike a
-    neighbourhood suppression, this cannot count the peak's own line twice.
-    """
-    return int(_runner_up(points, n_points, mask, tables.slope_times_row,
-                          tables.intercept_min_px, 1.0 / tables.intercept_bin_px, accumulator,
-                          window_bins))
+    # Either vote the other points afresh, or take the line's votes out and put them
+    # back: whichever touches fewer points.
+    if n_points - votes < 2 * votes:
+        scratch[:, :] = 0
+        _add_votes(points, n_points, mask, False, row_bins, fixed_scale, scratch, 1)
+        return _window_peak(scratch, window)[0]
+    _add_votes(points, n_points, mask, True, row_bins, fixed_scale, accumulator, -1)
+    best = _window_peak(accumulator, window)[0]
+    _add_votes(points, n_points, mask, True, row_bins, fixed_scale, accumulator, 1)
+    return best
 
 
 @njit(cache=True, nogil=True)
@@ -227,26 +207,92 @@ def _refine(points, n_points, mask, slope, intercept, tolerance, iterations):
     return slope, intercept, count
 
 
-def refine(points: np.ndarray, n_points: int, mask: np.ndarray, slope: float,
-           intercept_px: float, tolerance_px: float, iterations: int = 2
-           ) -> tuple[float, float, int]:
-    """Least-squares refinement of a Hough line on its voters.
+@njit(cache=True, nogil=True)
+def _link(points, n_points, row_bins, fixed_scale, slopes, intercept_min, bin_px, accumulator,
+          scratch, window, refine_iterations, tolerance, mask):
+    accumulator[:, :] = 0
+    _add_votes(points, n_points, None, True, row_bins, fixed_scale, accumulator, 1)
+    peak_votes, s, b = _window_peak(accumulator, window)
+    votes = _voters(points, n_points, row_bins, fixed_scale, s, b, window, mask)
+    slope = slopes[s]
+    intercept = intercept_min + (b + window / 2) * bin_px
+    if refine_iterations > 0 and votes >= 2:
+        slope, intercept, votes = _refine(points, n_points, mask, slope, intercept, tolerance,
+                                          refine_iterations)
+    runner_up = 0
+    first = -1
+    last = -1
+    if votes >= 2:
+        runner_up = _runner_up(points, n_points, mask, votes, row_bins, fixed_scale,
+                               accumulator, scratch, window)
+        for k in range(n_points):
+            if mask[k]:
+                if first < 0:
+                    first = k
+                last = k
+    return peak_votes, s, b, votes, slope, intercept, runner_up, first, last
 
-    Each iteration fits ``c = slope * r + intercept`` to the flagged points, then
-    flags every point within ``tolerance_px`` (columns) of the fit. An iteration
-    that would leave fewer than two points stops the refinement.
+
+class Link(NamedTuple):
+    """The line that the accumulator's peak stands for.
+
+    Attributes
+    ----------
+    peak_votes : int
+        Votes in the peak's window of the accumulator.
+    slope_index, first_bin : int
+        The peak's accumulator row and first intercept bin.
+    votes : int
+        Points on the line: the peak's voters, or the refined inliers.
+    slope, intercept_px : float
+        The line ``c = slope * r + intercept_px``: the peak's cell centre, or the fit.
+    runner_up : int
+        Votes of the best line among the points that are *not* on this line: the
+        line's votes are taken out of the accumulator, its peak read, and the votes
+        put back. Unlike a suppressed neighbourhood, this cannot count the line twice.
+    first_voter, last_voter : int
+        Indices into ``points`` of the first and last point on the line (scan
+        order), or -1 when fewer than two points are on it.
+    """
+
+    peak_votes: int
+    slope_index: int
+    first_bin: int
+    votes: int
+    slope: float
+    intercept_px: float
+    runner_up: int
+    first_voter: int
+    last_voter: int
+
+
+def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np.ndarray,
+         scratch: np.ndarray, window_bins: int, refine_iterations: int,
+         mask: np.ndarray) -> Link:
+    """Vote, take the peak, flag its voters, refine, and measure the runner-up.
 
     Parameters
     ----------
-    points : (capacity, 2) float32 array of ``(row, col)``; the first ``n_points`` are used.
+    points : (capacity, 2) float32 array
+        ``(row, col)`` feature points in scan order; the first ``n_points`` are used.
+    tables : HoughTables
+    accumulator : (n_slopes, n_intercepts) int32 array
+        Zeroed and filled with the votes.
+    scratch : (n_slopes, n_intercepts) int32 array
+        Work space for the runner-up.
+    window_bins : int
+        Adjacent intercept bins summed when picking the peak (1 = the paper's cell).
+    refine_iterations : int
+        Least-squares refinements: each fits ``c = slope * r + intercept`` to the
+        flagged points, then flags every point within half the peak window of the
+        fit. An iteration that would leave fewer than two points stops. 0 = none.
     mask : (capacity,) bool array
-        Voters on entry, final inliers on return.
-    slope, intercept_px : float
-        The Hough cell's line, returned unchanged if no fit can be made.
-
-    Returns
-    -------
-    slope, intercept_px, n_inliers
+        Receives the voters (or the refined inliers) in its first ``n_points`` entries.
     """
-    s, b, count = _refine(points, n_points, mask, slope, intercept_px, tolerance_px, iterations)
-    return float(s), float(b), int(count)
+    tolerance_px = window_bins * tables.intercept_bin_px / 2
+    result = _link(points, n_points, tables.row_bins, tables.fixed_scale, tables.slopes,
+                   tables.intercept_min_px, float(tables.intercept_bin_px), accumulator,
+                   scratch, window_bins, refine_iterations, tolerance_px, mask)
+    peak_votes, slope_index, first_bin, votes, slope, intercept, runner, first, last = result
+    return Link(peak_votes, slope_index, first_bin, votes, float(slope), float(intercept),
+                runner, first, last)
