@@ -115,19 +115,50 @@ def row_statistics(gray: np.ndarray, row_step: int, with_noise: bool, hist4: np.
     return histogram, float(mean_level), float(sigma)
 
 
+@njit(cache=True, nogil=True)
+def _odd_border_correction(rows, background, half, window):
+    n_rows, cols = rows.shape
+    if cols <= 2 * half + 1:
+        return  # the window spans the frame: no edge region to correct
+    for r in range(n_rows):
+        for side in range(2):
+            step = 1 if side == 0 else -1
+            edge = 0 if side == 0 else cols - 1
+            edge_level = np.int64(rows[r, edge])
+            # Column `edge + step * c` mirrors k = half - c pixels, g(1)..g(k) counted
+            # inward from the edge; the odd extension has 2 g(0) - g(j) there instead,
+            # which adds 2 * (k * g(0) - S(k)) to the window's sum.
+            mirrored_sum = np.int64(0)
+            for j in range(1, half + 1):
+                mirrored_sum += rows[r, edge + step * j]
+            for c in range(half):
+                k = half - c
+                value = background[r, edge + step * c] + 2.0 * (k * edge_level - mirrored_sum) / window
+                background[r, edge + step * c] = min(255.0, max(0.0, value + 0.5))
+                mirrored_sum -= rows[r, edge + step * k]
+
+
 def running_background(rows: np.ndarray, window_px: int, out: np.ndarray) -> np.ndarray:
     """Mean of a ``window_px``-wide window along each row, centred on each pixel.
+
+    Beyond the frame's left and right edges the row is extended by point
+    reflection (``g(-x) = 2 g(0) - g(x)``), so a brightness ramp towards the edge,
+    as under vignetting, gives a background equal to the ramp itself instead of
+    the bias of a mirror image, which would turn the edge columns into a
+    phantom dark line.
 
     Parameters
     ----------
     rows : (n, cols) uint8 array
         The processed rows (a strided view of the frame is fine).
     window_px : int
-        Window width, px; wider than the widest target so the target barely moves it.
+        Window width, px (odd); wider than the widest target so the target barely moves it.
     out : (n, cols) uint8 array
         Receives the background (rounded to whole gray levels) and is returned.
     """
-    return cv2.blur(rows, (window_px, 1), dst=out, borderType=cv2.BORDER_REFLECT_101)
+    cv2.blur(rows, (window_px, 1), dst=out, borderType=cv2.BORDER_REFLECT_101)
+    _odd_border_correction(rows, out, window_px // 2, window_px)
+    return out
 
 
 def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.ndarray | None,

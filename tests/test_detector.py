@@ -290,3 +290,15 @@ def test_property_random_noise_gives_consistent_detections(rows, cols, seed, pre
     else:
         assert d.steering_x_px is None and not d.reliable
     json.dumps(d.to_dict())
+
+
+def test_vignette_ramp_at_the_frame_edges_makes_no_phantom_lines():
+    r, c = np.mgrid[0:ROWS, 0:COLS]
+    ramp = 0.0025 * ((c - COLS / 2) ** 2 + (r - ROWS / 2) ** 2) ** 1.0
+    frame = line_frame(3.0, 300.0, background=170.0, contrast=40.0, noise_sigma=2.0)
+    frame = np.clip(frame - ramp * 0.35, 0, 255).astype(np.uint8)
+    d = Detector(DetectorParams.default()).detect(frame)
+    assert d.reliable and abs(d.steering_x_px - 300.0) <= 1.0
+    near_edges = (d.features[:, 1] < 60) | (d.features[:, 1] > COLS - 60)
+    assert near_edges.sum() <= 0.05 * ROWS
+    assert d.peak_margin > 0.8

@@ -58,7 +58,16 @@ def _steering_tolerance_px(row: dict[str, str]) -> float:
 
 
 POSITIVES = [row for row in _labels() if _in_range(row)]
-OTHERS = [row for row in _labels() if not _in_range(row)]
+
+#: Frames where a reliable line is right, though it is not the labelled target.
+REAL_OTHER_LINES = {
+    "TonehavenE_frame2160.jpg": "the labelled tether is near-horizontal, out of range; a light "
+                                "tile column at x ~ 1840 is a real bright near-vertical line",
+}
+OTHERS = [pytest.param(row, id=row["file"], marks=pytest.mark.xfail(
+              strict=True, reason=REAL_OTHER_LINES[row["file"]]))
+          if row["file"] in REAL_OTHER_LINES else pytest.param(row, id=row["file"])
+          for row in _labels() if not _in_range(row)]
 
 
 @pytest.mark.parametrize("row", POSITIVES, ids=lambda row: row["file"])
@@ -71,7 +80,7 @@ def test_in_range_stripe_is_found_reliably_within_label_tolerance(row):
     assert abs(d.angle_deg - float(row["angle_from_vertical_deg"])) <= 6.0
 
 
-@pytest.mark.parametrize("row", OTHERS, ids=lambda row: row["file"])
+@pytest.mark.parametrize("row", OTHERS)
 def test_negative_or_out_of_range_frame_is_not_reliable(row):
     d, _ = _detect(row)
     assert not d.reliable
