@@ -315,7 +315,8 @@ class Detector:
         margin = max(0.0, 1.0 - line.runner_up / line.votes)
         in_range = abs(math.degrees(math.atan(line.slope))) <= p.angle_max_deg + p.angle_step_deg
         reliable = (in_range and line.votes >= p.min_votes
-                    and fraction >= p.min_vote_fraction and margin >= p.min_peak_margin)
+                    and fraction >= p.min_vote_fraction and margin >= p.min_peak_margin
+                    and fraction * margin >= p.min_line_score)
         return reliable, fraction, margin
 
     def _rank(self, scan: tuple[int, int, int], line: hough.Link) -> tuple[bool, float]:

@@ -84,6 +84,9 @@ class DetectorParams:
     min_peak_margin: float = field(default=0.35, metadata=_doc(
         "Least relative margin of the peak over the best line among the other points",
         min=0.0, max=1.0))
+    min_line_score: float = field(default=0.2, metadata=_doc(
+        "Least vote_fraction x peak_margin for a reliable line: clutter that lines up by "
+        "chance covers few rows and has close rivals", min=0.0, max=1.0))
 
     def __post_init__(self) -> None:
         problems = _problems(self)
@@ -105,7 +108,7 @@ class DetectorParams:
             gap_max_px=0, drop_edge_runs=False, noisy_row_max_points=6, row_step=1,
             angle_max_deg=25.0, angle_step_deg=1.0, intercept_bin_px=8,
             intercept_window_bins=1, refine=False,
-            min_votes=12, min_vote_fraction=0.0, min_peak_margin=0.0,
+            min_votes=12, min_vote_fraction=0.0, min_peak_margin=0.0, min_line_score=0.0,
         )
         return cls(**{**base, **overrides})
 
