@@ -1,13 +1,19 @@
 """Speed against the OpenCV baseline: ``python -m detector bench [--json] [--quick]``.
 
 Every method is timed in the same run on the same frames: a few fixed generated
-scenes rendered at 640x480, 1280x720 and 1920x1080. Methods: the paper and the
-default presets at ``row_step`` 1, 5 and 10, the paper preset without its
-noisy-row bypass ("full", the paper's starting point) and the OpenCV baselines of
-``evaluate`` (blur, Canny, ``cv2.HoughLines``): "opencv" with the median rule for
-Canny's thresholds, which the speed-ups and targets are taken against, and
-"opencv_n" with noise-relative thresholds (the more accurate one; it finds more
-edges, so its Hough stage costs more).
+scenes rendered at 640x480, 1280x720 and 1920x1080. They carry the generator's
+raw sensor noise (sigma about 1.5-4 gray levels), so they are noisier than the
+codec-smoothed bundled clips and the real JPEG frames (about 0.2-1.3); the
+header says which conditions and noise levels were timed.
+
+Methods: the paper and the default presets at ``row_step`` 1, 5 and 10, the
+paper preset without its noisy-row bypass ("full", the paper's starting point)
+and the OpenCV pipeline of ``evaluate`` (blur, Canny, ``cv2.HoughLines``):
+"opencv", THE baseline, with Canny thresholds from the gradient noise level;
+every speed-up and target is taken against it. "opencv_median", with the
+common median rule, is a reference row only: it finds almost no edges at
+underwater contrasts, and is faster only because it then has almost nothing
+to vote for.
 
 Method of measurement
 ---------------------
@@ -51,8 +57,8 @@ PRESET_NAMES: tuple[str, ...] = ("paper", "default")
 BENCH_SEED = 1
 BENCH_FRAMES = 6
 
-BASELINE = "opencv"
-NOISE_BASELINE = "opencv_n"
+BASELINE = "opencv"                # noise-level Canny thresholds: the baseline
+MEDIAN_BASELINE = "opencv_median"  # median-rule Canny thresholds: a reference row
 PAPER_FULL = "paper/full"
 
 #: Targets of issue 2, section 5 (checked on the first shape, every row).
@@ -68,7 +74,7 @@ class MethodSpec:
     Attributes
     ----------
     key : str
-        ``"<preset>/step<k>"``, ``"paper/full"``, ``"opencv"`` or ``"opencv_n"``.
+        ``"<preset>/step<k>"``, ``"paper/full"``, ``"opencv"`` or ``"opencv_median"``.
     preset : str or None
         ``"paper"`` or ``"default"``; None for a baseline.
     row_step : int
@@ -94,8 +100,8 @@ class MethodSpec:
 
 def method_specs() -> list[MethodSpec]:
     """Every configuration timed at each shape: baselines, presets x row steps, paper full."""
-    specs = [MethodSpec(BASELINE, None, 1, None, "median"),
-             MethodSpec(NOISE_BASELINE, None, 1, None, "noise")]
+    specs = [MethodSpec(BASELINE, None, 1, None, "noise"),
+             MethodSpec(MEDIAN_BASELINE, None, 1, None, "median")]
     for preset in PRESET_NAMES:
         noisy = DetectorParams.preset(preset).noisy_row_max_points
         specs += [MethodSpec(f"{preset}/step{k}", preset, k, noisy) for k in ROW_STEPS]
@@ -116,10 +122,10 @@ class BenchRow:
     stages_ms : dict
         Median of each stage, ms: ``threshold``, ``features``, ``hough`` for the
         detector; ``blur``, ``canny``, ``hough`` for the baseline.
-    speedup_vs_baseline : float
-        ``"opencv"``'s ``total_ms`` over this ``total_ms`` at the same shape.
-    speedup_vs_noise_baseline : float
-        The same against ``"opencv_n"``.
+    speedup_vs_opencv : float
+        The baseline ``"opencv"``'s ``total_ms`` over this ``total_ms`` at the same shape.
+    speedup_vs_opencv_median : float
+        The same against the reference ``"opencv_median"``.
     samples : int
         Timed calls.
     """
@@ -128,8 +134,8 @@ class BenchRow:
     method: MethodSpec
     total_ms: float
     stages_ms: dict[str, float]
-    speedup_vs_baseline: float
-    speedup_vs_noise_baseline: float
+    speedup_vs_opencv: float
+    speedup_vs_opencv_median: float
     samples: int
 
 
@@ -159,6 +165,10 @@ class BenchReport:
         Each method was timed ``repeats * frames_per_shape`` times per shape.
     frame_conditions : list of str
         The condition each benchmark scene was drawn for.
+    frame_noise_sigmas : list of float
+        Each benchmark scene's sensor noise sigma, gray levels.
+    frame_jpeg_qualities : list of int or None
+        Each scene's JPEG quality, None when not compressed.
     opencv_threads : int
         Always 1: one core.
     """
@@ -167,6 +177,8 @@ class BenchReport:
     repeats: int
     frames_per_shape: int
     frame_conditions: list[str]
+    frame_noise_sigmas: list[float]
+    frame_jpeg_qualities: list[int | None]
     opencv_threads: int = 1
 
     def row(self, shape: tuple[int, int], key: str) -> BenchRow:
@@ -206,10 +218,13 @@ class BenchReport:
         """JSON-safe dict: rows, paper tables and target checks."""
         return {
             "repeats": self.repeats, "frames_per_shape": self.frames_per_shape,
-            "frame_conditions": list(self.frame_conditions), "opencv_threads": self.opencv_threads,
+            "frame_conditions": list(self.frame_conditions),
+            "frame_noise_sigmas": list(self.frame_noise_sigmas),
+            "frame_jpeg_qualities": list(self.frame_jpeg_qualities),
+            "baseline": BASELINE, "opencv_threads": self.opencv_threads,
             "rows": [{"shape": list(r.shape), **asdict(r.method), "total_ms": r.total_ms,
-                      "stages_ms": dict(r.stages_ms), "speedup_vs_baseline": r.speedup_vs_baseline,
-                      "speedup_vs_noise_baseline": r.speedup_vs_noise_baseline,
+                      "stages_ms": dict(r.stages_ms), "speedup_vs_opencv": r.speedup_vs_opencv,
+                      "speedup_vs_opencv_median": r.speedup_vs_opencv_median,
                       "samples": r.samples} for r in self.rows],
             "paper_table": {f"{s[1]}x{s[0]}": [{"label": label, "total_ms": row.total_ms,
                                                "speedup_vs_full": speedup}
@@ -269,7 +284,7 @@ def _median_row(shape: tuple[int, int], spec: MethodSpec,
     stages = {name: float(np.median([t[name] for _, t in own]))
               for name in own[0][1] if name != "total"}
     return BenchRow(shape, spec, total, stages, _median_ms(samples[BASELINE]) / total,
-                    _median_ms(samples[NOISE_BASELINE]) / total, len(own))
+                    _median_ms(samples[MEDIAN_BASELINE]) / total, len(own))
 
 
 def run_bench(repeats: int = 50, shapes: Sequence[tuple[int, int]] = SHAPES,
@@ -301,8 +316,10 @@ def run_bench(repeats: int = 50, shapes: Sequence[tuple[int, int]] = SHAPES,
             frames = bench_frames(tuple(shape), n_frames)
             samples = time_methods({s.key: s.build() for s in specs}, frames, repeats)
             rows += [_median_row(tuple(shape), s, samples) for s in specs]
-    conditions = [spec.condition for spec in scene_set(n_frames, seed=BENCH_SEED)]
-    return BenchReport(rows, repeats, n_frames, conditions)
+    specs_used = scene_set(n_frames, seed=BENCH_SEED)
+    return BenchReport(rows, repeats, n_frames, [s.condition for s in specs_used],
+                       [float(s.noise_sigma) for s in specs_used],
+                       [s.jpeg_quality for s in specs_used])
 
 
 def _stages_text(stages: dict[str, float]) -> str:
@@ -311,17 +328,28 @@ def _stages_text(stages: dict[str, float]) -> str:
 
 def format_bench(report: BenchReport) -> str:
     """Per-shape tables, the paper's table and the target checks, as plain text."""
+    scenes = ", ".join(
+        f"{condition} (sigma {sigma:.1f}{'' if quality is None else f', JPEG q{quality}'})"
+        for condition, sigma, quality in zip(report.frame_conditions, report.frame_noise_sigmas,
+                                              report.frame_jpeg_qualities))
     lines = [f"one core (OpenCV threads = {report.opencv_threads}); median of "
-             f"{report.repeats} repeats x {report.frames_per_shape} frames per shape "
-             f"(scenes: {', '.join(report.frame_conditions)}); "
-             "speed-up = baseline ms / method ms"]
+             f"{report.repeats} repeats x {report.frames_per_shape} frames per shape; "
+             "speed-up = baseline ms / method ms",
+             f"frames: the first {report.frames_per_shape} generated scenes of the "
+             f"condition-balanced set (seed {BENCH_SEED}): {scenes}",
+             "  with the generator's raw sensor noise (sigma in gray levels): noisier than the "
+             "codec-smoothed bundled clips and the real JPEG frames (estimated sigma about "
+             "0.2-1.3)",
+             f"baseline: {BASELINE} (Canny thresholds from the gradient noise level); "
+             f"{MEDIAN_BASELINE} is a reference only: its median rule finds almost no edges at "
+             "underwater contrasts, so it is faster only for having almost nothing to vote for"]
     for shape in report.shapes:
         lines += ["", f"{shape[1]}x{shape[0]}",
-                  f"  {'method':<15} {'ms/frame':>8} {'vs opencv':>10} {'vs opencv_n':>11}"
+                  f"  {'method':<15} {'ms/frame':>8} {'vs opencv':>10} {'vs opencv_median':>16}"
                   "   median stage ms"]
         for r in (r for r in report.rows if r.shape == shape):
-            lines.append(f"  {r.method.key:<15} {r.total_ms:8.2f} {r.speedup_vs_baseline:9.2f}x "
-                         f"{r.speedup_vs_noise_baseline:10.2f}x   {_stages_text(r.stages_ms)}")
+            lines.append(f"  {r.method.key:<15} {r.total_ms:8.2f} {r.speedup_vs_opencv:9.2f}x "
+                         f"{r.speedup_vs_opencv_median:15.2f}x   {_stages_text(r.stages_ms)}")
     lines += ["", "paper preset, the paper's table (speed-up vs full)"]
     for shape in report.shapes:
         cells = "  ".join(f"{label} {row.total_ms:.2f} ms ({speedup:.1f}x)"

@@ -1,17 +1,19 @@
-"""Accuracy against ground truth: ``python -m detector evaluate [--n N] [--json]``.
+"""Accuracy against ground truth: ``python -m detector evaluate [--n N] [--negatives N] [--json]``.
 
 Every method sees the same frames: a fixed, seeded, condition-balanced set of
-generated scenes (``synthetic.scene_set``) plus every ``frame_step``-th frame of
-each bundled clip. A clip is read from ``sample_videos/<name>.mp4`` and its
+generated scenes (``synthetic.scene_set``), a fixed, seeded set of extra
+negative scenes (:func:`extra_negative_specs`, ``n`` of them unless told
+otherwise) and every ``frame_step``-th frame of each bundled clip. A clip is read from ``sample_videos/<name>.mp4`` and its
 ``.json`` sidecar when both exist (so the codec's artefacts are part of the
 test); otherwise the same frames are regenerated in memory with
 ``synthetic.video_frames``. The output says which.
 
-Methods: the paper preset, the default preset, and the OpenCV baseline
-(:class:`OpenCVBaseline`: blur, Canny, ``cv2.HoughLines`` within +-25 deg of
-vertical) twice: "opencv" with the common median rule for Canny's thresholds,
-and "opencv_n" with thresholds from the gradient noise level, because the
-median rule misses most low-contrast targets (see the class). Each is given
+Methods: the paper preset, the default preset, the OpenCV baseline "opencv"
+(:class:`OpenCVBaseline`: blur, Canny with thresholds from the gradient noise
+level, ``cv2.HoughLines`` within +-25 deg of vertical) and, as a reference row
+only, "opencv_median": the same pipeline with the common median rule for
+Canny's thresholds. The median rule is not the named baseline because it finds
+almost no edges at underwater contrasts (see the class). Each method is given
 the polarity the vehicle controller would announce (:func:`controller_polarity`).
 
 Scoring (one function, :func:`score_frame`, for every method)
@@ -23,7 +25,12 @@ Each frame falls in exactly one class (:func:`frame_kind`):
   ``HIT_TOLERANCE_FRACTION`` (2 %) of the frame width of the true steering
   column. Steering and angle errors are taken over the *found* positives,
   reliable or not.
-* **negative**: no target. A *false reliable* is a reliable line on it.
+* **negative**: no target. A *false reliable* is a reliable line on it. The
+  condition-balanced set holds only one negative in ``len(CONDITIONS)``, too few
+  to resolve a false-reliable rate of 0.02, hence the extra negative scenes. The
+  headline rate is over every negative (scene set, extra set and clips) and is
+  printed with its count ``k/N`` and a one-sided 95 % Clopper-Pearson upper
+  bound (:func:`clopper_pearson_upper`).
 * **tilt_out**: a target tilted beyond +-25 deg. It is neither a positive nor a
   negative in the headline numbers: it lies outside the paper's search range,
   so missing it is no failure, yet the line is really there, so a reliable
@@ -55,7 +62,8 @@ import numpy as np
 
 from .detect import Detector
 from .params import DetectorParams
-from .synthetic import CONDITIONS, VIDEO_SCENARIOS, SceneTruth, render_scene, scene_set, video_frames
+from .synthetic import (CONDITIONS, VIDEO_SCENARIOS, SceneSpec, SceneTruth, random_spec,
+                        render_scene, scene_set, video_frames)
 
 #: Bundled clips live beside the package, at the project's top level.
 SAMPLE_VIDEOS_DIR = Path(__file__).resolve().parent.parent / "sample_videos"
@@ -72,6 +80,19 @@ SCENE_SHAPE = (480, 640)
 
 POSITIVE, NEGATIVE, TILT_OUT = "positive", "negative", "tilt_out"
 SCENES_SOURCE = "scenes"
+NEGATIVES_SOURCE = "negatives"
+
+#: Salt of the extra negatives' seed stream: spec ``i`` is drawn from
+#: ``default_rng([seed, NEGATIVES_STREAM, i])``, never from the scene set's
+#: ``default_rng([seed, i])``, so adding negatives leaves the scene set unchanged.
+NEGATIVES_STREAM = 0x6E6567  # "neg"
+
+#: Confidence of the upper bound printed for the false-reliable rate (one-sided).
+CONFIDENCE = 0.95
+
+#: Accuracy targets of issue 2, section 5, for the default preset (printed, not enforced).
+TARGET_HIT_RATE = 0.95
+TARGET_FALSE_RELIABLE = 0.02
 GENERATED_ORIGIN = "generated in memory"
 
 
@@ -127,11 +148,12 @@ def rho_theta_to_line(rho_px: float, theta_rad: float) -> tuple[float, float]:
     return -math.tan(theta_rad), rho_px / math.cos(theta_rad)
 
 
-CANNY_RULES: tuple[str, ...] = ("median", "noise")
+CANNY_RULES: tuple[str, ...] = ("noise", "median")
 
 #: The "noise" rule's high Canny threshold, in multiples of the median gradient
-#: magnitude. Picked on scene_set seed 1 (disjoint from the evaluation's seed 0):
-#: 2.5-3 scored best; lower lets sensor noise through, higher loses faint targets.
+#: magnitude. Picked on scene_set seed 1, not on the evaluation's seed 0 (nor its
+#: extra negatives): 2.5-3 scored best; lower lets sensor noise through, higher
+#: loses faint targets.
 NOISE_RULE_FACTOR = 3.0
 
 #: Both rules take their statistic from one row in this many: a median barely
@@ -151,14 +173,17 @@ class OpenCVBaseline:
 
     Canny's thresholds follow one of two rules:
 
-    * ``"median"``: the common rule, 0.66 and 1.33 times the median gray level
-      of the blurred frame. It scales with the background's brightness, not
-      with the target's contrast: on a background of gray level 130 the high
-      threshold is 172, which a target needs about 85 gray levels of contrast
-      to reach, so faint targets yield no edges at all.
-    * ``"noise"``: high = ``NOISE_RULE_FACTOR`` times the median L1 gradient
-      magnitude (the sensor-noise level on a mostly empty frame), low = half
-      of it. A fairer baseline for low-contrast underwater frames.
+    * ``"noise"`` (the baseline, "opencv"): high = ``NOISE_RULE_FACTOR`` times
+      the median L1 gradient magnitude (the sensor-noise level on a mostly
+      empty frame), low = half of it. The factor was chosen on scene_set seed
+      1, not on the evaluation's frames.
+    * ``"median"`` (a reference, "opencv_median"): the common rule, 0.66 and
+      1.33 times the median gray level of the blurred frame. It scales with the
+      background's brightness, not with the target's contrast: on a background
+      of gray level 130 the high threshold is 172, which a target needs about
+      85 gray levels of contrast to reach, so at underwater contrasts it finds
+      almost no edges. It is faster only because it then has almost nothing
+      to vote for.
 
     Canny marks both edges of a cable, so the line is usually one of its edges:
     the steering is off by about half the target's width, which is within the
@@ -166,14 +191,14 @@ class OpenCVBaseline:
 
     Parameters
     ----------
-    canny_rule : {"median", "noise"}
+    canny_rule : {"noise", "median"}
     angle_max_deg : float
         Largest line angle from vertical searched, degrees.
     votes_fraction : float
         Vote threshold as a fraction of the frame height.
     """
 
-    def __init__(self, canny_rule: str = "median", angle_max_deg: float = 25.0,
+    def __init__(self, canny_rule: str = "noise", angle_max_deg: float = 25.0,
                  votes_fraction: float = 0.25):
         if canny_rule not in CANNY_RULES:
             raise ValueError(f"canny_rule must be one of {', '.join(CANNY_RULES)}, got {canny_rule!r}")
@@ -253,11 +278,12 @@ class LineMethod(Protocol):
 
 
 def evaluation_methods() -> dict[str, LineMethod]:
-    """The rows of the table, by name: both presets and the OpenCV baseline with each Canny rule."""
+    """The rows of the table, by name: both presets, the OpenCV baseline (noise rule)
+    and the median-rule reference."""
     return {"paper": Detector(DetectorParams.paper()),
             "default": Detector(DetectorParams.default()),
-            "opencv": OpenCVBaseline("median"),
-            "opencv_n": OpenCVBaseline("noise")}
+            "opencv": OpenCVBaseline("noise"),
+            "opencv_median": OpenCVBaseline("median")}
 
 
 @contextlib.contextmanager
@@ -370,6 +396,24 @@ def scene_frames(n: int, seed: int) -> Iterator[tuple[np.ndarray, SceneTruth]]:
         yield render_scene(spec)
 
 
+def extra_negative_specs(n: int, seed: int = 0,
+                         shape: tuple[int, int] = SCENE_SHAPE) -> list[SceneSpec]:
+    """The fixed set of extra negative scenes: ``n`` specs with no target.
+
+    Spec ``i`` is ``random_spec(default_rng([seed, NEGATIVES_STREAM, i]), shape,
+    condition="negative")``: it depends only on ``(seed, i, shape)``, so a longer
+    set extends a shorter one, and its stream is not the scene set's.
+    """
+    return [random_spec(np.random.default_rng([seed, NEGATIVES_STREAM, i]), shape,
+                        condition="negative") for i in range(n)]
+
+
+def negative_frames(n: int, seed: int) -> Iterator[tuple[np.ndarray, SceneTruth]]:
+    """The ``n`` extra negative scenes, rendered one at a time."""
+    for spec in extra_negative_specs(n, seed):
+        yield render_scene(spec)
+
+
 # --- scoring ------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -438,8 +482,12 @@ class Scores:
     median_angle_error_deg : float or None
         Over found positives, degrees.
     n_negatives : int
+    n_false_reliable : int
+        Reliable lines on negatives.
     false_reliable_rate : float or None
-        Reliable lines over negatives.
+        ``n_false_reliable / n_negatives``.
+    false_reliable_upper95 : float or None
+        One-sided 95 % Clopper-Pearson upper bound of that rate.
     n_tilt_out : int
     tilt_out_reliable_rate, tilt_out_hit_rate : float or None
         Reliable lines, and hits, over frames with a target beyond +-25 deg.
@@ -453,11 +501,72 @@ class Scores:
     p90_steering_error_px: float | None
     median_angle_error_deg: float | None
     n_negatives: int
+    n_false_reliable: int
     false_reliable_rate: float | None
+    false_reliable_upper95: float | None
     n_tilt_out: int
     tilt_out_reliable_rate: float | None
     tilt_out_hit_rate: float | None
     mean_ms: float | None
+
+
+def binomial_cdf(k: int, n: int, p: float) -> float:
+    """``P(X <= k)`` for ``X ~ Binomial(n, p)``, summed exactly in log space."""
+    if p <= 0.0 or k >= n:
+        return 1.0
+    if p >= 1.0:
+        return 0.0
+    return _binomial_cdf(_log_binomial_coefficients(k, n), n, p)
+
+
+def _log_binomial_coefficients(k: int, n: int) -> np.ndarray:
+    """``log C(n, i)`` for ``i = 0..k``."""
+    lgamma_n = math.lgamma(n + 1)
+    return np.array([lgamma_n - math.lgamma(i + 1) - math.lgamma(n - i + 1)
+                     for i in range(k + 1)])
+
+
+def _binomial_cdf(log_coefficients: np.ndarray, n: int, p: float) -> float:
+    i = np.arange(len(log_coefficients), dtype=np.float64)
+    log_terms = log_coefficients + i * math.log(p) + (n - i) * math.log1p(-p)
+    return float(min(1.0, np.exp(log_terms).sum()))
+
+
+def clopper_pearson_upper(k: int, n: int, confidence: float = CONFIDENCE) -> float:
+    """One-sided Clopper-Pearson upper confidence bound of a binomial rate.
+
+    The largest ``p`` still consistent with ``k`` or fewer events in ``n``
+    trials: ``P(X <= k | n, p) = 1 - confidence``. For ``k = 0`` that is
+    ``1 - (1 - confidence) ** (1 / n)``, about ``3 / n`` at 95 % (the rule of
+    three); otherwise it is found by bisection on :func:`binomial_cdf`.
+
+    Parameters
+    ----------
+    k : int
+        Events, ``0 <= k <= n``.
+    n : int
+        Trials, at least 1.
+    confidence : float
+        In (0, 1).
+    """
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"expected 0 <= k <= n and n >= 1, got k={k}, n={n}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    alpha = 1.0 - confidence
+    if k == n:
+        return 1.0
+    if k == 0:
+        return 1.0 - alpha ** (1.0 / n)
+    log_coefficients = _log_binomial_coefficients(k, n)
+    low, high = k / n, 1.0  # cdf(low) > alpha >= cdf(high); the cdf falls with p
+    for _ in range(60):
+        middle = (low + high) / 2
+        if _binomial_cdf(log_coefficients, n, middle) > alpha:
+            low = middle
+        else:
+            high = middle
+    return high
 
 
 def _rate(flags: Sequence[bool]) -> float | None:
@@ -475,12 +584,16 @@ def summarise(outcomes: Sequence[FrameOutcome]) -> Scores:
     tilted = [o for o in outcomes if o.kind == TILT_OUT]
     found = [o for o in positives if o.found]
     steering = [o.steering_error_px for o in found]
+    false_reliable = sum(o.reliable for o in negatives)
     return Scores(
         n_positives=len(positives), hit_rate=_rate([o.hit for o in positives]),
         median_steering_error_px=_percentile(steering, 50),
         p90_steering_error_px=_percentile(steering, 90),
         median_angle_error_deg=_percentile([o.angle_error_deg for o in found], 50),
-        n_negatives=len(negatives), false_reliable_rate=_rate([o.reliable for o in negatives]),
+        n_negatives=len(negatives), n_false_reliable=false_reliable,
+        false_reliable_rate=_rate([o.reliable for o in negatives]),
+        false_reliable_upper95=(clopper_pearson_upper(false_reliable, len(negatives))
+                                if negatives else None),
         n_tilt_out=len(tilted), tilt_out_reliable_rate=_rate([o.reliable for o in tilted]),
         tilt_out_hit_rate=_rate([o.hit for o in tilted]),
         mean_ms=float(np.mean([o.ms for o in outcomes])) if outcomes else None)
@@ -504,9 +617,11 @@ class EvaluationReport:
     ----------
     n_scenes, seed : int
         The generated scene set.
+    n_extra_negatives : int
+        The extra negative scenes (same ``seed``, their own stream).
     clips : list of ClipSource
     frames_by_source : dict
-        Frames scored per source (``"scenes"`` and each clip name).
+        Frames scored per source (``"scenes"``, ``"negatives"`` and each clip name).
     conditions : list of str
         Condition tags seen, in ``CONDITIONS`` order, then any others.
     methods : list of MethodReport
@@ -515,6 +630,7 @@ class EvaluationReport:
 
     n_scenes: int
     seed: int
+    n_extra_negatives: int
     clips: list[ClipSource]
     frames_by_source: dict[str, int]
     conditions: list[str]
@@ -526,7 +642,9 @@ class EvaluationReport:
         """JSON-safe dict, without the per-frame outcomes."""
         return {
             "n_scenes": self.n_scenes, "seed": self.seed,
+            "n_extra_negatives": self.n_extra_negatives,
             "hit_tolerance_fraction": self.hit_tolerance_fraction,
+            "confidence": CONFIDENCE,
             "clips": [asdict(c) for c in self.clips],
             "frames_by_source": dict(self.frames_by_source),
             "conditions": list(self.conditions),
@@ -550,7 +668,8 @@ def _method_report(name: str, outcomes: list[FrameOutcome], conditions: list[str
         by_source={s: summarise([o for o in outcomes if o.source == s]) for s in sources})
 
 
-def run_evaluation(n: int = 400, seed: int = 0, include_clips: bool = True) -> EvaluationReport:
+def run_evaluation(n: int = 400, seed: int = 0, include_clips: bool = True,
+                   n_negatives: int | None = None) -> EvaluationReport:
     """Score every method on the same frames.
 
     Parameters
@@ -558,17 +677,22 @@ def run_evaluation(n: int = 400, seed: int = 0, include_clips: bool = True) -> E
     n : int
         Number of generated scenes.
     seed : int
-        Seed of the scene set.
+        Seed of the scene set and of the extra negatives.
     include_clips : bool
         Also score the bundled clips (every ``CLIP_FRAME_STEP``-th frame).
+    n_negatives : int or None
+        Number of extra negative scenes; None means ``n``.
 
     Returns
     -------
     EvaluationReport
     """
+    n_negatives = n if n_negatives is None else n_negatives
     methods = evaluation_methods()
     clips = clip_sources() if include_clips else []
     frame_sources = [(SCENES_SOURCE, scene_frames(n, seed))]
+    if n_negatives:
+        frame_sources.append((NEGATIVES_SOURCE, negative_frames(n_negatives, seed)))
     frame_sources += [(clip.name, clip_frames(clip)) for clip in clips]
     outcomes: dict[str, list[FrameOutcome]] = {name: [] for name in methods}
     frames_by_source: dict[str, int] = {}
@@ -585,7 +709,8 @@ def run_evaluation(n: int = 400, seed: int = 0, include_clips: bool = True) -> E
             frames_by_source[source] = count
     conditions = _ordered_conditions(next(iter(outcomes.values())))
     return EvaluationReport(
-        n_scenes=n, seed=seed, clips=clips, frames_by_source=frames_by_source,
+        n_scenes=n, seed=seed, n_extra_negatives=n_negatives, clips=clips,
+        frames_by_source=frames_by_source,
         conditions=conditions,
         methods=[_method_report(name, o, conditions, list(frames_by_source))
                  for name, o in outcomes.items()],
@@ -602,24 +727,44 @@ def _format_headline(report: EvaluationReport) -> list[str]:
     first = report.methods[0].overall
     tolerance = report.hit_tolerance_fraction * 100
     width = max(len(m.name) for m in report.methods)
+    counts = [f"{m.overall.n_false_reliable}/{m.overall.n_negatives}" for m in report.methods]
+    count_width = max(5, *(len(c) for c in counts))
     lines = [f"{'method':<{width}} {'hit':>6} {'med err':>8} {'p90 err':>8} {'med ang':>9} "
-             f"{'false rel':>9} {'tilt rel':>8} {'tilt hit':>8} {'ms/frame':>8}"]
-    for m in report.methods:
+             f"{'false rel':>9} {'k/N':>{count_width}} {'95% ub':>6} "
+             f"{'tilt rel':>8} {'tilt hit':>8} {'ms/frame':>8}"]
+    for m, count in zip(report.methods, counts):
         s = m.overall
         lines.append(f"{m.name:<{width}} {_fmt(s.hit_rate, '.3f'):>6} "
                      f"{_fmt(s.median_steering_error_px, '.1f'):>6}px "
                      f"{_fmt(s.p90_steering_error_px, '.1f'):>6}px "
                      f"{_fmt(s.median_angle_error_deg, '.2f'):>6}deg "
-                     f"{_fmt(s.false_reliable_rate, '.3f'):>9} "
+                     f"{_fmt(s.false_reliable_rate, '.3f'):>9} {count:>{count_width}} "
+                     f"{_fmt(s.false_reliable_upper95, '.3f'):>6} "
                      f"{_fmt(s.tilt_out_reliable_rate, '.3f'):>8} "
                      f"{_fmt(s.tilt_out_hit_rate, '.3f'):>8} {_fmt(s.mean_ms, '.2f'):>8}")
     lines.append(f"hit = found, reliable and within {tolerance:g}% of the frame width, over "
                  f"{first.n_positives} in-range positives; errors over found positives; "
-                 f"false rel over {first.n_negatives} negatives; tilt = tilt_out, "
-                 f"{first.n_tilt_out} frames with a target beyond +-25 deg, in neither.")
-    lines.append("opencv: 5x5 blur, Canny at 0.66/1.33 x median gray level, cv2.HoughLines "
-                 "within +-25 deg; opencv_n: the same with Canny thresholds from the gradient "
-                 "noise level.")
+                 f"false rel = k reliable lines on N negatives (scene set, extra negatives "
+                 f"and clips), 95% ub its one-sided {CONFIDENCE:.0%} Clopper-Pearson upper "
+                 f"bound; tilt = tilt_out, {first.n_tilt_out} frames with a target beyond "
+                 f"+-25 deg, in neither.")
+    lines.append("opencv (the baseline): 5x5 blur, Canny with thresholds from the gradient "
+                 "noise level, cv2.HoughLines within +-25 deg. opencv_median (reference only): "
+                 "the same with the common 0.66/1.33 x median gray level rule, which finds "
+                 "almost no edges at underwater contrasts.")
+    default = next((m.overall for m in report.methods if m.name == "default"), None)
+    if default is not None and default.hit_rate is not None \
+            and default.false_reliable_upper95 is not None:
+        hit_ok = default.hit_rate >= TARGET_HIT_RATE
+        rate_ok = default.false_reliable_rate <= TARGET_FALSE_RELIABLE
+        bound_ok = default.false_reliable_upper95 <= TARGET_FALSE_RELIABLE
+        lines.append(
+            f"targets, default preset: hit {default.hit_rate:.3f} (>= {TARGET_HIT_RATE:g}: "
+            f"{'met' if hit_ok else 'MISSED'}); false rel {default.false_reliable_rate:.3f} "
+            f"(<= {TARGET_FALSE_RELIABLE:g}: {'met' if rate_ok else 'MISSED'}; 95% upper bound "
+            f"{default.false_reliable_upper95:.3f} "
+            f"{'<=' if bound_ok else '>'} {TARGET_FALSE_RELIABLE:g}: "
+            f"{'resolved' if bound_ok else 'not resolved by ' + str(default.n_negatives) + ' negatives'})")
     return lines
 
 
@@ -630,18 +775,19 @@ def _format_breakdown(report: EvaluationReport, title: str, keys: Sequence[str],
     Keys with neither (a tag only tilt_out frames carry) are left out.
     """
     names = [m.name for m in report.methods]
-    cell = max(7, *(len(n) for n in names))
+    cells_width = [max(7, len(n)) for n in names]
     width = max(len(title), *(len(k) for k in keys))
-    cells = " ".join(f"{n:>{cell}}" for n in names)
-    group = (cell + 1) * len(names) - 1
+    cells = " ".join(f"{n:>{w}}" for n, w in zip(names, cells_width))
+    group = len(cells)
     lines = [f"{title:<{width}} {'pos':>5} {cells}   {'neg':>5} {cells}",
              f"{'':<{width}} {'':>5} {'hit rate':^{group}}   {'':>5} {'false reliable':^{group}}"]
     for key in keys:
         scores = [getattr(m, attribute)[key] for m in report.methods]
         if not scores[0].n_positives and not scores[0].n_negatives:
             continue
-        hits = " ".join(f"{_fmt(s.hit_rate, '.3f'):>{cell}}" for s in scores)
-        false = " ".join(f"{_fmt(s.false_reliable_rate, '.3f'):>{cell}}" for s in scores)
+        hits = " ".join(f"{_fmt(s.hit_rate, '.3f'):>{w}}" for s, w in zip(scores, cells_width))
+        false = " ".join(f"{_fmt(s.false_reliable_rate, '.3f'):>{w}}"
+                         for s, w in zip(scores, cells_width))
         lines.append(f"{key:<{width}} {scores[0].n_positives:>5} {hits}   "
                      f"{scores[0].n_negatives:>5} {false}")
     return lines
@@ -651,6 +797,9 @@ def format_table(report: EvaluationReport) -> str:
     """The evaluation as plain-text tables: headline, by condition, by source."""
     sources = [f"{report.frames_by_source.get(SCENES_SOURCE, 0)} generated scenes "
                f"(seed {report.seed})"]
+    if report.n_extra_negatives:
+        sources.append(f"{report.frames_by_source.get(NEGATIVES_SOURCE, 0)} extra negative "
+                       f"scenes (seed {report.seed}, own stream)")
     sources += [f"clip {c.name}: {report.frames_by_source.get(c.name, 0)} frames "
                 f"(1 in {c.frame_step}) from {c.origin}" for c in report.clips]
     lines = ["frames: " + "; ".join(sources), ""]
@@ -662,17 +811,24 @@ def format_table(report: EvaluationReport) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m detector evaluate [--n N] [--seed S] [--no-clips] [--json]``."""
+    """``python -m detector evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--json]``."""
     parser = argparse.ArgumentParser(prog="python -m detector evaluate",
                                      description="Accuracy on generated scenes and the bundled clips.")
     parser.add_argument("--n", type=int, default=400, help="number of generated scenes (400)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the scene set (0)")
+    parser.add_argument("--negatives", type=int, default=None, metavar="N",
+                        help="number of extra negative scenes, from their own seed stream "
+                             "(default: the same as --n; 0 for none)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the scene set and the extra negatives (0)")
     parser.add_argument("--no-clips", action="store_true", help="score the generated scenes only")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     args = parser.parse_args(argv)
     if args.n < 1:
         parser.error("--n must be at least 1")
-    report = run_evaluation(n=args.n, seed=args.seed, include_clips=not args.no_clips)
+    if args.negatives is not None and args.negatives < 0:
+        parser.error("--negatives must be at least 0")
+    report = run_evaluation(n=args.n, seed=args.seed, include_clips=not args.no_clips,
+                            n_negatives=args.negatives)
     print(json.dumps(report.to_dict(), indent=2) if args.json else format_table(report))
     return 0
 

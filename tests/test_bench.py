@@ -16,21 +16,29 @@ def quick_report():
 
 def test_quick_run_reports_every_method_at_every_shape(quick_report):
     keys = {s.key for s in bench.method_specs()}
-    assert keys == {"opencv", "opencv_n", "paper/full", "paper/step1", "paper/step5", "paper/step10",
+    assert keys == {"opencv", "opencv_median", "paper/full", "paper/step1", "paper/step5", "paper/step10",
                     "default/step1", "default/step5", "default/step10"}
     assert quick_report.shapes == list(bench.SHAPES)
     for shape in bench.SHAPES:
         for key in keys:
             row = quick_report.row(shape, key)
-            assert row.total_ms > 0 and row.speedup_vs_baseline > 0
-            assert row.speedup_vs_noise_baseline > 0
+            assert row.total_ms > 0 and row.speedup_vs_opencv > 0
+            assert row.speedup_vs_opencv_median > 0
             assert row.samples == quick_report.repeats * quick_report.frames_per_shape
             assert row.stages_ms and all(ms >= 0 for ms in row.stages_ms.values())
     detector_row = quick_report.row(bench.SHAPES[0], "default/step1")
     assert set(detector_row.stages_ms) == {"threshold", "features", "hough"}
-    assert quick_report.row(bench.SHAPES[0], "opencv").speedup_vs_baseline == pytest.approx(1.0)
-    assert set(quick_report.row(bench.SHAPES[0], "opencv_n").stages_ms) == {"blur", "canny",
-                                                                            "hough"}
+    assert quick_report.row(bench.SHAPES[0], "opencv").speedup_vs_opencv == pytest.approx(1.0)
+    median_row = quick_report.row(bench.SHAPES[0], "opencv_median")
+    assert median_row.speedup_vs_opencv_median == pytest.approx(1.0)
+    assert set(median_row.stages_ms) == {"blur", "canny", "hough"}
+
+
+def test_the_baseline_is_the_noise_rule():
+    specs = {s.key: s for s in bench.method_specs()}
+    assert bench.BASELINE == "opencv"
+    assert specs["opencv"].canny_rule == "noise" and specs["opencv"].build().canny_rule == "noise"
+    assert specs["opencv_median"].canny_rule == "median"
 
 
 def test_row_steps_and_noisy_rows_are_what_the_keys_say():
@@ -48,9 +56,14 @@ def test_paper_table_and_targets(quick_report):
     targets = quick_report.targets()
     assert [t.target for t in targets] == [4.0, 2.0, 6.0, None]
     assert "threshold" in targets[-1].note
+    assert [t.name for t in targets][:2] == ["paper vs opencv, every row",
+                                             "default vs opencv, every row"]
     text = bench.format_bench(quick_report)
-    for word in ("640x480", "1280x720", "1920x1080", "opencv", "paper/full", "targets"):
+    for word in ("640x480", "1280x720", "1920x1080", "vs opencv ", "vs opencv_median",
+                 "paper/full", "targets", "raw sensor noise", "JPEG frames"):
         assert word in text
+    for condition in quick_report.frame_conditions:
+        assert condition in text
 
 
 def test_main_json_parses(capsys):
@@ -59,3 +72,6 @@ def test_main_json_parses(capsys):
     assert len(data["rows"]) == len(bench.SHAPES) * len(bench.method_specs())
     assert set(data["paper_table"]) == {"640x480", "1280x720", "1920x1080"}
     assert all(r["total_ms"] > 0 for r in data["rows"])
+    assert all({"speedup_vs_opencv", "speedup_vs_opencv_median"} <= set(r) for r in data["rows"])
+    assert data["baseline"] == "opencv"
+    assert len(data["frame_noise_sigmas"]) == len(data["frame_conditions"]) == data["frames_per_shape"]

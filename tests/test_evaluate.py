@@ -15,8 +15,9 @@ import pytest
 from detector import evaluate
 from detector.detect import Detector
 from detector.evaluate import (GENERATED_ORIGIN, HIT_TOLERANCE_FRACTION, NEGATIVE, POSITIVE,
-                               TILT_OUT, FrameOutcome, OpenCVBaseline, clip_frames, clip_sources,
-                               controller_polarity, frame_kind, read_sample_clip,
+                               TILT_OUT, FrameOutcome, OpenCVBaseline, binomial_cdf, clip_frames,
+                               clip_sources, clopper_pearson_upper, controller_polarity,
+                               extra_negative_specs, frame_kind, read_sample_clip,
                                rho_theta_to_line, score_frame, summarise, truth_from_dict)
 from detector.params import DetectorParams
 from detector.synthetic import VIDEO_SCENARIOS, SceneSpec, render_scene, scene_set
@@ -51,6 +52,13 @@ def test_baseline_misses_a_faint_line_with_the_median_rule_only():
     gray, _ = render_scene(SceneSpec(steering_x_px=300.0, width_px=6.0, contrast=40.0, seed=3))
     assert not OpenCVBaseline("median").detect(gray).found
     assert OpenCVBaseline("noise").detect(gray).found
+
+
+def test_the_named_baseline_uses_the_noise_rule():
+    assert OpenCVBaseline().canny_rule == "noise"
+    methods = evaluate.evaluation_methods()
+    assert methods["opencv"].canny_rule == "noise"
+    assert methods["opencv_median"].canny_rule == "median"
 
 
 @pytest.mark.parametrize("rule", ["median", "noise"])
@@ -111,8 +119,51 @@ def test_summarise_scores_positives_negatives_and_tilt_out_apart():
 
 def test_summarise_of_nothing_is_all_none():
     s = summarise([])
-    assert s.n_positives == s.n_negatives == s.n_tilt_out == 0
+    assert s.n_positives == s.n_negatives == s.n_tilt_out == s.n_false_reliable == 0
     assert s.hit_rate is s.false_reliable_rate is s.median_steering_error_px is s.mean_ms is None
+    assert s.false_reliable_upper95 is None
+
+
+def test_summarise_counts_false_reliables_with_an_upper_bound():
+    outcomes = [_outcome(NEGATIVE, reliable=k < 2) for k in range(50)]
+    s = summarise(outcomes)
+    assert (s.n_false_reliable, s.n_negatives) == (2, 50)
+    assert s.false_reliable_rate == pytest.approx(0.04)
+    assert s.false_reliable_upper95 == pytest.approx(clopper_pearson_upper(2, 50))
+
+
+def test_clopper_pearson_upper_bound():
+    # k = 0: the exact bound, which the rule of three approximates.
+    assert clopper_pearson_upper(0, 400) == pytest.approx(1 - 0.05 ** (1 / 400))
+    assert clopper_pearson_upper(0, 400) == pytest.approx(3 / 400, rel=0.01)
+    # A tabulated one-sided 95 % bound.
+    assert clopper_pearson_upper(1, 10) == pytest.approx(0.3942, abs=1e-4)
+    assert clopper_pearson_upper(10, 10) == 1.0
+    for k, n in [(1, 10), (5, 100), (3, 480), (240, 480), (479, 480)]:
+        upper = clopper_pearson_upper(k, n)
+        assert k / n < upper < 1.0
+        # Defining property, checked with an independent direct sum.
+        tail = sum(math.comb(n, i) * upper ** i * (1 - upper) ** (n - i) for i in range(k + 1))
+        assert tail == pytest.approx(0.05, abs=1e-9)
+    with pytest.raises(ValueError):
+        clopper_pearson_upper(3, 2)
+
+
+def test_binomial_cdf_matches_a_direct_sum():
+    n, p = 12, 0.3
+    for k in range(n + 1):
+        direct = sum(math.comb(n, i) * p ** i * (1 - p) ** (n - i) for i in range(k + 1))
+        assert binomial_cdf(k, n, p) == pytest.approx(direct, rel=1e-12)
+
+
+def test_extra_negatives_are_seeded_negatives_apart_from_the_scene_set():
+    specs = extra_negative_specs(6, seed=0)
+    assert specs == extra_negative_specs(6, seed=0)
+    assert extra_negative_specs(3, seed=0) == specs[:3]
+    assert all(s.target == "none" and s.condition == "negative" for s in specs)
+    scene_seeds = {s.seed for s in scene_set(160, seed=0)}
+    assert not scene_seeds & {s.seed for s in specs}
+    assert extra_negative_specs(3, seed=1) != specs[:3]
 
 
 def test_frame_kind_and_truth_round_trip():
@@ -136,18 +187,29 @@ def test_default_preset_hits_clean_scenes():
     assert summarise(outcomes).hit_rate >= 0.9
 
 
+METHOD_NAMES = ["paper", "default", "opencv", "opencv_median"]
+
+
 @pytest.fixture(scope="module")
 def small_report():
-    return evaluate.run_evaluation(n=32, seed=0, include_clips=False)
+    return evaluate.run_evaluation(n=32, seed=0, include_clips=False, n_negatives=8)
 
 
 def test_run_evaluation_scores_every_method_on_the_same_frames(small_report):
     report = small_report
-    assert [m.name for m in report.methods] == ["paper", "default", "opencv", "opencv_n"]
-    assert report.frames_by_source == {"scenes": 32}
+    assert [m.name for m in report.methods] == METHOD_NAMES
+    assert report.frames_by_source == {"scenes": 32, "negatives": 8}
+    assert report.n_extra_negatives == 8
     counts = {(m.overall.n_positives, m.overall.n_negatives, m.overall.n_tilt_out)
               for m in report.methods}
-    assert len(counts) == 1 and sum(next(iter(counts))) == 32
+    assert len(counts) == 1 and sum(next(iter(counts))) == 40
+    for m in report.methods:
+        # The headline false-reliable rate covers the scene set's and the extra negatives.
+        assert m.overall.n_negatives == (m.by_source["scenes"].n_negatives
+                                         + m.by_source["negatives"].n_negatives)
+        assert m.by_source["negatives"].n_negatives == 8
+        assert m.overall.n_false_reliable == (m.by_source["scenes"].n_false_reliable
+                                              + m.by_source["negatives"].n_false_reliable)
     for m in report.methods:
         s = m.overall
         assert 0.0 <= s.hit_rate <= 1.0 and 0.0 <= s.false_reliable_rate <= 1.0
@@ -158,17 +220,47 @@ def test_run_evaluation_scores_every_method_on_the_same_frames(small_report):
 
 def test_report_serialises_and_formats(small_report):
     data = json.loads(json.dumps(small_report.to_dict()))
-    assert {m["name"] for m in data["methods"]} == {"paper", "default", "opencv", "opencv_n"}
+    assert [m["name"] for m in data["methods"]] == METHOD_NAMES
+    assert data["n_extra_negatives"] == 8
     assert "clean" in data["methods"][1]["by_condition"]
+    for m in data["methods"]:
+        assert {"n_false_reliable", "false_reliable_rate", "false_reliable_upper95"} <= set(m)
     text = evaluate.format_table(small_report)
-    for word in ("paper", "default", "opencv_n", "clean", "negative", "32 generated scenes"):
+    for word in ("paper", "default", "opencv_median", "clean", "negative", "32 generated scenes",
+                 "8 extra negative scenes", "k/N", "95% ub", "Clopper-Pearson", "targets"):
         assert word in text
+    default = small_report.methods[1].overall
+    assert f"{default.n_false_reliable}/{default.n_negatives}" in text
+    headline = [line for line in text.splitlines() if line.startswith("opencv_median ")]
+    assert headline, "opencv_median has its own row in the headline"
 
 
 def test_main_json_parses(capsys):
-    assert evaluate.main(["--n", "16", "--no-clips", "--json"]) == 0
+    assert evaluate.main(["--n", "16", "--negatives", "4", "--no-clips", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["n_scenes"] == 16 and len(data["methods"]) == 4
+    assert data["n_scenes"] == 16 and data["n_extra_negatives"] == 4
+    assert data["frames_by_source"] == {"scenes": 16, "negatives": 4}
+    assert [m["name"] for m in data["methods"]] == METHOD_NAMES
+
+
+def test_main_defaults_the_extra_negatives_to_n(monkeypatch, capsys):
+    seen = {}
+    real_run = evaluate.run_evaluation
+
+    def fake_run(**kwargs):
+        seen.update(kwargs)
+        return real_run(n=2, include_clips=False, n_negatives=1)
+
+    monkeypatch.setattr(evaluate, "run_evaluation", fake_run)
+    assert evaluate.main([]) == 0
+    assert seen == {"n": 400, "seed": 0, "include_clips": True, "n_negatives": None}
+    assert evaluate.main(["--json"]) == 0
+    assert evaluate.main(["--n", "40"]) == 0
+    assert seen["n"] == 40 and seen["n_negatives"] is None
+    assert evaluate.main(["--negatives", "0"]) == 0 and seen["n_negatives"] == 0
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        evaluate.main(["--negatives", "-1"])
 
 
 def _write_clip(directory, name, n_frames=7):
