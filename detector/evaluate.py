@@ -3,10 +3,11 @@
 Every method sees the same frames: a fixed, seeded, condition-balanced set of
 generated scenes (``synthetic.scene_set``), a fixed, seeded set of extra
 negative scenes (:func:`extra_negative_specs`, ``n`` of them unless told
-otherwise) and every ``frame_step``-th frame of each bundled clip. A clip is read from ``sample_videos/<name>.mp4`` and its
-``.json`` sidecar when both exist (so the codec's artefacts are part of the
-test); otherwise the same frames are regenerated in memory with
-``synthetic.video_frames``. The output says which.
+otherwise) and every ``frame_step``-th frame of each bundled clip. A clip is
+read from ``sample_videos/<name>.mp4`` and its ``.json`` sidecar when both
+exist (so the codec's artefacts are part of the test); otherwise the same
+frames are regenerated in memory with ``synthetic.video_frames``. The output
+says which.
 
 Methods: the paper preset, the default preset, the OpenCV baseline "opencv"
 (:class:`OpenCVBaseline`: blur, Canny with thresholds from the gradient noise
@@ -758,13 +759,13 @@ def _format_headline(report: EvaluationReport) -> list[str]:
         hit_ok = default.hit_rate >= TARGET_HIT_RATE
         rate_ok = default.false_reliable_rate <= TARGET_FALSE_RELIABLE
         bound_ok = default.false_reliable_upper95 <= TARGET_FALSE_RELIABLE
+        resolved = "resolved" if bound_ok else f"not resolved by {default.n_negatives} negatives"
         lines.append(
             f"targets, default preset: hit {default.hit_rate:.3f} (>= {TARGET_HIT_RATE:g}: "
             f"{'met' if hit_ok else 'MISSED'}); false rel {default.false_reliable_rate:.3f} "
             f"(<= {TARGET_FALSE_RELIABLE:g}: {'met' if rate_ok else 'MISSED'}; 95% upper bound "
             f"{default.false_reliable_upper95:.3f} "
-            f"{'<=' if bound_ok else '>'} {TARGET_FALSE_RELIABLE:g}: "
-            f"{'resolved' if bound_ok else 'not resolved by ' + str(default.n_negatives) + ' negatives'})")
+            f"{'<=' if bound_ok else '>'} {TARGET_FALSE_RELIABLE:g}: {resolved})")
     return lines
 
 

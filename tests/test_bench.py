@@ -74,4 +74,5 @@ def test_main_json_parses(capsys):
     assert all(r["total_ms"] > 0 for r in data["rows"])
     assert all({"speedup_vs_opencv", "speedup_vs_opencv_median"} <= set(r) for r in data["rows"])
     assert data["baseline"] == "opencv"
-    assert len(data["frame_noise_sigmas"]) == len(data["frame_conditions"]) == data["frames_per_shape"]
+    assert len(data["frame_noise_sigmas"]) == len(data["frame_conditions"])
+    assert len(data["frame_conditions"]) == data["frames_per_shape"]
