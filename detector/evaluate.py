@@ -287,6 +287,27 @@ def evaluation_methods() -> dict[str, LineMethod]:
             "opencv_median": OpenCVBaseline("median")}
 
 
+#: Each of the default preset's departures from the paper, undone one at a time.
+ABLATIONS: dict[str, dict[str, Any]] = {
+    "-background": {"threshold_mode": "mean"},
+    "-gaps": {"gap_max_px": 0},
+    "-edge_runs": {"drop_edge_runs": False},
+    "-window": {"intercept_window_bins": 1},
+    "-refine": {"refine": False},
+    "-line_score": {"min_line_score": 0.0},
+    "-margin": {"min_peak_margin": 0.0, "min_line_score": 0.0},
+    "-fraction": {"min_vote_fraction": 0.0, "min_line_score": 0.0},
+}
+
+
+def ablation_methods() -> dict[str, LineMethod]:
+    """The default preset, then the default with each of ``ABLATIONS`` undone."""
+    methods: dict[str, LineMethod] = {"default": Detector(DetectorParams.default())}
+    for suffix, overrides in ABLATIONS.items():
+        methods["default" + suffix] = Detector(DetectorParams.default(**overrides))
+    return methods
+
+
 @contextlib.contextmanager
 def single_threaded_opencv() -> Iterator[None]:
     """Run OpenCV on one thread inside the block (fair timing on one core), then restore."""
@@ -670,7 +691,8 @@ def _method_report(name: str, outcomes: list[FrameOutcome], conditions: list[str
 
 
 def run_evaluation(n: int = 400, seed: int = 0, include_clips: bool = True,
-                   n_negatives: int | None = None) -> EvaluationReport:
+                   n_negatives: int | None = None,
+                   methods: dict[str, LineMethod] | None = None) -> EvaluationReport:
     """Score every method on the same frames.
 
     Parameters
@@ -683,13 +705,15 @@ def run_evaluation(n: int = 400, seed: int = 0, include_clips: bool = True,
         Also score the bundled clips (every ``CLIP_FRAME_STEP``-th frame).
     n_negatives : int or None
         Number of extra negative scenes; None means ``n``.
+    methods : dict or None
+        The rows, by name; None means ``evaluation_methods()``.
 
     Returns
     -------
     EvaluationReport
     """
     n_negatives = n if n_negatives is None else n_negatives
-    methods = evaluation_methods()
+    methods = evaluation_methods() if methods is None else methods
     clips = clip_sources() if include_clips else []
     frame_sources = [(SCENES_SOURCE, scene_frames(n, seed))]
     if n_negatives:
@@ -812,7 +836,8 @@ def format_table(report: EvaluationReport) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m detector evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--json]``."""
+    """``python -m detector evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--ablation]
+    [--json]``."""
     parser = argparse.ArgumentParser(prog="python -m detector evaluate",
                                      description="Accuracy on generated scenes and the bundled clips.")
     parser.add_argument("--n", type=int, default=400, help="number of generated scenes (400)")
@@ -822,6 +847,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the scene set and the extra negatives (0)")
     parser.add_argument("--no-clips", action="store_true", help="score the generated scenes only")
+    parser.add_argument("--ablation", action="store_true",
+                        help="rows: the default preset with each of its changes undone in turn")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     args = parser.parse_args(argv)
     if args.n < 1:
@@ -829,7 +856,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.negatives is not None and args.negatives < 0:
         parser.error("--negatives must be at least 0")
     report = run_evaluation(n=args.n, seed=args.seed, include_clips=not args.no_clips,
-                            n_negatives=args.negatives)
+                            n_negatives=args.negatives,
+                            methods=ablation_methods() if args.ablation else None)
     print(json.dumps(report.to_dict(), indent=2) if args.json else format_table(report))
     return 0
 
