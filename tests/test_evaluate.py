@@ -253,11 +253,14 @@ def test_main_defaults_the_extra_negatives_to_n(monkeypatch, capsys):
 
     monkeypatch.setattr(evaluate, "run_evaluation", fake_run)
     assert evaluate.main([]) == 0
-    assert seen == {"n": 400, "seed": 0, "include_clips": True, "n_negatives": None}
+    assert seen == {"n": 400, "seed": 0, "include_clips": True, "n_negatives": None,
+                    "methods": None}
     assert evaluate.main(["--json"]) == 0
     assert evaluate.main(["--n", "40"]) == 0
     assert seen["n"] == 40 and seen["n_negatives"] is None
     assert evaluate.main(["--negatives", "0"]) == 0 and seen["n_negatives"] == 0
+    assert evaluate.main(["--ablation"]) == 0
+    assert list(seen["methods"]) == ["default"] + ["default" + k for k in evaluate.ABLATIONS]
     capsys.readouterr()
     with pytest.raises(SystemExit):
         evaluate.main(["--negatives", "-1"])
