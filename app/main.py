@@ -56,6 +56,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   description="Real-time cable and chain following (after the 1989 EAVE-WEST paper): "
                               "steering, parameters, sources, recordings and live streams.")
     app.state.service = Service(settings)
+    app.add_middleware(SteeringFastPath, steering_json=app.state.service.pipeline.steering.json)
     for module in (steering, params, presets, source, recordings, detect, system, stream):
         app.include_router(module.router, prefix="/api")
 
@@ -81,6 +82,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         def fallback_page():
             return FALLBACK_PAGE
     return app
+
+
+class SteeringFastPath:
+    """Answers ``GET /api/steering`` before routing and dependency injection: it is polled at
+    100 Hz by the vehicle controller and must stay well under a millisecond of work. The
+    FastAPI route with the same path documents it and serves it when this is bypassed."""
+
+    def __init__(self, app, steering_json):
+        self.app = app
+        self.steering_json = steering_json
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and scope["path"] == "/api/steering" and scope["method"] == "GET":
+            body = self.steering_json().encode()
+            await send({"type": "http.response.start", "status": 200, "headers": [
+                (b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+            await send({"type": "http.response.body", "body": body})
+            return
+        await self.app(scope, receive, send)
 
 
 class Server(uvicorn.Server):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,7 @@ from app.sinks.stream import StreamHub
 from app.sources import SourceNotFound, default_spec, resolve
 
 log = logging.getLogger("cabletrack")
+GIL_SWITCH_INTERVAL_S = 0.0005
 
 
 class Service:
@@ -46,6 +48,9 @@ class Service:
 
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
         s = self.settings
+        # The event loop answers the steering polls while sink threads run Python code; with
+        # the default 5 ms GIL switch interval one of them can hold a poll for a whole slice.
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         self.stream.bind_loop(loop)
         self.rerun = RerunSink(bind_host=s.host, grpc_port=s.rerun_grpc_port, memory_limit=s.rerun_memory_limit,
                                recordings_dir=s.recordings_dir, min_free_mb=s.record_min_free_mb,

@@ -40,6 +40,7 @@ TRUTH_RGB = (80, 160, 255)
 END_RGB = (255, 255, 0)
 STEERING_RGB = (255, 0, 255)
 THRESHOLD_RGB = (255, 60, 60)
+MARKER_HEIGHT_STEP = 500  # counts; the marker's height follows the histogram peak in steps
 FLUSH_INTERVAL_S = 1.0
 FLUSH_TIMEOUT_S = 2.0
 _CLEARED = ("camera/line", "camera/ends", "camera/steering")
@@ -72,11 +73,14 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
+VIRIDIS_RGB = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)[:, 0, ::-1].copy()
+
+
 def colormapped(accumulator: np.ndarray) -> np.ndarray:
     """The accumulator as an RGB heatmap (viridis, scaled to its own peak)."""
     peak = int(accumulator.max())
     scaled = (accumulator * (255.0 / peak)).astype(np.uint8) if peak > 0 else np.zeros(accumulator.shape, np.uint8)
-    return cv2.cvtColor(cv2.applyColorMap(scaled, cv2.COLORMAP_VIRIDIS), cv2.COLOR_BGR2RGB)
+    return VIRIDIS_RGB[scaled]
 
 
 def hough_axes(slopes_deg: np.ndarray, intercepts_px: np.ndarray) -> rr.Points2D:
@@ -87,6 +91,13 @@ def hough_axes(slopes_deg: np.ndarray, intercepts_px: np.ndarray) -> rr.Points2D
     positions = [(0.0, i + 0.5) for i in rows] + [(j + 0.5, float(n_slopes)) for j in cols]
     labels = [f"{slopes_deg[i]:+.0f} deg" for i in rows] + [f"{intercepts_px[j]:.0f} px" for j in cols]
     return rr.Points2D(positions, labels=labels, radii=0.3, colors=(255, 255, 255), show_labels=True)
+
+
+def threshold_marker(n_bins: int, threshold_bin: int, height_steps: int) -> rr.BarChart:
+    """A single red bar at the threshold, as tall as the histogram's peak."""
+    marker = np.zeros(n_bins, np.uint32)
+    marker[threshold_bin] = max(height_steps, 1) * MARKER_HEIGHT_STEP
+    return rr.BarChart(marker, color=THRESHOLD_RGB)
 
 
 def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple[str, Any]]:
@@ -126,10 +137,8 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
     else:
         out.append(("hough/peak", rr.Clear(recursive=False)))
 
-    out.append(("histogram/counts", rr.BarChart(d.histogram, color=(180, 180, 180))))
-    marker = np.zeros(len(d.histogram), np.int64)
-    marker[int(np.clip(round(d.threshold), 0, len(marker) - 1))] = max(int(d.histogram.max()), 1)
-    out.append(("histogram/threshold", rr.BarChart(marker, color=THRESHOLD_RGB)))
+    # uint32 counts: the SDK converts int64 tensors about three times slower
+    out.append(("histogram/counts", rr.BarChart(d.histogram.astype(np.uint32), color=(180, 180, 180))))
 
     scalars: dict[str, float | None] = {
         "stats/steering_x_px": d.steering_x_px, "stats/steering_offset": d.steering_offset,
@@ -192,7 +201,7 @@ class RerunSink(QueuedSink):
         self.grpc_url = self._server.uri
         self._recordings: dict[str, Recording] = {}
         self._active: Recording | None = None
-        self._axes_logged: dict[int, tuple] = {}
+        self._logged: dict[tuple[int, str], tuple] = {}  # (stream, path) -> what was logged
         self._last_rate: tuple[int, float] | None = None  # (frame_index, captured_monotonic)
         self.last_recording_error: str | None = None
         self._last_params: ParamsState | None = None
@@ -239,6 +248,9 @@ class RerunSink(QueuedSink):
             fps = (r.frame_index - self._last_rate[0]) / (r.captured_monotonic - self._last_rate[1])
         self._last_rate = (r.frame_index, r.captured_monotonic)
         entities = frame_entities(r, jpeg.tobytes(), fps)
+        histogram = r.detection.histogram
+        marker_key = (len(histogram), int(np.clip(round(r.detection.threshold), 0, len(histogram) - 1)),
+                      max(int(histogram.max()), 1) // MARKER_HEIGHT_STEP)
         for stream in self._streams():
             stream.set_time("frame", sequence=r.frame_index)
             stream.set_time("capture_time", timestamp=r.captured_at)
@@ -246,13 +258,20 @@ class RerunSink(QueuedSink):
                 stream.set_time("video_time", duration=r.video_time_s)
             key = (len(r.detection.slopes_deg), float(r.detection.slopes_deg[0]), len(r.detection.intercepts_px),
                    float(r.detection.intercepts_px[0]))
-            if self._axes_logged.get(id(stream)) != key:
-                stream.log("hough/axes", hough_axes(r.detection.slopes_deg, r.detection.intercepts_px))
-                self._axes_logged[id(stream)] = key
+            self._log_if_changed(stream, "hough/axes", key,
+                                 lambda: hough_axes(r.detection.slopes_deg, r.detection.intercepts_px))
+            self._log_if_changed(stream, "histogram/threshold", marker_key, lambda: threshold_marker(*marker_key))
             for path, entity in entities:
                 stream.log(path, entity)
         if self._active is not None:
             self._active.frames += 1
+
+    def _log_if_changed(self, stream: rr.RecordingStream, path: str, key: tuple, entity) -> None:
+        """Log slow-changing entities only when they change: the viewer shows the latest
+        value at any time, so the timeline stays right at a fraction of the cost."""
+        if self._logged.get((id(stream), path)) != key:
+            stream.log(path, entity())
+            self._logged[(id(stream), path)] = key
 
     def handle_event(self, event: Any) -> None:
         if isinstance(event, ParamsState):
@@ -318,7 +337,7 @@ class RerunSink(QueuedSink):
         self._active = None
         stream, rec.stream = rec.stream, None
         rec.stopped_at = time.time()
-        self._axes_logged.pop(id(stream), None)
+        self._forget(stream)
         if not _close_stream(stream):
             rec.error = self.last_recording_error = "the file did not finish writing in time"
         log.info("recording %s stopped: %d frames, %s", rec.id, rec.frames, rec.path)
@@ -331,9 +350,12 @@ class RerunSink(QueuedSink):
         stream, rec.stream = rec.stream, None
         rec.error = self.last_recording_error = message
         rec.stopped_at = time.time()
-        self._axes_logged.pop(id(stream), None)
+        self._forget(stream)
         # A sink that failed to write may never finish closing: abandon it in a daemon thread.
         threading.Thread(target=stream.disconnect, name="rerun-abandon", daemon=True).start()
+
+    def _forget(self, stream: rr.RecordingStream) -> None:
+        self._logged = {k: v for k, v in self._logged.items() if k[0] != id(stream)}
 
     def _log_params(self, state: ParamsState, streams: list[rr.RecordingStream]) -> None:
         changes = ", ".join(f"{k}={v!r}" for k, v in state.changed.items()) or "no change"

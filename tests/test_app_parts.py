@@ -1,0 +1,216 @@
+"""The service's parts on their own: params store, presets, sources, sink queues, steering store."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from app.params_store import ParamsError, ParamsStore, PresetStore, validate_preset_name
+from app.pipeline import SteeringStore, dumps, empty_summary
+from app.sinks.base import QueuedSink
+from app.sinks.stream import Latest
+from app.sources import (ImageFolderSource, SourceError, SourceNotFound, SyntheticSource, VideoFileSource,
+                         open_source, resolve)
+from detector import DetectorParams
+
+
+# --- params -----------------------------------------------------------------------------------------
+
+def test_store_versions_validates_and_notifies():
+    store = ParamsStore(DetectorParams.default())
+    seen = []
+    unsubscribe = store.subscribe(seen.append)
+    state = store.update({"row_step": 2, "angle_max_deg": 20}, "rest")
+    assert state.version == 2 and state.params.row_step == 2 and state.source == "rest"
+    assert isinstance(state.params.angle_max_deg, float) and state.changed == {"row_step": 2, "angle_max_deg": 20.0}
+    with pytest.raises(ParamsError) as bad:
+        store.update({"row_step": 0, "polarity": "up", "nope": 1}, "rest")
+    assert {name for name, _ in bad.value.errors} == {"row_step", "polarity", "nope"}
+    assert store.state is state and [s.version for s in seen] == [2]
+    unsubscribe()
+    store.update({"row_step": 3}, "viser")
+    assert len(seen) == 1
+
+
+def test_store_survives_a_broken_subscriber():
+    store = ParamsStore(DetectorParams.default())
+    store.subscribe(lambda state: 1 / 0)
+    assert store.update({"row_step": 5}, "ui").params.row_step == 5
+
+
+def test_concurrent_updates_each_get_their_own_version():
+    store = ParamsStore(DetectorParams.default())
+    threads = [threading.Thread(target=lambda k=k: [store.update({"row_step": k + 1}, "rest") for _ in range(50)])
+               for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert store.state.version == 1 + 4 * 50
+
+
+def test_presets_on_disk(tmp_path):
+    presets = PresetStore(tmp_path / "presets")
+    assert presets.names() == ["paper", "default"]
+    assert presets.load("paper") == DetectorParams.paper()
+    presets.save("night", DetectorParams.default(polarity="bright"))
+    assert presets.load("night").polarity == "bright" and "night" in presets.names()
+    (tmp_path / "presets" / "junk.json").write_text("{not json")
+    with pytest.raises(ParamsError):
+        presets.load("junk")
+    with pytest.raises(KeyError):
+        presets.load("missing")
+    with pytest.raises(PermissionError):
+        presets.delete("default")
+    presets.delete("night")
+    for name in ("../x", "a/b", "", "x" * 65, "a.b"):
+        with pytest.raises(ValueError):
+            validate_preset_name(name)
+
+
+# --- sources ------------------------------------------------------------------------------------------
+
+def write_clip(path, n_frames: int, fps: float = 20.0) -> None:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (64, 48))
+    for k in range(n_frames):
+        writer.write(np.full((48, 64, 3), (10 * k) % 256, np.uint8))
+    writer.release()
+
+
+def test_video_file_loops_seeks_and_reports_fps(tmp_path):
+    clip = tmp_path / "clip.mp4"
+    write_clip(clip, 5)
+    source = open_source(resolve(str(clip)), loop=True)
+    assert isinstance(source, VideoFileSource) and source.fps == 20 and source.frame_count == 5
+    positions = [source.read().position for _ in range(7)]
+    assert positions == [0, 1, 2, 3, 4, 0, 1]
+    source.seek(3)
+    frame = source.read()
+    assert frame.position == 3 and frame.video_time_s == pytest.approx(0.15)
+    with pytest.raises(ValueError):
+        source.seek(5)
+    once = open_source(resolve(str(clip)), loop=False)
+    assert [once.read() is not None for _ in range(6)] == [True] * 5 + [False]
+
+
+def test_broken_and_truncated_files_are_source_errors(tmp_path):
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"definitely not a video" * 10)
+    with pytest.raises(SourceError, match="cannot open"):
+        open_source(resolve(str(junk)))
+    clip = tmp_path / "long.mp4"
+    write_clip(clip, 60)
+    data = clip.read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) // 2])  # the index (moov) is at the end: nothing opens
+    with pytest.raises(SourceError):
+        source = open_source(resolve(str(cut)))
+        for _ in range(60):
+            source.read()
+
+
+def test_resolve_names_what_is_missing(tmp_path):
+    with pytest.raises(SourceNotFound, match="no such file"):
+        resolve(str(tmp_path / "nothing.mp4"))
+    with pytest.raises(SourceNotFound, match="choose one of"):
+        resolve("synthetic:nowhere")
+    with pytest.raises(SourceNotFound, match="no sample clip"):
+        resolve("sample:nowhere")
+    assert resolve("3").kind == "camera" and resolve("rtsp://cam/1").kind == "stream"
+    assert resolve("sway_drift").kind == "sample" and resolve("synthetic:turbid").kind == "synthetic"
+
+
+def test_image_folder_and_synthetic_sources(tmp_path):
+    for k in range(3):
+        cv2.imwrite(str(tmp_path / f"f{k}.png"), np.full((20, 30), k * 50, np.uint8))
+    (tmp_path / "notes.txt").write_text("ignored")
+    folder = open_source(resolve(str(tmp_path)), folder_fps=5.0)
+    assert isinstance(folder, ImageFolderSource) and folder.frame_count == 3
+    assert [int(folder.read().image.mean()) for _ in range(4)] == [0, 50, 100, 0]
+    (tmp_path / "f1.png").write_bytes(b"broken")
+    folder.seek(1)
+    with pytest.raises(SourceError, match="not a readable image"):
+        folder.read()
+    synthetic = open_source(resolve("synthetic:sway_drift"))
+    assert isinstance(synthetic, SyntheticSource) and not synthetic.seekable
+    frame = synthetic.read()
+    assert frame.image.shape == (480, 640) and frame.truth["has_target"]
+
+
+# --- sinks and channels ----------------------------------------------------------------------------------
+
+class SlowSink(QueuedSink):
+    def __init__(self):
+        super().__init__("slow", max_frames=3)
+        self.handled = []
+        self.release = threading.Event()
+
+    def handle_frame(self, frame):
+        self.release.wait(5)
+        if frame == "boom":
+            raise RuntimeError("bad frame")
+        self.handled.append(frame)
+
+
+def test_a_slow_sink_drops_its_oldest_frames_without_blocking():
+    sink = SlowSink()
+    sink.start()
+    start = time.perf_counter()
+    for k in range(100):
+        sink.offer(k)
+    assert time.perf_counter() - start < 0.05  # offering never waits for the sink
+    sink.offer("boom")
+    sink.release.set()
+    deadline = time.monotonic() + 5
+    while sink.metrics()["queued"] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    sink.close()
+    metrics = sink.metrics()
+    assert metrics["dropped"] >= 96 and metrics["errors"] == 1 and "bad frame" in metrics["last_error"]
+    assert sink.handled[-2:] == [98, 99]  # the newest survive
+    assert not metrics["alive"]
+
+
+def test_latest_gives_slow_readers_only_the_newest():
+    async def scenario():
+        channel = Latest()
+        got = []
+
+        async def reader():
+            async for value in channel.follow():
+                got.append(value)
+                await asyncio.sleep(0.05)  # slower than the publisher
+
+        task = asyncio.create_task(reader())
+        await asyncio.sleep(0)
+        for k in range(20):
+            channel.publish(k)
+            await asyncio.sleep(0.005)
+        await asyncio.sleep(0.1)
+        channel.close()
+        await asyncio.wait_for(task, 1)
+        return got, channel.readers
+    got, readers = asyncio.run(scenario())
+    assert got[0] == 0 and got[-1] == 19 and len(got) < 10 and got == sorted(got) and readers == 0
+
+
+def test_steering_store_goes_stale_by_age():
+    store = SteeringStore(stale_after_ms=50)
+    import json
+    first = json.loads(store.json())
+    assert first["stale"] is True and first["age_ms"] is None and first["found"] is False
+
+    class Result:
+        summary = {**empty_summary(), "frame_index": 7, "found": True, "steering_x_px": np.float64(12.5)}
+        captured_monotonic = time.perf_counter()
+    store.update(Result)
+    fresh = json.loads(store.json())
+    assert fresh["stale"] is False and fresh["frame_index"] == 7 and fresh["steering_x_px"] == 12.5
+    time.sleep(0.08)
+    assert json.loads(store.json())["stale"] is True
+    assert dumps({"n": np.int64(3), "a": np.arange(2)}) == '{"n":3,"a":[0,1]}'
