@@ -116,26 +116,30 @@ def row_statistics(gray: np.ndarray, row_step: int, with_noise: bool, hist4: np.
 
 
 @njit(cache=True, nogil=True)
+def _correct_edge(row, out, half, scale, first, step):
+    # Column first + step * c mirrors k = half - c pixels g(1)..g(k), counted inward from
+    # the edge; the odd extension has 2 g(0) - g(j) there instead, which adds
+    # 2 * (k * g(0) - S(k)) to the window's sum, S(k) = g(1) + ... + g(k).
+    edge_level = np.int64(row[first])
+    mirrored_sum = np.int64(0)
+    for j in range(1, half + 1):
+        mirrored_sum += row[first + step * j]
+    for c in range(half):
+        k = half - c
+        value = out[first + step * c] + scale * (k * edge_level - mirrored_sum) + 0.5
+        out[first + step * c] = 0 if value < 0.0 else (255 if value > 255.0 else int(value))
+        mirrored_sum -= row[first + step * k]
+
+
+@njit(cache=True, nogil=True)
 def _odd_border_correction(rows, background, half, window):
     n_rows, cols = rows.shape
     if cols <= 2 * half + 1:
         return  # the window spans the frame: no edge region to correct
+    scale = 2.0 / window
     for r in range(n_rows):
-        for side in range(2):
-            step = 1 if side == 0 else -1
-            edge = 0 if side == 0 else cols - 1
-            edge_level = np.int64(rows[r, edge])
-            # Column `edge + step * c` mirrors k = half - c pixels, g(1)..g(k) counted
-            # inward from the edge; the odd extension has 2 g(0) - g(j) there instead,
-            # which adds 2 * (k * g(0) - S(k)) to the window's sum.
-            mirrored_sum = np.int64(0)
-            for j in range(1, half + 1):
-                mirrored_sum += rows[r, edge + step * j]
-            for c in range(half):
-                k = half - c
-                value = background[r, edge + step * c] + 2.0 * (k * edge_level - mirrored_sum) / window
-                background[r, edge + step * c] = min(255.0, max(0.0, value + 0.5))
-                mirrored_sum -= rows[r, edge + step * k]
+        _correct_edge(rows[r], background[r], half, scale, 0, 1)
+        _correct_edge(rows[r], background[r], half, scale, cols - 1, -1)
 
 
 def running_background(rows: np.ndarray, window_px: int, out: np.ndarray) -> np.ndarray:
