@@ -125,15 +125,14 @@ def report(result: dict, source_fps: float) -> dict:
     fps = (end["frames"] - start["frames"]) / result["elapsed_s"]
     steering = np.array(result["steering_ms"])
     rss = np.array([mb for _, mb in result["rss"]])
-    half = len(rss) // 2
+    quarters = [float(q.mean()) for q in np.array_split(rss, 4)]
     latency = end["latency_ms"]
     figures = {
         "sustained_fps": fps, "source_fps": source_fps,
         "capture_to_steering_ms": {k: latency[k] for k in ("p50", "p95", "p99")},
         "steering_client_ms": {f"p{q}": float(np.percentile(steering, q)) for q in (50, 95, 99)},
         "steering_requests": len(steering),
-        "rss_mb": {"peak": float(rss.max()), "first_half_mean": float(rss[:half].mean()),
-                   "second_half_mean": float(rss[half:].mean()), "last": float(rss[-1])},
+        "rss_mb": {"peak": float(rss.max()), "quarter_means": quarters, "last": float(rss[-1])},
         "detector_share": end["detector_share"], "detect_ms": end["detect_ms"],
         "sink_drops": {name: s["dropped"] - start["sinks"][name]["dropped"] for name, s in end["sinks"].items()},
         "ws_messages": {k: v for k, v in result["counts"].items() if k.startswith("ws")},
@@ -142,8 +141,8 @@ def report(result: dict, source_fps: float) -> dict:
         "sustains the source fps": fps >= 0.97 * source_fps,
         "p95 capture->steering <= 15 ms": latency["p95"] <= 15.0,
         "/api/steering p99 <= 5 ms": figures["steering_client_ms"]["p99"] <= 5.0,
-        "RSS flat (2nd half within 5% of 1st)": figures["rss_mb"]["second_half_mean"]
-                                               <= 1.05 * figures["rss_mb"]["first_half_mean"],
+        # The first half includes Rerun's live buffer filling up to its limit, by design.
+        "RSS flat (last quarter within 3% of the third)": quarters[3] <= 1.03 * quarters[2],
     }
     figures["targets"] = targets
     return figures
@@ -155,8 +154,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--source", default="sway_drift", help="sample clip or any source spec")
     parser.add_argument("--duration-s", type=float, default=60.0, help="measured time (300 for the RSS target)")
     parser.add_argument("--warmup-s", type=float, default=5.0)
-    parser.add_argument("--rerun-memory-limit", default="64MB",
-                        help="live gRPC buffer; RSS grows until it is full, so keep it small here")
+    parser.add_argument("--rerun-memory-limit", default="16MB",
+                        help="Rerun's live gRPC buffer: RSS grows until it is full (by design), so keep it "
+                             "small to see the plateau within the run")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     args = parser.parse_args(argv)
 
@@ -199,8 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  capture -> steering ms    p50 {c['p50']:.2f}  p95 {c['p95']:.2f}  p99 {c['p99']:.2f}")
     print(f"  GET /api/steering ms      p50 {s['p50']:.2f}  p95 {s['p95']:.2f}  p99 {s['p99']:.2f}"
           f"  ({figures['steering_requests']} requests at 100 Hz, keep-alive)")
-    print(f"  server RSS MB             peak {r['peak']:.0f}  1st half {r['first_half_mean']:.0f}"
-          f"  2nd half {r['second_half_mean']:.0f}")
+    print(f"  server RSS MB             peak {r['peak']:.0f}  mean per quarter of the run "
+          + " / ".join(f"{q:.0f}" for q in r["quarter_means"]))
     share = figures["detector_share"]
     print(f"  detector share of frame   {share * 100:.1f} %  (detect p50 {figures['detect_ms']['p50']:.2f} ms)"
           if share is not None else "  detector share of frame   n/a")

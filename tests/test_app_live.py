@@ -231,3 +231,23 @@ def test_shutdown_does_not_hang_with_stream_clients(start_server):
     assert took_s < 6, f"shutdown took {took_s:.1f} s"
     # uvicorn re-raises the SIGTERM after its graceful shutdown, hence -15 rather than 0
     assert server.process.returncode in (0, -15) and "Application shutdown complete" in server.log()
+
+
+def test_dropped_stream_is_retried_with_backoff(start_server):
+    upstream = start_server("--source", SAMPLE_CLIP)
+    server = start_server("--source", upstream.url + "/api/stream.mjpg")
+    server.wait_for(lambda: (server.steering()["frame_index"] or 0) > 10, what="frames from the stream")
+    status = server.client.get("/api/source").json()
+    assert status["kind"] == "stream" and status["live"] and status["state"] == "playing"
+    assert server.steering()["found"]
+    upstream.stop()
+    status = server.wait_for(lambda: (s := server.client.get("/api/source").json())["reconnect_attempts"] >= 2 and s,
+                             timeout_s=10, what="reconnect attempts")
+    assert status["state"] == "reconnecting" and "retry" in status["message"]
+    assert server.steering()["stale"] is True
+    assert "reconnecting" in server.log()
+
+
+def test_root_serves_a_page(live_server):
+    response = live_server.client.get("/")
+    assert response.status_code == 200 and "text/html" in response.headers["content-type"]
