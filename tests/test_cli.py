@@ -49,5 +49,6 @@ def test_detect_text_output_and_success_exit(tmp_path):
     result = run_cli("detect", str(image), str(blank), "--preset", "paper")
     assert result.returncode == 0, result.stderr
     first, second = result.stdout.splitlines()
-    assert "steering_x_px=320" in first and "reliable=True" in first
+    steering = float(first.split("steering_x_px=")[1].split()[0])
+    assert abs(steering - 320.0) <= 8.0 and "reliable=True" in first  # one 8-px bin
     assert "no line found" in second
