@@ -48,18 +48,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from app.main import make_server
     try:
-        server = make_server(settings, args.log_level)
+        server = make_server(settings, args.log_level, on_started=print_urls)
     except ValueError as exc:
         print(f"cabletrack: {exc}", file=sys.stderr)
         return 2
-    service = server.service
-    original_startup = server.startup
-
-    async def startup_then_print(sockets=None):
-        await original_startup(sockets)
-        if server.started:
-            print_urls(service)
-    server.startup = startup_then_print
     server.run()
     return 0
 

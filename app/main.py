@@ -107,17 +107,24 @@ class Server(uvicorn.Server):
     """uvicorn waits for open responses before the app's shutdown; MJPEG and WebSocket
     streams never end by themselves, so end them first."""
 
-    def __init__(self, config: uvicorn.Config, service: Service):
+    def __init__(self, config: uvicorn.Config, service: Service, on_started=None):
         super().__init__(config)
         self.service = service
+        self.on_started = on_started
+
+    async def startup(self, sockets=None):
+        await super().startup(sockets)
+        if self.started and self.on_started is not None:
+            self.on_started(self.service)
 
     async def shutdown(self, sockets=None):
         self.service.begin_shutdown()
         await super().shutdown(sockets)
 
 
-def make_server(settings: Settings, log_level: str = "info") -> Server:
+def make_server(settings: Settings, log_level: str = "info", on_started=None) -> Server:
+    """A uvicorn server for the app; ``on_started(service)`` runs once the port is bound."""
     app = create_app(settings)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
                             timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S, lifespan="on")
-    return Server(config, app.state.service)
+    return Server(config, app.state.service, on_started)

@@ -24,7 +24,8 @@ from detector.params import FIELD_NAMES, PRESETS
 log = logging.getLogger("cabletrack.params")
 
 ChangeSource = Literal["startup", "rest", "ui", "viser", "lighting", "preset"]
-PRESET_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+# Names that become file names (presets, recordings): nothing path-like gets through.
+SAFE_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _FLOAT_FIELDS = frozenset(f.name for f in fields(DetectorParams) if isinstance(f.default, float))
 
 
@@ -129,7 +130,7 @@ class ParamsStore:
 
 
 def validate_preset_name(name: str) -> str:
-    if not PRESET_NAME.match(name):
+    if not SAFE_NAME.match(name):
         raise ValueError(f"bad name {name!r}: use 1-64 letters, digits, '_' or '-'")
     return name
 
@@ -141,7 +142,7 @@ class PresetStore:
         self.directory = directory
 
     def names(self) -> list[str]:
-        saved = sorted(p.stem for p in self.directory.glob("*.json") if PRESET_NAME.match(p.stem))
+        saved = sorted(p.stem for p in self.directory.glob("*.json") if SAFE_NAME.match(p.stem))
         return list(PRESETS) + [n for n in saved if n not in PRESETS]
 
     def is_builtin(self, name: str) -> bool:

@@ -143,7 +143,10 @@ class Pipeline:
         return self._sinks
 
     # --- lifecycle -----------------------------------------------------------------------------
-    def start(self, spec: SourceSpec | None) -> None:
+    def start(self, spec: SourceSpec | None, error: str | None = None) -> None:
+        """Run the worker on ``spec``; without one, wait in the error state ``error`` for a switch."""
+        if spec is None and error is not None:
+            self._set_state("error", error)
         self._thread = threading.Thread(target=self._run, name="pipeline", daemon=True)
         self._thread.start()
         if spec is not None:

@@ -68,12 +68,9 @@ class Service:
         if s.rerun_web_viewer:
             self.web_assets.prepare_in_background()
         try:
-            spec = resolve(s.source or default_spec())
-        except SourceNotFound as exc:
-            spec = None
-            self.pipeline.state, self.pipeline.message = "error", str(exc)
-            log.error("source: %s", exc)
-        self.pipeline.start(spec)
+            self.pipeline.start(resolve(s.source or default_spec()))
+        except SourceNotFound as exc:  # stay up, so a client can read the error and switch source
+            self.pipeline.start(None, error=str(exc))
 
     def add_sink(self, sink: QueuedSink) -> None:
         """Attach a sink (the viser panel uses this too); it starts receiving the next frame."""

@@ -206,3 +206,22 @@ def test_non_loopback_host_without_token_gets_a_generated_one():
     assert ensure_token(loopback) is None and loopback.token is None
     configured = Settings(host="192.168.1.5", token="given")
     assert ensure_token(configured) is None and configured.token.get_secret_value() == "given"
+
+
+def test_missing_startup_source_is_an_error_state_not_a_crash(start_server):
+    server = start_server("--source", "/no/such/clip.mp4")
+    status = server.client.get("/api/source").json()
+    assert status["state"] == "error" and "no such file" in status["message"]
+    assert server.client.get("/api/health").json()["status"] == "ok"
+    assert server.steering()["stale"] is True
+    assert server.client.put("/api/source", json={"source": "sway_drift"}).json()["state"] == "playing"
+
+
+def test_bad_startup_settings_exit_with_a_message(tmp_path):
+    import subprocess
+    import sys
+    for args, needle in ((["--preset", "nope"], "unknown preset 'nope'"), (["--preset", "../x"], "bad name"),
+                         (["--port", "99999"], "port")):
+        run = subprocess.run([sys.executable, "-m", "app", "serve", "--data-dir", str(tmp_path), *args],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert run.returncode == 2 and needle in run.stderr, (args, run.stderr[-500:])

@@ -9,7 +9,7 @@ from fastapi.responses import FileResponse
 
 from app.api.deps import field_errors_response, get_service, require_token
 from app.api.models import RecordingInfo, RecordingList, RecordingRequest
-from app.params_store import PRESET_NAME
+from app.params_store import SAFE_NAME
 from app.service import Service
 
 router = APIRouter(tags=["recordings"])
@@ -46,7 +46,7 @@ def control_recording(body: RecordingRequest, service: Service = Depends(get_ser
             responses={200: {"content": {"application/octet-stream": {}}}, 404: {}})
 def download_recording(recording_id: str = Path(description="The recording's name"),
                        service: Service = Depends(get_service)):
-    if not PRESET_NAME.match(recording_id):
+    if not SAFE_NAME.match(recording_id):
         raise field_errors_response([("recording_id", "use 1-64 letters, digits, '_' or '-'")], "path")
     path = service.rerun.recording_path(recording_id)
     if path is None or not path.is_file():

@@ -26,7 +26,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from app.params_store import ParamsState, PRESET_NAME
+from app.params_store import ParamsState, SAFE_NAME
 from app.pipeline import FrameResult
 from app.sinks.base import QueuedSink
 
@@ -222,7 +222,7 @@ class RerunSink(QueuedSink):
         known = dict(self._recordings)
         if self.recordings_dir.is_dir():
             for path in sorted(self.recordings_dir.glob("*.rrd")):
-                if path.stem not in known and PRESET_NAME.match(path.stem):
+                if path.stem not in known and SAFE_NAME.match(path.stem):
                     known[path.stem] = Recording(path.stem, path, path.stat().st_mtime, path.stat().st_mtime)
         return [rec.to_dict() for rec in known.values()]
 
