@@ -1,0 +1,190 @@
+"""The web page end to end: real headless Chromium (Debian's) against a real server playing a clip."""
+
+from __future__ import annotations
+
+import os
+import textwrap
+from pathlib import Path
+
+import cv2
+import pytest
+
+from conftest import ROOT, SAMPLE_CLIP, ServerProcess
+
+pytestmark = pytest.mark.browser
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
+SCREENSHOT = ROOT / "artifacts" / "web_page.png"
+VIEWPORT = {"width": 1600, "height": 1000}
+TIMEOUT_MS = 8000
+
+if not CHROMIUM.is_file():
+    pytest.skip("no /usr/bin/chromium: install Debian's chromium package (apt-get install chromium)",
+                allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is in the test extras")
+
+# The WebSocket message does not carry the accumulator and histogram yet (an API gap reported to
+# the app's owner). Until it does, the test server adds them, under Detection's attribute names,
+# so the page's heatmap and histogram are exercised. Delete this once app/sinks/stream.py sends them.
+ARRAYS_SHIM = textwrap.dedent("""
+    import dataclasses
+    import app.sinks.stream as stream
+
+    _handle_frame = stream.StreamHub.handle_frame
+
+    def handle_frame(self, result):
+        d = result.detection
+        summary = {**result.summary, "accumulator": d.accumulator, "slopes_deg": d.slopes_deg,
+                   "intercepts_px": d.intercepts_px, "histogram": d.histogram}
+        _handle_frame(self, dataclasses.replace(result, summary=summary))
+
+    stream.StreamHub.handle_frame = handle_frame
+""")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    shim = tmp_path_factory.mktemp("shim")
+    (shim / "sitecustomize.py").write_text(ARRAYS_SHIM)
+    path = os.pathsep.join(filter(None, [str(shim), str(ROOT), os.environ.get("PYTHONPATH")]))
+    server = ServerProcess(tmp_path_factory.mktemp("web"), "--source", SAMPLE_CLIP, env={"PYTHONPATH": path})
+    yield server
+    server.kill()
+
+
+@pytest.fixture(scope="module")
+def page(server):
+    with sync_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport=VIEWPORT)
+        page.set_default_timeout(TIMEOUT_MS)
+        page.goto(server.url + "/")
+        yield page
+        browser.close()
+
+
+@pytest.fixture(autouse=True)
+def defaults(server):
+    """Each test starts from the default params, whatever the last one did."""
+    if server.process.poll() is None:
+        server.client.post("/api/presets/default/apply").raise_for_status()
+
+
+def frame_index(page) -> int:
+    text = page.locator("#frame-index").inner_text()
+    return int(text) if text.isdigit() else -1
+
+
+def frames_after(server, version: int, n: int) -> list[dict]:
+    """The next ``n`` distinct frames (from /api/steering) made with params ``version`` or later."""
+    seen: dict[int, dict] = {}
+
+    def enough():
+        s = server.steering()
+        if s["params_version"] is not None and s["params_version"] >= version:
+            seen[s["frame_index"]] = s
+        return len(seen) >= n
+    server.wait_for(enough, what=f"{n} frames with params version {version}")
+    return list(seen.values())
+
+
+def test_page_loads_and_frames_keep_arriving(page):
+    page.wait_for_function("() => Number(document.getElementById('frame-index').textContent) > 0")
+    first = frame_index(page)
+    page.wait_for_function(f"() => Number(document.getElementById('frame-index').textContent) >= {first + 15}")
+    assert page.locator("#link-state").inner_text() == "live"
+    assert page.locator("#banner").is_hidden()
+    # The MJPEG frames decode into the <img> at the clip's size.
+    page.wait_for_function("() => document.getElementById('video').naturalWidth === 640")
+    assert 10 < float(page.locator("#fps").inner_text()) < 45
+    # The heatmap saw an accumulator: its peak label names the votes.
+    assert "votes" in page.locator("#peak-label").inner_text()
+    assert page.locator("#reliable-light").inner_text() in ("RELIABLE", "UNRELIABLE", "NO LINE")
+
+
+def test_row_step_slider_and_polarity_change_params_and_frames(page, server):
+    slider = page.locator("[data-param=row_step][type=range]")
+    slider.focus()
+    for _ in range(3):  # keyboard-usable: 1 -> 4
+        page.keyboard.press("ArrowRight")
+    server.wait_for(lambda: server.client.get("/api/params").json()["params"]["row_step"] == 4,
+                    what="row_step 4 in /api/params")
+    version = server.client.get("/api/params").json()["version"]
+    assert all(s["rows_used"] + s["rows_bypassed"] == 480 // 4 for s in frames_after(server, version, 5))
+    page.wait_for_function("() => Number(document.getElementById('rows-used').textContent) <= 120")
+
+    page.locator("label[for=param-polarity-bright]").click()
+    server.wait_for(lambda: server.client.get("/api/params").json()["params"]["polarity"] == "bright",
+                    what="polarity bright in /api/params")
+    version = server.client.get("/api/params").json()["version"]
+    assert all(s["polarity_used"] == "bright" for s in frames_after(server, version, 5))
+    page.wait_for_function("() => document.getElementById('polarity-used').textContent === 'bright'")
+    assert page.locator("#lighting-artificial").is_checked()
+
+
+def test_invalid_value_shows_the_servers_message_inline(page, server):
+    box = page.locator("[data-param=width_min_px].param-number")
+    box.fill("1")
+    error = page.locator("#param-width_min_px-error")
+    error.wait_for(state="visible")
+    assert "2" in error.inner_text()  # the bound the server names
+    assert server.client.get("/api/params").json()["params"]["width_min_px"] == 2
+    box.fill("3")
+    error.wait_for(state="hidden")
+    server.wait_for(lambda: server.client.get("/api/params").json()["params"]["width_min_px"] == 3,
+                    what="width_min_px 3 once corrected")
+
+
+def test_changes_made_elsewhere_move_the_controls(page, server):
+    server.client.patch("/api/params", json={"width_max_px": 31}).raise_for_status()
+    page.wait_for_function("() => document.querySelector('[data-param=width_max_px][type=range]').value === '31'")
+    server.client.put("/api/lighting", json={"mode": "artificial"}).raise_for_status()
+    page.wait_for_function("() => document.getElementById('lighting-artificial').checked")
+    assert page.locator("[data-param=polarity][value=bright]").is_checked()
+
+
+def test_upload_shows_detection_or_the_servers_message(page, tmp_path):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a picture")
+    page.set_input_files("#upload", str(notes))
+    result = page.locator("#detect-result")
+    page.wait_for_function("() => document.getElementById('detect-result').classList.contains('error')")
+    assert "not an image this endpoint reads" in result.inner_text()
+
+    capture = cv2.VideoCapture(str(ROOT / "sample_videos" / f"{SAMPLE_CLIP}.mp4"))
+    ok, frame = capture.read()
+    capture.release()
+    assert ok
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), frame)
+    page.set_input_files("#upload", str(image))
+    page.wait_for_function("() => document.getElementById('detect-result').textContent.includes('640×480')")
+    assert "line found" in result.inner_text()
+
+
+def test_screenshot(page):
+    page.wait_for_function("() => Number(document.getElementById('frame-index').textContent) > 0")
+    page.wait_for_timeout(500)  # a few more frames, so the timing plot has a history
+    SCREENSHOT.parent.mkdir(exist_ok=True)
+    page.screenshot(path=str(SCREENSHOT), full_page=True)
+    assert SCREENSHOT.stat().st_size > 50_000
+
+
+def test_dead_source_then_dead_server_show_the_banner(page, server, tmp_path):
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"\x00not a video" * 100)
+    server.client.put("/api/source", json={"source": str(broken)}).raise_for_status()
+    banner = page.locator("#banner")
+    banner.wait_for(state="visible")
+    assert "STALE" in banner.inner_text()
+    page.wait_for_function("() => document.getElementById('banner').textContent.includes('error')")
+    assert page.locator("#reliable-light").inner_text() == "STALE"
+
+    server.client.put("/api/source", json={"source": SAMPLE_CLIP}).raise_for_status()
+    banner.wait_for(state="hidden")
+    assert page.locator("#link-state").inner_text() == "live"
+
+    server.kill()
+    page.wait_for_function("() => document.getElementById('banner').textContent.includes('SERVER GONE')")
+    assert page.locator("#link-state").inner_text() == "offline"

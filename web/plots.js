@@ -1,0 +1,258 @@
+// Canvas drawings of the side panels: accumulator heatmap, histogram, steering gauge, timings.
+
+const FONT = "13px system-ui, sans-serif";
+const AXIS = "#c8d0da";
+const GRID = "#2c3440";
+const THRESHOLD = "#ff5c5c";
+
+// Size the backing store to the element's CSS size, so text stays sharp on any screen.
+function fit(canvas) {
+  const ratio = window.devicePixelRatio || 1;
+  const width = canvas.clientWidth;
+  const height = canvas.clientHeight;
+  if (canvas.width !== Math.round(width * ratio) || canvas.height !== Math.round(height * ratio)) {
+    canvas.width = Math.round(width * ratio);
+    canvas.height = Math.round(height * ratio);
+  }
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+  ctx.clearRect(0, 0, width, height);
+  ctx.font = FONT;
+  return { ctx, width, height };
+}
+
+function message(canvas, text) {
+  const { ctx, width, height } = fit(canvas);
+  ctx.fillStyle = AXIS;
+  ctx.textAlign = "center";
+  ctx.textBaseline = "middle";
+  ctx.fillText(text, width / 2, height / 2);
+}
+
+// Viridis, sampled at 9 stops and interpolated: perceptually even and readable for colour-blind users.
+const VIRIDIS_STOPS = [
+  [68, 1, 84], [71, 44, 122], [59, 81, 139], [44, 113, 142], [33, 144, 141],
+  [39, 173, 129], [92, 200, 99], [170, 220, 50], [253, 231, 37],
+];
+const VIRIDIS = Array.from({ length: 256 }, (_, i) => {
+  const x = (i / 255) * (VIRIDIS_STOPS.length - 1);
+  const k = Math.min(Math.floor(x), VIRIDIS_STOPS.length - 2);
+  const t = x - k;
+  return VIRIDIS_STOPS[k].map((v, c) => Math.round(v + t * (VIRIDIS_STOPS[k + 1][c] - v)));
+});
+
+// Round steps (1, 2, 5 x 10^n) giving about `count` ticks over [lo, hi].
+function ticks(lo, hi, count) {
+  const raw = (hi - lo) / count;
+  const power = 10 ** Math.floor(Math.log10(raw));
+  // The round step nearest the raw one, so the count stays close to what was asked.
+  const step = [1, 2, 5, 10].map((m) => m * power).reduce((a, b) => (Math.abs(Math.log(b / raw)) < Math.abs(Math.log(a / raw)) ? b : a));
+  const out = [];
+  for (let v = Math.ceil(lo / step) * step; v <= hi + 1e-9; v += step) out.push(+v.toFixed(6));
+  return out;
+}
+
+// The smallest 1, 2 or 5 x 10^n at or above v.
+function roundUp(v) {
+  const power = 10 ** Math.floor(Math.log10(v));
+  return [1, 2, 5, 10].map((m) => m * power).find((s) => s >= v);
+}
+
+// accumulator: n_slopes rows of n_intercepts vote counts; slopesDeg / interceptsPx are its axes.
+export function drawHeatmap(canvas, accumulator, slopesDeg, interceptsPx) {
+  if (!accumulator || !accumulator.length) {
+    message(canvas, "no accumulator in the stream (see the API note)");
+    return null;
+  }
+  const { ctx, width, height } = fit(canvas);
+  const rows = accumulator.length;
+  const cols = accumulator[0].length;
+  let peak = 0, peakRow = 0, peakCol = 0;
+  for (let i = 0; i < rows; i++) {
+    for (let j = 0; j < cols; j++) {
+      if (accumulator[i][j] > peak) [peak, peakRow, peakCol] = [accumulator[i][j], i, j];
+    }
+  }
+  // Colour follows the square root of the votes: linear, the peak would be the only bright cell,
+  // and the rival lines the operator needs to see against it would all look like zero.
+  const level = (votes) => (peak ? Math.round(255 * Math.sqrt(votes / peak)) : 0);
+  const image = new ImageData(cols, rows);
+  for (let i = 0; i < rows; i++) {
+    for (let j = 0; j < cols; j++) {
+      const [r, g, b] = VIRIDIS[level(accumulator[i][j])];
+      const o = (i * cols + j) * 4;
+      image.data.set([r, g, b, 255], o);
+    }
+  }
+  const cells = new OffscreenCanvas(cols, rows);
+  cells.getContext("2d").putImageData(image, 0, 0);
+
+  const left = 62, right = 56, top = 8, bottom = 34;
+  const plotW = width - left - right, plotH = height - top - bottom;
+  ctx.imageSmoothingEnabled = false;
+  ctx.drawImage(cells, left, top, plotW, plotH);
+
+  // Axes: cell centres are evenly spaced, so value -> position is linear between the end cells.
+  const yOf = (deg) => top + ((deg - slopesDeg[0]) / (slopesDeg[rows - 1] - slopesDeg[0] || 1) * (rows - 1) + 0.5) * plotH / rows;
+  const xOf = (px) => left + ((px - interceptsPx[0]) / (interceptsPx[cols - 1] - interceptsPx[0] || 1) * (cols - 1) + 0.5) * plotW / cols;
+  ctx.fillStyle = AXIS;
+  ctx.strokeStyle = AXIS;
+  ctx.textAlign = "right";
+  ctx.textBaseline = "middle";
+  for (const deg of ticks(Math.min(slopesDeg[0], slopesDeg[rows - 1]), Math.max(slopesDeg[0], slopesDeg[rows - 1]), 4)) {
+    ctx.fillText(`${deg > 0 ? "+" : ""}${deg}°`, left - 6, yOf(deg));
+    ctx.fillRect(left - 4, Math.round(yOf(deg)), 4, 1);
+  }
+  ctx.textAlign = "center";
+  ctx.textBaseline = "top";
+  for (const px of ticks(interceptsPx[0], interceptsPx[cols - 1], 5)) {
+    ctx.fillText(`${px}`, xOf(px), top + plotH + 4);
+    ctx.fillRect(Math.round(xOf(px)), top + plotH, 1, 4);
+  }
+  ctx.fillText("intercept at the top row, px", left + plotW / 2, top + plotH + 19);
+  ctx.save();
+  ctx.translate(12, top + plotH / 2);
+  ctx.rotate(-Math.PI / 2);
+  ctx.fillText("angle from vertical", 0, -6);
+  ctx.restore();
+
+  // Colour bar in votes, on the same square-root scale: 0 at the bottom, the peak at the top.
+  const barX = left + plotW + 8;
+  for (let k = 0; k < plotH; k++) {
+    const [r, g, b] = VIRIDIS[Math.round(255 * (1 - k / plotH))];
+    ctx.fillStyle = `rgb(${r},${g},${b})`;
+    ctx.fillRect(barX, top + k, 10, 1);
+  }
+  ctx.fillStyle = AXIS;
+  ctx.textAlign = "left";
+  for (const fraction of [1, 0.25, 0]) {
+    ctx.textBaseline = fraction === 1 ? "top" : fraction === 0 ? "bottom" : "middle";
+    ctx.fillText(`${Math.round(peak * fraction)}`, barX + 14, top + plotH * (1 - Math.sqrt(fraction)));
+  }
+
+  if (peak > 0) {
+    const x = left + (peakCol + 0.5) * plotW / cols;
+    const y = top + (peakRow + 0.5) * plotH / rows;
+    ctx.lineWidth = 2;
+    ctx.strokeStyle = "#ff3df2";
+    ctx.beginPath();
+    ctx.arc(x, y, 9, 0, 2 * Math.PI);
+    ctx.stroke();
+    ctx.beginPath();
+    ctx.moveTo(x - 15, y); ctx.lineTo(x - 10, y);
+    ctx.moveTo(x + 10, y); ctx.lineTo(x + 15, y);
+    ctx.moveTo(x, y - 15); ctx.lineTo(x, y - 10);
+    ctx.moveTo(x, y + 10); ctx.lineTo(x, y + 15);
+    ctx.stroke();
+  }
+  return { votes: peak, angleDeg: slopesDeg[peakRow], interceptPx: interceptsPx[peakCol] };
+}
+
+export function drawHistogram(canvas, histogram, thresholdGray) {
+  if (!histogram || !histogram.length) {
+    message(canvas, "no histogram in the stream (see the API note)");
+    return;
+  }
+  const { ctx, width, height } = fit(canvas);
+  const left = 10, right = 10, top = 8, bottom = 34;
+  const plotW = width - left - right, plotH = height - top - bottom;
+  const peak = Math.max(...histogram) || 1;
+  const xOf = (level) => left + (level / histogram.length) * plotW;
+  ctx.fillStyle = "#8fa3b8";
+  for (let level = 0; level < histogram.length; level++) {
+    const h = (histogram[level] / peak) * plotH;
+    ctx.fillRect(xOf(level), top + plotH - h, Math.max(plotW / histogram.length, 1), h);
+  }
+  ctx.fillStyle = AXIS;
+  ctx.fillRect(left, top + plotH, plotW, 1);
+  ctx.textAlign = "center";
+  ctx.textBaseline = "top";
+  for (const level of [0, 64, 128, 192, 255]) {
+    ctx.fillText(`${level}`, xOf(level + 0.5), top + plotH + 4);
+  }
+  ctx.fillText("gray level", left + plotW / 2, top + plotH + 19);
+  if (thresholdGray != null) {
+    const x = xOf(thresholdGray + 0.5);
+    ctx.fillStyle = THRESHOLD;
+    ctx.fillRect(Math.round(x) - 1, top, 3, plotH);
+    ctx.textAlign = x > width - 120 ? "right" : "left";
+    ctx.textBaseline = "top";
+    ctx.font = "bold 14px system-ui, sans-serif";
+    ctx.fillText(`threshold ${thresholdGray.toFixed(0)}`, x + (ctx.textAlign === "left" ? 6 : -6), top + 2);
+  }
+}
+
+// The offset as a needle on a -1..1 scale (negative = target left of centre), the line's angle
+// as a tilted stroke through it; dimmed when the steering must not be used.
+export function drawGauge(canvas, offset, angleDeg, usable) {
+  const { ctx, width, height } = fit(canvas);
+  const left = 16, right = 16, mid = height / 2 - 6;
+  const span = width - left - right;
+  const xOf = (v) => left + ((v + 1) / 2) * span;
+  ctx.fillStyle = GRID;
+  ctx.fillRect(left, mid - 3, span, 6);
+  ctx.fillStyle = AXIS;
+  ctx.textAlign = "center";
+  ctx.textBaseline = "top";
+  for (const v of [-1, -0.5, 0, 0.5, 1]) {
+    ctx.fillRect(Math.round(xOf(v)), mid - (v === 0 ? 16 : 9), v === 0 ? 2 : 1, v === 0 ? 32 : 18);
+    ctx.fillText(v === 0 ? "0" : `${v > 0 ? "+" : ""}${v}`, xOf(v), mid + 20);
+  }
+  ctx.textAlign = "left";
+  ctx.fillText("◀ left", left, 2);
+  ctx.textAlign = "right";
+  ctx.fillText("right ▶", width - right, 2);
+  if (offset == null) return;
+  const x = xOf(Math.max(-1, Math.min(1, offset)));
+  const tilt = ((angleDeg || 0) * Math.PI) / 180;
+  const reach = 26;
+  ctx.strokeStyle = usable ? "#ff3df2" : "#7a6a7a";
+  ctx.lineWidth = 5;
+  ctx.lineCap = "round";
+  ctx.beginPath();
+  // Row grows downwards and a positive angle puts the lower end further right.
+  ctx.moveTo(x - reach * Math.sin(tilt), mid - reach * Math.cos(tilt));
+  ctx.lineTo(x + reach * Math.sin(tilt), mid + reach * Math.cos(tilt));
+  ctx.stroke();
+}
+
+export const TIMING_SERIES = [
+  { key: "threshold", color: "#4fc3f7" },
+  { key: "features", color: "#ffd54f" },
+  { key: "hough", color: "#81c784" },
+  { key: "total", color: "#ffffff" },
+];
+
+// history: [{timings_ms}] oldest first; one line per stage, y from 0 to a round maximum.
+export function drawTimings(canvas, history) {
+  const { ctx, width, height } = fit(canvas);
+  const left = 40, right = 8, top = 8, bottom = 20;
+  const plotW = width - left - right, plotH = height - top - bottom;
+  const values = history.flatMap((h) => TIMING_SERIES.map((s) => h.timings_ms?.[s.key] ?? 0));
+  const yTop = roundUp(Math.max(1, ...values));
+  ctx.fillStyle = AXIS;
+  ctx.textAlign = "right";
+  ctx.textBaseline = "middle";
+  for (const v of ticks(0, yTop, 3)) {
+    const y = top + plotH - (v / yTop) * plotH;
+    ctx.fillStyle = GRID;
+    ctx.fillRect(left, Math.round(y), plotW, 1);
+    ctx.fillStyle = AXIS;
+    ctx.fillText(`${v}`, left - 6, y);
+  }
+  ctx.textAlign = "center";
+  ctx.textBaseline = "top";
+  ctx.fillText(`ms per frame, last ${history.length} frames`, left + plotW / 2, top + plotH + 4);
+  if (history.length < 2) return;
+  ctx.lineWidth = 1.5;
+  for (const series of TIMING_SERIES) {
+    ctx.strokeStyle = series.color;
+    ctx.beginPath();
+    history.forEach((h, k) => {
+      const x = left + (k / (history.length - 1)) * plotW;
+      const y = top + plotH - ((h.timings_ms?.[series.key] ?? 0) / yTop) * plotH;
+      if (k) ctx.lineTo(x, y); else ctx.moveTo(x, y);
+    });
+    ctx.stroke();
+  }
+}
