@@ -75,6 +75,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no viewer file {name!r}")
         return FileResponse(target, media_type="text/html" if "." not in name else None)
 
+    @app.api_route("/api", methods=["GET", "POST", "PUT", "PATCH", "DELETE"],
+                   include_in_schema=False)
+    @app.api_route("/api/{path:path}", methods=["GET", "POST", "PUT", "PATCH", "DELETE"],
+                   include_in_schema=False)
+    def unknown_api_path(path: str = ""):
+        # Without this, an unknown /api/ path would fall through to the web page's files.
+        raise HTTPException(status.HTTP_404_NOT_FOUND,
+                            f"no API endpoint /api/{path}; see /docs for the endpoints")
+
     if (WEB_DIR / "index.html").is_file():
         app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
     else:
