@@ -20,6 +20,7 @@ from app.settings import Settings
 from app.sinks.base import QueuedSink
 from app.sinks.rerun_sink import RerunSink
 from app.sinks.stream import StreamHub
+from app.sinks.viser_panel import start_panel
 from app.sources import SourceNotFound, default_spec, resolve
 
 log = logging.getLogger("cabletrack")
@@ -60,6 +61,9 @@ class Service:
             self.add_sink(sink)
         self._unsubscribe = self.store.subscribe(self.rerun.notify)
         self.rerun.notify(self.store.state)
+        panel = start_panel(self)  # None (logged) on a host it cannot protect
+        if panel is not None:
+            self.extra_urls["viser_url"] = panel.url
         if s.record is not None:
             try:
                 self.rerun.start_recording(Path(s.record))
