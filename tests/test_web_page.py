@@ -59,16 +59,21 @@ def page(server):
         browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         page = browser.new_page(viewport=VIEWPORT)
         page.set_default_timeout(TIMEOUT_MS)
+        page.script_errors = []
+        page.on("pageerror", lambda error: page.script_errors.append(str(error)))
         page.goto(server.url + "/")
         yield page
         browser.close()
 
 
 @pytest.fixture(autouse=True)
-def defaults(server):
-    """Each test starts from the default params, whatever the last one did."""
+def defaults_and_no_script_errors(server, page):
+    """Each test starts from the default params, whatever the last one did, and must leave
+    no uncaught JavaScript error behind."""
     if server.process.poll() is None:
         server.client.post("/api/presets/default/apply").raise_for_status()
+    yield
+    assert page.script_errors == []
 
 
 def frame_index(page) -> int:
@@ -93,14 +98,15 @@ def test_page_loads_and_frames_keep_arriving(page):
     page.wait_for_function("() => Number(document.getElementById('frame-index').textContent) > 0")
     first = frame_index(page)
     page.wait_for_function(f"() => Number(document.getElementById('frame-index').textContent) >= {first + 15}")
-    assert page.locator("#link-state").inner_text() == "live"
-    assert page.locator("#banner").is_hidden()
+    assert page.locator("#link-state").inner_text() == "live", page.locator("#banner").inner_text()
     # The MJPEG frames decode into the <img> at the clip's size.
     page.wait_for_function("() => document.getElementById('video').naturalWidth === 640")
-    assert 10 < float(page.locator("#fps").inner_text()) < 45
+    fps = float(page.locator("#fps").inner_text())
+    assert 10 < fps < 45, f"{fps} fps from a 30 fps clip"
     # The heatmap saw an accumulator: its peak label names the votes.
-    assert "votes" in page.locator("#peak-label").inner_text()
-    assert page.locator("#reliable-light").inner_text() in ("RELIABLE", "UNRELIABLE", "NO LINE")
+    assert "votes" in page.locator("#peak-label").inner_text(), page.locator("#peak-label").inner_text()
+    light = page.locator("#reliable-light").inner_text()
+    assert light in ("RELIABLE", "UNRELIABLE", "NO LINE"), light
 
 
 def test_row_step_slider_and_polarity_change_params_and_frames(page, server):

@@ -106,15 +106,15 @@ function draw() {
   $("peak-label").textContent = peak
     ? `peak (ring): ${fmt(peak.angleDeg, 1, true)}° at ${fmt(peak.interceptPx, 0)} px, ${peak.votes} votes`
       + (f.found ? ` · fitted line ${fmt(f.angle_deg, 1, true)}° at ${fmt(f.intercept_px, 0)} px` : " · no line")
-    : "The WebSocket message carries no accumulator: the server must add it.";
+    : "The server does not send the accumulator yet (the WebSocket message lacks it).";
   drawHistogram($("histogram"), f.histogram, f.threshold);
   drawTimings($("timings"), view.history);
   $("timing-legend").replaceChildren(...TIMING_SERIES.map((s) => {
     const span = document.createElement("span");
     span.style.color = s.color;
-    span.textContent = ` ${s.key} ${fmt(f.timings_ms?.[s.key], 1)}`;
+    span.textContent = `${s.key} ${fmt(f.timings_ms?.[s.key], 1)} ms`;
     return span;
-  }), " ms");
+  }));
   updateStatus();
 }
 
@@ -236,7 +236,9 @@ async function applyPreset(name) {
 
 function onParamsState(state) {
   $("params-version").textContent = state.version;
-  const changed = Object.entries(state.changed || {}).map(([k, v]) => `${k}=${v}`).join(", ");
+  const entries = Object.entries(state.changed || {});
+  // A preset or the startup changes everything: name the fields only when there are a few.
+  const changed = entries.length > 3 ? `${entries.length} fields` : entries.map(([k, v]) => `${k}=${v}`).join(", ");
   $("params-origin").textContent = `v${state.version} · last change by ${state.source}${changed ? `: ${changed}` : ""}`;
   const mode = { dark: "natural", bright: "artificial" }[state.params.polarity];
   for (const radio of document.querySelectorAll("input[name=lighting]")) radio.checked = radio.value === mode;

@@ -61,7 +61,7 @@ function roundUp(v) {
 // accumulator: n_slopes rows of n_intercepts vote counts; slopesDeg / interceptsPx are its axes.
 export function drawHeatmap(canvas, accumulator, slopesDeg, interceptsPx) {
   if (!accumulator || !accumulator.length) {
-    message(canvas, "no accumulator in the stream (see the API note)");
+    message(canvas, "not sent by the server yet");
     return null;
   }
   const { ctx, width, height } = fit(canvas);
@@ -150,7 +150,7 @@ export function drawHeatmap(canvas, accumulator, slopesDeg, interceptsPx) {
 
 export function drawHistogram(canvas, histogram, thresholdGray) {
   if (!histogram || !histogram.length) {
-    message(canvas, "no histogram in the stream (see the API note)");
+    message(canvas, "not sent by the server yet");
     return;
   }
   const { ctx, width, height } = fit(canvas);
@@ -223,14 +223,17 @@ export const TIMING_SERIES = [
   { key: "total", color: "#ffffff" },
 ];
 
-// history: [{timings_ms}] oldest first; one line per stage, y from 0 to a round maximum.
+// history: [{timings_ms}] oldest first; one line per stage. The y range follows the typical
+// frame (twice the 90th percentile), so one slow frame does not flatten the rest: taller
+// spikes are clipped at the top edge and counted in the caption.
 export function drawTimings(canvas, history) {
   const { ctx, width, height } = fit(canvas);
   const left = 40, right = 8, top = 8, bottom = 20;
   const plotW = width - left - right, plotH = height - top - bottom;
-  const values = history.flatMap((h) => TIMING_SERIES.map((s) => h.timings_ms?.[s.key] ?? 0));
-  const yTop = roundUp(Math.max(1, ...values));
-  ctx.fillStyle = AXIS;
+  const totals = history.map((h) => h.timings_ms?.total ?? 0).sort((a, b) => a - b);
+  const typical = totals[Math.floor(0.9 * (totals.length - 1))] ?? 0;
+  const yTop = roundUp(Math.max(1, 2 * typical));
+  const clipped = totals.filter((v) => v > yTop).length;
   ctx.textAlign = "right";
   ctx.textBaseline = "middle";
   for (const v of ticks(0, yTop, 3)) {
@@ -242,7 +245,8 @@ export function drawTimings(canvas, history) {
   }
   ctx.textAlign = "center";
   ctx.textBaseline = "top";
-  ctx.fillText(`ms per frame, last ${history.length} frames`, left + plotW / 2, top + plotH + 4);
+  ctx.fillText(`ms per frame, last ${history.length} frames${clipped ? ` (${clipped} above ${yTop} ms clipped)` : ""}`,
+    left + plotW / 2, top + plotH + 4);
   if (history.length < 2) return;
   ctx.lineWidth = 1.5;
   for (const series of TIMING_SERIES) {
@@ -250,7 +254,7 @@ export function drawTimings(canvas, history) {
     ctx.beginPath();
     history.forEach((h, k) => {
       const x = left + (k / (history.length - 1)) * plotW;
-      const y = top + plotH - ((h.timings_ms?.[series.key] ?? 0) / yTop) * plotH;
+      const y = top + plotH - (Math.min(h.timings_ms?.[series.key] ?? 0, yTop) / yTop) * plotH;
       if (k) ctx.lineTo(x, y); else ctx.moveTo(x, y);
     });
     ctx.stroke();
