@@ -96,6 +96,24 @@ def test_websocket_delivers_frames_in_order(live_server):
         assert {"frame_index", "captured_at", "params_version", "steering_x_px", "found", "votes"} <= set(m)
 
 
+def test_websocket_with_arrays_carries_the_accumulator_and_histogram(live_server):
+    async def first_messages(query: str, n: int) -> list[dict]:
+        url = live_server.url.replace("http", "ws") + "/api/ws" + query
+        async with websockets.connect(url, max_size=2**24) as ws:
+            return [json.loads(await asyncio.wait_for(ws.recv(), 5)) for _ in range(n)]
+    plain = asyncio.run(first_messages("", 1))[0]
+    assert "accumulator" not in plain and "histogram" not in plain
+    for m in asyncio.run(first_messages("?arrays=1", 3)):
+        accumulator = m["accumulator"]
+        assert len(accumulator) == len(m["slopes_deg"]) == 51
+        assert all(len(row) == len(m["intercepts_px"]) for row in accumulator)
+        assert sum(m["histogram"]) == (m["rows_used"] + m["rows_bypassed"]) * 640
+        # Every feature point votes once per slope; the peak window holds the voters.
+        assert all(sum(row) == m["total_points"] for row in accumulator)
+        if m["found"]:
+            assert max(map(max, accumulator)) <= m["total_points"]
+
+
 def test_mjpeg_parts_are_valid_jpegs(live_server):
     parts = []
     with httpx.stream("GET", live_server.url + "/api/stream.mjpg", timeout=10) as response:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import textwrap
 from pathlib import Path
 
 import cv2
@@ -24,31 +22,9 @@ if not CHROMIUM.is_file():
                 allow_module_level=True)
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is in the test extras")
 
-# The WebSocket message does not carry the accumulator and histogram yet (an API gap reported to
-# the app's owner). Until it does, the test server adds them, under Detection's attribute names,
-# so the page's heatmap and histogram are exercised. Delete this once app/sinks/stream.py sends them.
-ARRAYS_SHIM = textwrap.dedent("""
-    import dataclasses
-    import app.sinks.stream as stream
-
-    _handle_frame = stream.StreamHub.handle_frame
-
-    def handle_frame(self, result):
-        d = result.detection
-        summary = {**result.summary, "accumulator": d.accumulator, "slopes_deg": d.slopes_deg,
-                   "intercepts_px": d.intercepts_px, "histogram": d.histogram}
-        _handle_frame(self, dataclasses.replace(result, summary=summary))
-
-    stream.StreamHub.handle_frame = handle_frame
-""")
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    shim = tmp_path_factory.mktemp("shim")
-    (shim / "sitecustomize.py").write_text(ARRAYS_SHIM)
-    path = os.pathsep.join(filter(None, [str(shim), str(ROOT), os.environ.get("PYTHONPATH")]))
-    server = ServerProcess(tmp_path_factory.mktemp("web"), "--source", SAMPLE_CLIP, env={"PYTHONPATH": path})
+    server = ServerProcess(tmp_path_factory.mktemp("web"), "--source", SAMPLE_CLIP)
     yield server
     server.kill()
 

@@ -39,7 +39,7 @@ function showError(id, err) {
 
 function connect() {
   const scheme = location.protocol === "https:" ? "wss" : "ws";
-  const socket = new WebSocket(`${scheme}://${location.host}/api/ws`);
+  const socket = new WebSocket(`${scheme}://${location.host}/api/ws?arrays=1`);
   view.socket = socket;
   socket.onopen = () => {
     view.socketOpen = true;

@@ -13,13 +13,16 @@ BOUNDARY = "frame"
 
 
 @router.websocket("/ws")
-async def frames_ws(websocket: WebSocket):
+async def frames_ws(websocket: WebSocket, arrays: bool = False):
     """One JSON message per processed frame: the detection plus ``frame_index``, ``captured_at``
-    and ``params_version``. A client that reads slowly skips to the newest frame."""
+    and ``params_version``. A client that reads slowly skips to the newest frame. With
+    ``?arrays=1`` each message also carries ``histogram`` (256 counts), ``accumulator``
+    (n_slopes x n_intercepts votes), ``slopes_deg`` and ``intercepts_px`` (about 30 KB)."""
     hub = websocket.app.state.service.stream
+    channel = hub.messages_with_arrays if arrays else hub.messages
     await websocket.accept()
     try:
-        async for message in hub.messages.follow():
+        async for message in channel.follow():
             await websocket.send_text(message)
         await websocket.close(1001, "server shutting down")
     except (WebSocketDisconnect, RuntimeError, OSError):

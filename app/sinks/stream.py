@@ -99,6 +99,7 @@ class StreamHub(QueuedSink):
         super().__init__("stream", max_frames)
         self.jpeg_quality = jpeg_quality
         self.messages = Latest()  # str: one JSON object per frame
+        self.messages_with_arrays = Latest()  # str: the same plus the detector's arrays
         self.jpegs = Latest()     # bytes: annotated JPEG
         self._loop: asyncio.AbstractEventLoop | None = None
 
@@ -111,6 +112,12 @@ class StreamHub(QueuedSink):
             return
         if self.messages.readers:
             loop.call_soon_threadsafe(self.messages.publish, dumps(result.summary))
+        if self.messages_with_arrays.readers:
+            d = result.detection
+            arrays = {"histogram": d.histogram, "accumulator": d.accumulator,
+                      "slopes_deg": d.slopes_deg, "intercepts_px": d.intercepts_px}
+            loop.call_soon_threadsafe(self.messages_with_arrays.publish,
+                                      dumps({**result.summary, **arrays}))
         if self.jpegs.readers:
             ok, jpeg = cv2.imencode(".jpg", annotate(result.gray, result.detection),
                                     [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
@@ -122,8 +129,10 @@ class StreamHub(QueuedSink):
         loop = self._loop
         if loop is not None and not loop.is_closed():
             loop.call_soon_threadsafe(self.messages.close)
+            loop.call_soon_threadsafe(self.messages_with_arrays.close)
             loop.call_soon_threadsafe(self.jpegs.close)
 
     def metrics(self) -> dict[str, Any]:
-        return {**super().metrics(), "ws_clients": self.messages.readers,
+        return {**super().metrics(),
+                "ws_clients": self.messages.readers + self.messages_with_arrays.readers,
                 "mjpeg_clients": self.jpegs.readers}
