@@ -30,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="do not pace files at their own frame rate")
     serve.add_argument("--stale-after-ms", type=float, help="steering older than this is stale (default 500)")
     serve.add_argument("--max-upload-mb", type=float, help="largest image for POST /api/detect (default 25)")
+    serve.add_argument("--max-video-upload-mb", type=float,
+                       help="largest video for POST /api/source/upload (default 500)")
     serve.add_argument("--rerun-memory-limit", help="live gRPC buffer for late viewers, e.g. 256MB or 10%%")
     serve.add_argument("--no-rerun-web-viewer", dest="rerun_web_viewer", action="store_false", default=None,
                        help="do not serve the Rerun web viewer at /rerun/")

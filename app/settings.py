@@ -33,6 +33,8 @@ class Settings(BaseSettings):
     preset: str = Field("default", description="Initial params: paper, default or a saved preset")
     stale_after_ms: float = Field(500.0, gt=0, description="Steering older than this is reported stale")
     max_upload_mb: float = Field(25.0, gt=0, description="Largest image accepted by POST /api/detect")
+    max_video_upload_mb: float = Field(500.0, gt=0,
+                                       description="Largest video accepted by POST /api/source/upload")
     token: SecretStr | None = Field(None, description="Bearer token required by every state-changing call")
     sink_queue_frames: int = Field(4, ge=1, le=1000, description="Pending frames per sink before the oldest is dropped")
     jpeg_quality: int = Field(80, ge=10, le=100, description="JPEG quality of Rerun images and MJPEG frames")

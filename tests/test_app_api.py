@@ -16,7 +16,8 @@ TOKEN = "s3cret-token"
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     from conftest import ServerProcess
-    server = ServerProcess(tmp_path_factory.mktemp("api"), "--source", "sway_drift", "--max-upload-mb", "1")
+    server = ServerProcess(tmp_path_factory.mktemp("api"), "--source", "sway_drift", "--max-upload-mb", "1",
+                           "--max-video-upload-mb", "2")
     yield server
     server.kill()
 
@@ -225,3 +226,41 @@ def test_bad_startup_settings_exit_with_a_message(tmp_path):
         run = subprocess.run([sys.executable, "-m", "app", "serve", "--data-dir", str(tmp_path), *args],
                              cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert run.returncode == 2 and needle in run.stderr, (args, run.stderr[-500:])
+
+
+def test_sample_list_names_every_bundled_clip_and_scenario(server):
+    samples = server.client.get("/api/source/samples").json()["samples"]
+    names = {s["source"] for s in samples}
+    assert {p.stem for p in (ROOT / "sample_videos").glob("*.mp4")} <= names
+    assert "synthetic:sway_drift" in names
+    clip = next(s for s in samples if s["source"] == "sway_drift")
+    assert clip["frames"] == len(sample_truth("sway_drift")) and clip["fps"] == 30.0
+    for sample in samples:  # every listed source can be played as named
+        assert server.client.put("/api/source", json={"source": sample["source"]}).status_code == 200
+    server.client.put("/api/source", json={"source": "sway_drift"}).raise_for_status()
+
+
+def test_uploaded_video_and_image_play_and_bad_uploads_are_refused(server, tmp_path):
+    client = server.client
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120), isColor=False)
+    for k in range(10):
+        frame = np.full((120, 160), 150, np.uint8)
+        frame[:, 60 + k:66 + k] = 40
+        writer.write(frame)
+    writer.release()
+    status = client.post("/api/source/upload", content=video.read_bytes())
+    assert status.status_code == 200, status.text
+    assert status.json()["kind"] == "file" and status.json()["spec"].startswith("upload:")
+    assert list((server.data_dir / "uploads").glob("video-*"))
+
+    ok, png = cv2.imencode(".png", np.full((60, 80), 90, np.uint8))
+    image = client.post("/api/source/upload", files={"file": ("still.png", png.tobytes(), "image/png")})
+    assert image.status_code == 200 and image.json()["kind"] == "folder"
+
+    text = client.post("/api/source/upload", content=b"definitely not a video" * 10)
+    assert text.status_code == 415 and "OpenCV can read" in text.json()["detail"]
+    assert client.get("/api/source").json()["kind"] == "folder"  # still the last good source
+    big = client.post("/api/source/upload", content=b"\0" * (3 * 2**20))
+    assert big.status_code == 413 and "--max-video-upload-mb" in big.json()["detail"]
+    client.put("/api/source", json={"source": "sway_drift"}).raise_for_status()

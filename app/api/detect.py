@@ -103,9 +103,9 @@ def decode_image(data: bytes) -> np.ndarray:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"unusable {kind} image: {exc}") from None
 
 
-async def read_upload(request: Request, limit_bytes: int) -> bytes:
+async def read_upload(request: Request, limit_bytes: int, limit_flag: str = "--max-upload-mb") -> bytes:
     too_large = HTTPException(status.HTTP_413_CONTENT_TOO_LARGE,
-                              f"the upload exceeds the {limit_bytes / 2**20:.0f} MiB limit (--max-upload-mb)")
+                              f"the upload exceeds the {limit_bytes / 2**20:.0f} MiB limit ({limit_flag})")
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit_bytes:
         raise too_large

@@ -149,6 +149,17 @@ class SourceStatus(BaseModel):
     reconnect_attempts: int
 
 
+class SampleSource(BaseModel):
+    source: str = Field(description="What to PUT to /api/source to play it")
+    description: str
+    frames: int | None = Field(description="Frames in the clip; None for a live generated scene")
+    fps: float
+
+
+class SampleList(BaseModel):
+    samples: list[SampleSource]
+
+
 class SourceRequest(BaseModel):
     source: str = Field(description="File, folder, camera index, URL, sample clip name or synthetic:<scenario>",
                         examples=["sway_drift", "synthetic:turbid", "0", "rtsp://camera/stream"])

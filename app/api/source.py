@@ -2,12 +2,28 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, HTTPException, status
+import json
+import time
+from pathlib import Path
+
+import cv2
+from fastapi import APIRouter, Depends, HTTPException, Request, status
+from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import field_errors_response, get_service, require_token
-from app.api.models import SourceControl, SourceRequest, SourceStatus
+from app.api.detect import MAGIC, read_upload
+from app.api.models import SampleList, SampleSource, SourceControl, SourceRequest, SourceStatus
 from app.service import Service
-from app.sources import SourceNotFound, resolve
+from app.settings import SAMPLE_VIDEOS_DIR
+from app.sources import SourceNotFound, SourceSpec, resolve
+from detector.synthetic import VIDEO_SCENARIOS
+
+UPLOAD_VIDEO_BODY = {"content": {
+    "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
+    "multipart/form-data": {"schema": {"type": "object", "properties": {
+        "file": {"type": "string", "format": "binary"}}}}},
+    "description": "A video OpenCV reads (MP4, AVI, MKV, MOV...) or one image, as the raw body "
+                   "or as one multipart file field", "required": True}
 
 router = APIRouter(tags=["source"])
 
@@ -15,6 +31,63 @@ router = APIRouter(tags=["source"])
 @router.get("/source", response_model=SourceStatus)
 def get_source(service: Service = Depends(get_service)):
     """State is one of idle, opening, playing, paused, reconnecting, ended, error (see ``message``)."""
+    return service.pipeline.status()
+
+
+@router.get("/source/samples", response_model=SampleList)
+def list_samples():
+    """The bundled clips (with their per-frame truth) and the live generated scenarios."""
+    samples = []
+    for sidecar in sorted(SAMPLE_VIDEOS_DIR.glob("*.json")):
+        if not sidecar.with_suffix(".mp4").is_file():
+            continue
+        info = json.loads(sidecar.read_text())
+        samples.append(SampleSource(source=sidecar.stem, description=info.get("description", ""),
+                                    frames=len(info.get("frames", [])), fps=info.get("fps", 30.0)))
+    samples += [SampleSource(source=f"synthetic:{name}", description=text, frames=None, fps=30.0)
+                for name, text in VIDEO_SCENARIOS.items()]
+    return SampleList(samples=samples)
+
+
+def _store_upload(data: bytes, uploads: Path) -> SourceSpec:
+    """Write an upload under the data directory and check OpenCV can read a frame of it.
+
+    An image becomes a one-image folder (played in a loop); anything else must be a video.
+    """
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    if any(data.startswith(magic) for magic in MAGIC):
+        folder = uploads / f"image-{stamp}"
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / "frame.png"
+        path.write_bytes(data)
+        readable = cv2.imread(str(path)) is not None
+        spec = SourceSpec("folder", str(folder), f"upload:{folder.name}")
+    else:
+        uploads.mkdir(parents=True, exist_ok=True)
+        path = uploads / f"video-{stamp}.bin"
+        path.write_bytes(data)
+        capture = cv2.VideoCapture(str(path))
+        readable = capture.isOpened() and capture.read()[0]
+        capture.release()
+        spec = SourceSpec("file", str(path), f"upload:{path.name}")
+    if not readable:
+        path.unlink(missing_ok=True)
+        raise HTTPException(status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
+                            "not a video or image OpenCV can read: send an MP4, AVI, MKV or MOV "
+                            "video, or a PNG, JPEG, BMP or TIFF image")
+    return spec
+
+
+@router.post("/source/upload", response_model=SourceStatus, dependencies=[Depends(require_token)],
+             openapi_extra={"requestBody": UPLOAD_VIDEO_BODY},
+             responses={413: {"description": "Larger than --max-video-upload-mb"},
+                        415: {"description": "Not a video or image OpenCV reads"}})
+async def upload_source(request: Request, service: Service = Depends(get_service)):
+    """Upload a video (or one image) and play it. It is kept in the data directory's uploads/."""
+    limit = int(service.settings.max_video_upload_mb * 2**20)
+    data = await read_upload(request, limit, "--max-video-upload-mb")
+    spec = await run_in_threadpool(_store_upload, data, service.settings.data_dir / "uploads")
+    service.pipeline.switch(spec)
     return service.pipeline.status()
 
 
