@@ -145,6 +145,20 @@ def test_upload_shows_detection_or_the_servers_message(page, tmp_path):
     assert "line found" in result.inner_text()
 
 
+def test_uploaded_video_plays_and_a_bad_one_shows_the_servers_message(page, server, tmp_path):
+    notes = tmp_path / "notes.mp4"
+    notes.write_text("not a video either")
+    page.set_input_files("#source-upload", str(notes))
+    page.locator("#source-error").wait_for(state="visible")
+    assert "OpenCV can read" in page.locator("#source-error").inner_text()
+
+    clip = ROOT / "sample_videos" / f"{SAMPLE_CLIP}.mp4"
+    page.set_input_files("#source-upload", str(clip))
+    page.wait_for_function("() => document.getElementById('source-detail').textContent.includes('upload:')")
+    assert server.client.get("/api/source").json()["spec"].startswith("upload:video-")
+    server.client.put("/api/source", json={"source": SAMPLE_CLIP}).raise_for_status()
+
+
 def test_screenshot(page):
     page.wait_for_function("() => Number(document.getElementById('frame-index').textContent) > 0")
     page.wait_for_timeout(500)  # a few more frames, so the timing plot has a history

@@ -10,7 +10,6 @@ const HISTORY_FRAMES = 150;      // about 5 s at 30 fps in the timing plot
 const FPS_WINDOW_FRAMES = 30;
 const RECONNECT_MAX_MS = 5000;
 // The bundled clips (sample_videos/); the API has no list of them yet, and any other name still works.
-const SAMPLE_CLIPS = ["sway_drift", "chain_seafloor", "lighting_switch", "lost_found", "turbid"];
 
 const $ = (id) => document.getElementById(id);
 const fmt = (value, digits, sign = false) =>
@@ -283,7 +282,18 @@ const params = new ParamsPanel($("params"), onParamsState);
 function wire() {
   $("token").value = getToken();
   $("token").addEventListener("change", () => { setToken($("token").value.trim()); loadEverything(); });
-  $("sample-clips").replaceChildren(...SAMPLE_CLIPS.map((name) => new Option(name)));
+  api("GET", "/source/samples").then(({ samples }) => $("sample-clips").replaceChildren(
+    ...samples.map((s) => new Option(s.description, s.source)))).catch(() => {});
+  $("source-upload").addEventListener("change", async (event) => {
+    const [file] = event.target.files;
+    if (!file) return;
+    try {
+      showSource(await api("POST", "/source/upload", file));
+      showError("source-error", null);
+    } catch (err) {
+      showError("source-error", err);
+    }
+  });
   $("source-form").addEventListener("submit", async (event) => {
     event.preventDefault();
     try {
