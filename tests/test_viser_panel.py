@@ -178,6 +178,24 @@ def test_an_invalid_combination_is_refused_and_the_control_springs_back(server, 
     assert params(server)["version"] == before["version"]
 
 
+def test_reset_to_paper_applies_the_preset_and_moves_the_controls(server, client):
+    controls = client.controls()
+    client.set_value(controls["reset to paper"], True)  # a button press is a value update to True
+    client.wait_for(pushed_value(controls["threshold_mode"]["uuid"], "mean"), what="threshold_mode control at mean")
+    state = params(server)
+    assert (state["params"]["threshold_mode"], state["params"]["refine"], state["source"]) == ("mean", False, "viser")
+    client.set_value(controls["reset to default"], True)
+    client.wait_for(pushed_value(controls["threshold_mode"]["uuid"], "background"), what="threshold_mode back")
+
+
+def test_pause_and_resume_buttons_drive_the_source(server, client):
+    controls = client.controls()
+    client.set_value(controls["pause"], True)
+    server.wait_for(lambda: server.client.get("/api/source").json()["state"] == "paused", what="paused source")
+    client.set_value(controls["resume"], True)
+    server.wait_for(lambda: server.client.get("/api/source").json()["state"] == "playing", what="playing source")
+
+
 def test_panel_refuses_hosts_it_cannot_protect():
     assert refusal(Settings(host="127.0.0.1")) is None
     assert refusal(Settings(host="localhost")) is None

@@ -149,6 +149,7 @@ class ViserPanel(QueuedSink):
         self._last_fps_sample: tuple[int, float] | None = None  # (frame_index, captured_at s)
         self._due_s: dict[str, float] = {}
         self._mesh_shape: tuple[int, int] | None = None
+        self.mesh: viser.MeshHandle | None = None
         self._unsubscribe: Callable[[], None] | None = None
 
     @property
@@ -188,7 +189,7 @@ class ViserPanel(QueuedSink):
         params = self.service.store.state.params
         specs = {spec["name"]: spec for spec in field_specs()}
         for folder, names in FOLDERS.items():
-            with gui.add_folder(folder, expand_by_default=folder != "Reliability"):
+            with gui.add_folder(folder):
                 for name in names:
                     self.controls[name] = self._add_control(specs[name], to_control(name, getattr(params, name)))
         with gui.add_folder("Presets"):
@@ -218,7 +219,7 @@ class ViserPanel(QueuedSink):
 
     def _build_presets(self) -> None:
         gui, presets = self.server.gui, self.service.presets
-        self.preset_choice = gui.add_dropdown("preset", presets.names())
+        self.preset_choice = gui.add_dropdown("preset", presets.names(), initial_value=self.service.settings.preset)
         gui.add_button("load preset").on_click(
             lambda event: self._run_action(lambda: self._load_preset(self.preset_choice.value), event))
         self.preset_name = gui.add_text("save as", "my-preset", hint="1-64 letters, digits, '_' or '-'")
