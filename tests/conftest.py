@@ -32,13 +32,15 @@ class ServerProcess:
     """``python -m app serve`` with its own data dir; ``stop`` ends it with SIGTERM (as Ctrl-C would)."""
 
     def __init__(self, data_dir: Path, *args: str, env: dict[str, str] | None = None, preexec_fn=None):
-        self.port, self.grpc_port = free_port(), free_port()
+        self.port, self.grpc_port, self.viser_port = free_port(), free_port(), free_port()
         self.data_dir = data_dir
         self.url = f"http://127.0.0.1:{self.port}"
         self.log_path = data_dir / "server.log"
         data_dir.mkdir(parents=True, exist_ok=True)
         command = [sys.executable, "-m", "app", "serve", "--host", "127.0.0.1", "--port", str(self.port),
                    "--rerun-grpc-port", str(self.grpc_port), "--data-dir", str(data_dir), *args]
+        if "--viser-port" not in args:
+            command += ["--viser-port", str(self.viser_port)]
         if "--rerun-web-viewer" in args:
             command.remove("--rerun-web-viewer")
         else:
