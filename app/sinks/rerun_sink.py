@@ -7,12 +7,26 @@ the gRPC server and drop the buffer of late-joining viewers.
 
 ``set_time`` is per thread, so every ``log`` call for these streams happens in this sink's
 thread; recording start/stop arrive as events and are answered through a future.
+
+Memory. rerun 0.41's ``FileSink`` keeps per-chunk metadata in memory for the footer it writes
+at the end (measured: ~1.7 KB per chunk, about 0.3 MB/s at this stream's ~140 chunks/s), so a
+recording with a footer grows the server's RSS for as long as it runs. Recordings are therefore
+written *without* a footer (``write_footer=False``; a killed server never wrote one anyway,
+and such a file is a valid RRD that the viewer and ``RrdReader.stream()`` read), with coarser
+chunks than the live stream (one batch per flush interval instead of every 200 ms). When a
+recording stops, ``rerun rrd optimize`` rewrites it with its footer in a separate process
+(and compacts its chunks), replacing the file atomically. That rewrite holds the whole file in
+memory (~1.5x its size), so files above ``FINALIZE_MAX_BYTES`` keep no footer: they stay
+readable, only random access (``LazyStore``, ``rerun rrd verify``) needs ``rerun rrd optimize``
+run by hand. The live gRPC buffer is bounded by ``memory_limit``.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import shutil
+import subprocess
 import threading
 import time
 import uuid
@@ -26,7 +40,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from rerun_bindings import check_for_rrd_footer
+
 from app.params_store import ParamsState, SAFE_NAME
+from app.rerun_web import rerun_executable
 from app.pipeline import FrameResult
 from app.sinks.base import QueuedSink
 
@@ -43,6 +60,13 @@ THRESHOLD_RGB = (255, 60, 60)
 MARKER_HEIGHT_STEP = 500  # counts; the marker's height follows the histogram peak in steps
 FLUSH_INTERVAL_S = 1.0
 FLUSH_TIMEOUT_S = 2.0
+# The file stream batches once per flush interval (the live stream keeps rerun's 200 ms, for the
+# viewer's latency): 5x fewer, bigger chunks on disk, and our own flush bounds what a kill loses.
+FILE_FLUSH_NUM_BYTES = 8 * 2**20
+FINALIZE_MAX_BYTES = 1_000_000_000  # the footer rewrite reads the whole file into memory
+FINALIZE_WAIT_S = 8.0  # stop answers within this; a longer rewrite finishes in the background
+FINALIZE_TIMEOUT_S = 900.0
+SHUTDOWN_FINALIZE_S = 12.0  # at server shutdown, wait this long for a rewrite, then give it up
 _CLEARED = ("camera/line", "camera/ends", "camera/steering")
 
 
@@ -161,6 +185,7 @@ class Recording:
     error: str | None = None
     stream: rr.RecordingStream | None = field(default=None, repr=False)
     last_flush: float = 0.0
+    finalizer: _Finalizer | None = field(default=None, repr=False)
 
     @property
     def active(self) -> bool:
@@ -173,6 +198,71 @@ class Recording:
             size = None
         return {"id": self.id, "path": str(self.path), "active": self.active, "started_at": self.started_at,
                 "stopped_at": self.stopped_at, "frames": self.frames, "bytes": size, "error": self.error}
+
+
+class _Finalizer:
+    """Adds the footer to a stopped recording: ``rerun rrd optimize`` into a temporary file in
+    the same folder, checked, then renamed over the original, so readers never see half a file."""
+
+    def __init__(self, rec: Recording, on_done: Future | None):
+        self.rec = rec
+        self.tmp = rec.path.with_name(f".{rec.path.name}.finalizing")
+        self.done = threading.Event()
+        self._on_done = on_done
+        self._process: subprocess.Popen | None = None
+        self._abandoned = False
+        self._lock = threading.Lock()  # abandoning and the final rename exclude each other
+        self._thread = threading.Thread(target=self._run, name=f"rerun-finalize-{rec.id}", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        rec, started = self.rec, time.monotonic()
+        try:
+            self._process = subprocess.Popen(
+                [rerun_executable(), "rrd", "optimize", str(rec.path), "-o", str(self.tmp)],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            try:  # the rewrite must not take CPU from the detector
+                os.setpriority(os.PRIO_PROCESS, self._process.pid, 10)
+            except OSError:
+                pass
+            try:
+                _, stderr = self._process.communicate(timeout=FINALIZE_WAIT_S)
+            except subprocess.TimeoutExpired:
+                log.info("recording %s: footer still being written; the file is readable meanwhile", rec.id)
+                self._resolve()
+                _, stderr = self._process.communicate(timeout=FINALIZE_TIMEOUT_S)
+            with self._lock:
+                if self._abandoned:
+                    return
+                if self._process.returncode != 0 or not check_for_rrd_footer(str(self.tmp)):
+                    raise RuntimeError(f"rerun rrd optimize failed: {stderr.decode(errors='replace')[-500:]}")
+                os.replace(self.tmp, rec.path)
+            log.info("recording %s: footer written in %.1f s (%s)", rec.id, time.monotonic() - started, rec.path)
+        except Exception as exc:
+            if self._process is not None and self._process.poll() is None:
+                self._process.kill()
+            log.warning("recording %s keeps no footer (%s); it is still readable, or add one with "
+                        "'rerun rrd optimize'", rec.id, exc)
+        finally:
+            self.tmp.unlink(missing_ok=True)
+            self.done.set()
+            self._resolve()
+
+    def _resolve(self) -> None:
+        if self._on_done is not None and not self._on_done.done():
+            self._on_done.set_result(self.rec.to_dict())
+
+    def wait_or_abandon(self, timeout_s: float) -> None:
+        """At shutdown: wait a bounded time, then stop the rewrite and keep the footerless file."""
+        if self.done.wait(timeout_s):
+            return
+        with self._lock:
+            self._abandoned = True
+        if self._process is not None and self._process.poll() is None:
+            self._process.kill()
+        self.done.wait(5.0)
+        log.warning("recording %s: footer rewrite given up; the file is readable without it",
+                    self.rec.id)
 
 
 @dataclass
@@ -279,7 +369,10 @@ class RerunSink(QueuedSink):
             self._log_params(event, self._streams())
         elif isinstance(event, _RecordingCommand):
             try:
-                event.result.set_result(self._start(event.path) if event.action == "start" else self._stop())
+                if event.action == "start":
+                    event.result.set_result(self._start(event.path))
+                else:  # answered once the footer is written, or after FINALIZE_WAIT_S
+                    self._stop(event.result)
             except Exception as exc:
                 event.result.set_exception(exc)
 
@@ -303,6 +396,12 @@ class RerunSink(QueuedSink):
             self._stop()
         self.live.flush(timeout_sec=1.0)
         self.live.disconnect()
+        for rec in self._recordings.values():
+            if rec.finalizer is not None:
+                rec.finalizer.wait_or_abandon(SHUTDOWN_FINALIZE_S)
+
+    def close(self, timeout_s: float = SHUTDOWN_FINALIZE_S + 8.0) -> None:
+        super().close(timeout_s)  # long enough for a recording's footer to be written
 
     # --- recordings, in the sink thread -----------------------------------------------------------------
     def _streams(self) -> list[rr.RecordingStream]:
@@ -311,11 +410,16 @@ class RerunSink(QueuedSink):
     def _start(self, path: Path) -> dict[str, Any]:
         if self._active is not None:
             raise RuntimeError(f"recording {self._active.id!r} is running; stop it first")
+        for old in self._recordings.values():  # the file is overwritten: an old rewrite must not land on it
+            if old.path == path and old.finalizer is not None:
+                old.finalizer.wait_or_abandon(0.0)
         rec = Recording(path.stem, path, time.time())
-        stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        batcher = rr.ChunkBatcherConfig(flush_tick=FLUSH_INTERVAL_S, flush_num_bytes=FILE_FLUSH_NUM_BYTES)
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id, batcher_config=batcher)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            stream.set_sinks(rr.FileSink(str(path)), default_blueprint=blueprint())
+            # No footer while recording: the footer's index would grow in memory for the whole run.
+            stream.set_sinks(rr.FileSink(str(path), write_footer=False), default_blueprint=blueprint())
         except Exception as exc:
             rec.error = self.last_recording_error = f"cannot write {path}: {exc}"
             rec.stopped_at = time.time()
@@ -330,7 +434,8 @@ class RerunSink(QueuedSink):
         log.info("recording %s started: %s", rec.id, path)
         return rec.to_dict()
 
-    def _stop(self) -> dict[str, Any]:
+    def _stop(self, result: Future | None = None) -> None:
+        """Close the file, then add its footer in the background; ``result`` gets the recording."""
         rec = self._active
         if rec is None:
             raise LookupError("no recording is running")
@@ -338,10 +443,22 @@ class RerunSink(QueuedSink):
         stream, rec.stream = rec.stream, None
         rec.stopped_at = time.time()
         self._forget(stream)
+        log.info("recording %s stopped: %d frames, %s", rec.id, rec.frames, rec.path)
         if not _close_stream(stream):
             rec.error = self.last_recording_error = "the file did not finish writing in time"
-        log.info("recording %s stopped: %d frames, %s", rec.id, rec.frames, rec.path)
-        return rec.to_dict()
+        else:
+            try:
+                size = rec.path.stat().st_size
+            except OSError as exc:
+                size, rec.error = None, f"the file is gone: {exc}"
+            if size is not None and size > FINALIZE_MAX_BYTES:
+                log.warning("recording %s: %.0f MB, too big to add a footer in memory; it is readable "
+                            "as it is, or run 'rerun rrd optimize' on it", rec.id, size / 1e6)
+            elif size is not None:
+                rec.finalizer = _Finalizer(rec, result)
+                return
+        if result is not None:
+            result.set_result(rec.to_dict())
 
     def _fail(self, rec: Recording, message: str) -> None:
         """Stop a recording that can no longer write; the live stream carries on."""
