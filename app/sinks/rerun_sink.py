@@ -45,18 +45,12 @@ from rerun_bindings import check_for_rrd_footer
 from app.params_store import ParamsState, SAFE_NAME
 from app.rerun_web import rerun_executable
 from app.pipeline import FrameResult
+from app.sinks import palette
 from app.sinks.base import QueuedSink
 
 log = logging.getLogger("cabletrack.rerun")
 
 APPLICATION_ID = "cabletrack"
-VOTER_RGB = (60, 220, 60)
-OTHER_POINT_RGB = (255, 165, 0)
-LINE_RGB = (255, 40, 40)
-TRUTH_RGB = (80, 160, 255)
-END_RGB = (255, 255, 0)
-STEERING_RGB = (255, 0, 255)
-THRESHOLD_RGB = (255, 60, 60)
 MARKER_HEIGHT_STEP = 500  # counts; the marker's height follows the histogram peak in steps
 FLUSH_INTERVAL_S = 1.0
 FLUSH_TIMEOUT_S = 2.0
@@ -121,7 +115,7 @@ def threshold_marker(n_bins: int, threshold_bin: int, height_steps: int) -> rr.B
     """A single red bar at the threshold, as tall as the histogram's peak."""
     marker = np.zeros(n_bins, np.uint32)
     marker[threshold_bin] = max(height_steps, 1) * MARKER_HEIGHT_STEP
-    return rr.BarChart(marker, color=THRESHOLD_RGB)
+    return rr.BarChart(marker, color=palette.THRESHOLD)
 
 
 def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple[str, Any]]:
@@ -131,24 +125,24 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
     out: list[tuple[str, Any]] = [("camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))]
     # Points sit on pixel centres: pixel (r, c) spans [c, c+1) x [r, r+1) in the 2D view.
     xy = d.features[:, ::-1] + 0.5
-    colors = np.where(d.voter_mask[:, None], np.array(VOTER_RGB, np.uint8), np.array(OTHER_POINT_RGB, np.uint8))
+    colors = np.where(d.voter_mask[:, None], np.array(palette.VOTER, np.uint8), np.array(palette.OTHER_POINT, np.uint8))
     out.append(("camera/features", rr.Points2D(xy, colors=colors, radii=1.5)))
     if d.found:
         ends = np.array([[d.intercept_px, 0.0], [d.slope * rows + d.intercept_px, float(rows)]])
-        out.append(("camera/line", rr.LineStrips2D([ends + [0.5, 0.0]], colors=LINE_RGB, radii=1.0)))
+        out.append(("camera/line", rr.LineStrips2D([ends + [0.5, 0.0]], colors=palette.LINE, radii=1.0)))
         if d.ends_px is not None:
             (r0, c0), (r1, c1) = d.ends_px
             out.append(("camera/ends", rr.Points2D([(c0 + 0.5, r0 + 0.5), (c1 + 0.5, r1 + 0.5)],
-                                                   colors=END_RGB, radii=5.0, labels=["first voter", "last voter"])))
+                                                   colors=palette.END, radii=5.0, labels=["first voter", "last voter"])))
         out.append(("camera/steering", rr.Points2D(
-            [(d.steering_x_px + 0.5, rows / 2)], colors=STEERING_RGB, radii=7.0,
+            [(d.steering_x_px + 0.5, rows / 2)], colors=palette.STEERING, radii=7.0,
             labels=[f"steer {d.steering_offset:+.2f}{'' if d.reliable else ' (unreliable)'}"])))
     else:
         out.extend((path, rr.Clear(recursive=False)) for path in _CLEARED)
     truth = r.truth
     if truth and truth.get("has_target") and truth.get("slope") is not None:
         line = [(truth["intercept_px"] + 0.5, 0.0), (truth["slope"] * rows + truth["intercept_px"] + 0.5, float(rows))]
-        out.append(("camera/truth", rr.LineStrips2D([line], colors=TRUTH_RGB, radii=0.5, labels=["truth"])))
+        out.append(("camera/truth", rr.LineStrips2D([line], colors=palette.TRUTH, radii=0.5, labels=["truth"])))
     elif truth is not None:
         out.append(("camera/truth", rr.Clear(recursive=False)))
 

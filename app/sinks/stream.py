@@ -16,16 +16,12 @@ import cv2
 import numpy as np
 
 from app.pipeline import FrameResult, dumps
+from app.sinks import palette
 from app.sinks.base import QueuedSink
 from detector import Detection
 
-# BGR colours of the overlay
-VOTER_BGR = (60, 220, 60)
-OTHER_POINT_BGR = (0, 165, 255)
-LINE_BGR = (40, 40, 255)
-END_BGR = (0, 255, 255)
-STEERING_BGR = (255, 0, 255)
-CENTRE_BGR = (200, 200, 200)
+VOTER_BGR, OTHER_POINT_BGR, LINE_BGR, END_BGR, STEERING_BGR, CENTRE_BGR = map(palette.bgr, (
+    palette.VOTER, palette.OTHER_POINT, palette.LINE, palette.END, palette.STEERING, palette.CENTRE))
 
 
 def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
