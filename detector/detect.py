@@ -191,6 +191,17 @@ def _as_uint8(image: np.ndarray) -> np.ndarray:
     return image.astype(np.uint8)
 
 
+def _keep_band(points: np.ndarray, n: int, prior: Any) -> int:
+    """Compact the first ``n`` points to those within ``prior.half_width_px`` of its line."""
+    head = points[:n]
+    keep = np.abs(head[:, 1] - (float(prior.slope) * head[:, 0] + float(prior.intercept_px))) \
+        <= float(prior.half_width_px)
+    kept = int(np.count_nonzero(keep))
+    if kept < n:
+        head[:kept] = head[keep]
+    return kept
+
+
 class Detector:
     """The cable-line detector. Keeps its tables and buffers between frames.
 
@@ -226,7 +237,7 @@ class Detector:
             Detector(params).detect(frame)
 
     def detect(self, image: np.ndarray, polarity: str | None = None, *,
-               with_accumulator: bool = True) -> Detection:
+               with_accumulator: bool = True, prior: Any = None) -> Detection:
         """Find the longest near-vertical linear cluster of feature points.
 
         Parameters
@@ -237,6 +248,13 @@ class Detector:
         with_accumulator : bool
             Copy the accumulator into the result. Without it ``accumulator`` is
             None and a frame allocates nothing in proportion to the accumulator.
+        prior : object or None
+            A region of interest from past frames (e.g. ``track.TrackPrior``): any
+            object with ``slope``, ``intercept_px`` and ``half_width_px``. When
+            ``half_width_px`` is not None, only feature points within that many px
+            (along the row) of the line ``c = slope * r + intercept_px`` vote, and
+            ``total_points``, ``features`` and the runner-up are those of the band.
+            None (the default) changes nothing.
 
         Raises
         ------
@@ -276,6 +294,8 @@ class Detector:
                 width_min_px=params.width_min_px, width_max_px=params.width_max_px,
                 gap_max_px=params.gap_max_px, noisy_row_max_points=params.noisy_row_max_points,
                 drop_edge_runs=params.drop_edge_runs, points=ws.points[slot])
+            if prior is not None and getattr(prior, "half_width_px", None) is not None:
+                scan = (_keep_band(ws.points[slot], scan[0], prior), scan[1], scan[2])
             t1 = time.perf_counter()
             line = hough.link(ws.points[slot], scan[0], ws.tables, ws.accumulators[slot],
                               ws.scratch, params.intercept_window_bins,

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import math
 import sys
@@ -63,6 +64,7 @@ import numpy as np
 
 from .detect import Detector
 from .params import DetectorParams
+from .track import Tracker, TrackerParams
 from .synthetic import (CONDITIONS, VIDEO_SCENARIOS, SceneSpec, SceneTruth, random_spec,
                         render_scene, scene_set, video_frames)
 
@@ -742,6 +744,356 @@ def run_evaluation(n: int = 400, seed: int = 0, include_clips: bool = True,
         outcomes=outcomes)
 
 
+# --- tracking ------------------------------------------------------------------------------
+
+#: Frame interval of a stream without its own rate, s.
+DEFAULT_FPS = 30.0
+
+#: Tracking targets of issue 5: the tracked output at most this fraction of the per-frame
+#: detection's jitter and false-reliable frames, and no worse median steering error.
+TARGET_TRACKING_RATIO = 0.5
+
+
+def _wave(t: float, period_s: float, phase: float = 0.0) -> float:
+    return math.sin(2 * math.pi * t / period_s + phase)
+
+
+def _occlusion_spec(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """A faint swaying cable over a cluttered seafloor; a band of rows hidden by a
+    passing cloud sweeps down the frame, and from 3.0 s to 4.2 s the whole cable
+    is hidden (negative frames with clutter)."""
+    rows, cols = shape
+    band = (t * 0.35) % 1.4 - 0.2
+    low, high = max(0.0, band), min(1.0, band + 0.3)
+    gaps = ((0.0, 1.0),) if 3.0 <= t < 4.2 else (((low, high),) if high - low > 0.01 else ())
+    return SceneSpec(
+        shape=shape, target="cable", lighting="natural",
+        steering_x_px=cols * (0.5 + 0.14 * _wave(t, 5.0) + 0.03 * _wave(t, 1.7, 0.4)),
+        angle_deg=7.0 * _wave(t, 4.0, 0.2), width_px=8.0 * cols / 640, contrast=16.0,
+        brightness=125.0, gradient=30.0, gradient_angle_deg=-80.0, gaps=gaps, seafloor=True,
+        seafloor_top=0.0, dark_patches=3, fish=6, marine_snow=int(300 * cols * rows / 307200),
+        noise_sigma=4.0, backscatter=0.3, blur_px=1.2, vignette=0.3, scroll_px=(18.0 * t, 0.0),
+        time_s=t)
+
+
+def _murky_spec(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """The sway_drift motion at the edge of visibility: low contrast, heavy noise,
+    JPEG, marine snow, fish and dark patches."""
+    rows, cols = shape
+    drift = 12.0 * cols / 640 * t
+    return SceneSpec(
+        shape=shape, target="cable", lighting="natural",
+        steering_x_px=cols * (0.56 + 0.16 * _wave(t, 5.5) + 0.04 * _wave(t, 2.3, 1.0)) - drift,
+        angle_deg=9.0 * _wave(t, 4.5, 0.6) + 3.0 * _wave(t, 1.9), width_px=9.0 * cols / 640,
+        contrast=13.0, brightness=135.0, gradient=35.0, gradient_angle_deg=-70.0, vignette=0.3,
+        backscatter=0.35, blur_px=1.5, marine_snow=int(300 * cols * rows / 307200),
+        noise_sigma=5.0, jpeg_quality=40, dark_patches=2, fish=2, scroll_px=(20.0 * t, drift),
+        time_s=t)
+
+
+#: Harder generated streams for tracking, name -> (description, duration s, spec at t).
+TRACKING_STREAMS: dict[str, tuple[str, float, Any]] = {
+    "occlusion": ("faint cable over a cluttered seafloor, a sweeping occluding band, fully "
+                  "hidden 3.0-4.2 s", 8.0, _occlusion_spec),
+    "murky": ("sway_drift motion at the edge of visibility (contrast 13, noise 5, JPEG 40)",
+              8.0, _murky_spec),
+}
+
+
+def tracking_stream_frames(name: str, n_frames: int | None = None, shape: tuple[int, int] = SCENE_SHAPE,
+                           fps: float = DEFAULT_FPS, seed: int = 0
+                           ) -> Iterator[tuple[np.ndarray, SceneTruth]]:
+    """Frames of one of ``TRACKING_STREAMS``, rendered in memory with ``render_scene``."""
+    _, duration_s, spec_at = TRACKING_STREAMS[name]
+    count = round(duration_s * fps) if n_frames is None else n_frames
+    for i in range(count):
+        spec = dataclasses.replace(spec_at(i / fps, shape), layout_seed=seed,
+                                   seed=(seed * 1_000_003 + i) % 2 ** 31)
+        yield render_scene(spec)
+
+
+def tracking_sources(include_clips: bool = True, include_generated: bool = True,
+                     names: Sequence[str] | None = None, n_frames: int | None = None,
+                     directory: Path = SAMPLE_VIDEOS_DIR
+                     ) -> list[tuple[str, str, float, Any]]:
+    """``(stream, origin, fps, frames factory)`` for every tracking stream.
+
+    Streams: ``clip:<name>`` (every frame of a bundled clip), ``gen:<name>`` (the
+    same scenario rendered by ``video_frames``) and each of ``TRACKING_STREAMS``.
+    ``names`` keeps only streams whose scenario name is listed; ``n_frames``
+    caps each stream.
+    """
+    out = []
+    keep = (lambda name: True) if names is None else (lambda name: name in names)
+    if include_clips:
+        for clip in clip_sources(1, directory):
+            if keep(clip.name) and clip.origin != GENERATED_ORIGIN:
+                fps = float(json.loads((directory / f"{clip.name}.json").read_text())
+                            .get("fps", DEFAULT_FPS))
+                out.append((f"clip:{clip.name}", clip.origin, fps,
+                            lambda c=clip: islice(clip_frames(c, directory), n_frames)))
+    if include_generated:
+        for name in VIDEO_SCENARIOS:
+            if keep(name):
+                out.append((f"gen:{name}", GENERATED_ORIGIN, DEFAULT_FPS,
+                            lambda n=name: video_frames(n, n_frames)))
+        for name in TRACKING_STREAMS:
+            if keep(name):
+                out.append((name, GENERATED_ORIGIN, DEFAULT_FPS,
+                            lambda n=name: tracking_stream_frames(n, n_frames)))
+    return out
+
+
+@dataclass(frozen=True)
+class TrackingMethod:
+    """One row of the tracking table.
+
+    Attributes
+    ----------
+    name : str
+    tracker : TrackerParams or None
+        None: per-frame detection, reported when reliable.
+    controller_polarity : bool
+        Detect with the controller's polarity; otherwise with the tracker's prior
+        polarity when it has one, else "auto".
+    """
+
+    name: str
+    tracker: TrackerParams | None
+    controller_polarity: bool = True
+
+
+def tracking_methods() -> list[TrackingMethod]:
+    """Per-frame detection and the tracker with each prior added in turn."""
+    plain = TrackerParams(roi=False, adaptive_polarity=False)
+    return [TrackingMethod("detect", None),
+            TrackingMethod("track", plain),
+            TrackingMethod("track+roi", plain.replace(roi=True)),
+            TrackingMethod("detect(auto)", None, controller_polarity=False),
+            TrackingMethod("track+roi+pol", plain.replace(roi=True, adaptive_polarity=True),
+                           controller_polarity=False)]
+
+
+@dataclass(frozen=True)
+class TrackingScores:
+    """Tracking figures of one method on a set of streams.
+
+    Attributes
+    ----------
+    n_frames, n_positives, n_negatives : int
+        Frames; frames with a target (any angle); frames without.
+    reported_rate : float or None
+        Positives with a reported steering (detection: reliable; tracker: state
+        ``tracking``) over positives.
+    median_steering_error_px, p90_steering_error_px : float or None
+        ``|steering - truth|`` over reported positives, px.
+    median_jitter_px : float or None
+        Median ``|delta(steering - truth)|`` over consecutive positive frames that
+        are both reported, px: the frame-to-frame wobble with the truth's own
+        motion taken out.
+    n_jitter_pairs : int
+    n_false_reliable : int
+        Reported frames without a target.
+    reacquire_frames : list of int
+        For each return of the target after frames without one (and for the
+        first frame of a stream that starts with a target), the frames from its
+        return to the first reported frame; a stream that ends first counts its
+        remaining frames.
+    """
+
+    n_frames: int
+    n_positives: int
+    n_negatives: int
+    reported_rate: float | None
+    median_steering_error_px: float | None
+    p90_steering_error_px: float | None
+    median_jitter_px: float | None
+    n_jitter_pairs: int
+    n_false_reliable: int
+    reacquire_frames: list[int]
+
+    @property
+    def median_reacquire_frames(self) -> float | None:
+        return float(np.median(self.reacquire_frames)) if self.reacquire_frames else None
+
+
+def _track_stream(method: TrackingMethod, detector: Detector, frames: Any, fps: float
+                  ) -> list[tuple[bool, bool, float | None]]:
+    """``(has_target, reported, signed error px)`` per frame of one stream."""
+    tracker = Tracker(method.tracker) if method.tracker is not None else None
+    out = []
+    for gray, truth in frames:
+        prior = tracker.prior() if tracker is not None else None
+        if method.controller_polarity:
+            polarity = controller_polarity(truth)
+        else:
+            polarity = prior.polarity if prior is not None and prior.polarity else "auto"
+        d = detector.detect(gray, polarity=polarity, with_accumulator=False, prior=prior)
+        if tracker is None:
+            reported, steering = bool(d.found and d.reliable), d.steering_x_px
+        else:
+            state = tracker.update(d, 1.0 / fps)
+            reported, steering = state.reliable, state.steering_x_px
+        error = (steering - truth.steering_x_px
+                 if reported and truth.has_target and steering is not None else None)
+        out.append((bool(truth.has_target), reported, error))
+    return out
+
+
+def summarise_tracking(streams: Sequence[list[tuple[bool, bool, float | None]]]
+                       ) -> TrackingScores:
+    """Tracking scores over per-frame ``(has_target, reported, signed error)`` streams."""
+    errors, jitter, reacquire = [], [], []
+    n = n_pos = n_neg = n_false = n_reported = 0
+    for frames in streams:
+        previous = None
+        waiting_since = None  # index where the target (re)appeared, until reported
+        had_target = False
+        for i, (has_target, reported, error) in enumerate(frames):
+            n += 1
+            if has_target:
+                n_pos += 1
+                if not had_target:
+                    waiting_since = i
+                if reported:
+                    n_reported += 1
+                    errors.append(abs(error))
+                    if previous is not None:
+                        jitter.append(abs(error - previous))
+                    if waiting_since is not None:
+                        reacquire.append(i - waiting_since)
+                        waiting_since = None
+                previous = error if reported else None
+            else:
+                n_neg += 1
+                n_false += reported
+                previous = None
+                if waiting_since is not None:  # gone again before it was reported
+                    reacquire.append(i - waiting_since)
+                    waiting_since = None
+            had_target = has_target
+        if waiting_since is not None:
+            reacquire.append(len(frames) - waiting_since)
+    return TrackingScores(
+        n_frames=n, n_positives=n_pos, n_negatives=n_neg,
+        reported_rate=n_reported / n_pos if n_pos else None,
+        median_steering_error_px=_percentile(errors, 50),
+        p90_steering_error_px=_percentile(errors, 90),
+        median_jitter_px=_percentile(jitter, 50), n_jitter_pairs=len(jitter),
+        n_false_reliable=n_false, reacquire_frames=reacquire)
+
+
+@dataclass(frozen=True)
+class TrackingReport:
+    """Tracking against per-frame detection on every stream.
+
+    Attributes
+    ----------
+    streams : list of dict
+        ``name``, ``origin``, ``fps`` and ``frames`` of each stream.
+    methods : list of str
+    overall : dict
+        Method name -> TrackingScores over every stream.
+    by_stream : dict
+        Stream name -> method name -> TrackingScores.
+    """
+
+    streams: list[dict[str, Any]]
+    methods: list[str]
+    overall: dict[str, TrackingScores]
+    by_stream: dict[str, dict[str, TrackingScores]]
+
+    def targets(self, baseline: str = "detect", tracked: str = "track+roi") -> dict[str, Any]:
+        """The issue's targets for ``tracked`` against ``baseline``, overall."""
+        b, t = self.overall[baseline], self.overall[tracked]
+        jitter_ok = (b.median_jitter_px is not None and t.median_jitter_px is not None
+                     and t.median_jitter_px <= TARGET_TRACKING_RATIO * b.median_jitter_px)
+        false_ok = t.n_false_reliable <= TARGET_TRACKING_RATIO * b.n_false_reliable
+        error_ok = (b.median_steering_error_px is not None
+                    and t.median_steering_error_px is not None
+                    and t.median_steering_error_px <= b.median_steering_error_px)
+        return {"baseline": baseline, "tracked": tracked, "jitter_halved": jitter_ok,
+                "false_reliable_halved": false_ok, "median_error_not_worse": error_ok}
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe dict."""
+        def scores(s: TrackingScores) -> dict[str, Any]:
+            return {**asdict(s), "median_reacquire_frames": s.median_reacquire_frames}
+        return {"streams": self.streams, "methods": self.methods,
+                "overall": {m: scores(s) for m, s in self.overall.items()},
+                "by_stream": {k: {m: scores(s) for m, s in v.items()}
+                              for k, v in self.by_stream.items()},
+                "targets": self.targets() if {"detect", "track+roi"} <= set(self.methods)
+                else None}
+
+
+def run_tracking(include_clips: bool = True, include_generated: bool = True,
+                 names: Sequence[str] | None = None, n_frames: int | None = None,
+                 methods: Sequence[TrackingMethod] | None = None) -> TrackingReport:
+    """Run every tracking method over every stream (each frame once per method)."""
+    methods = tracking_methods() if methods is None else list(methods)
+    detector = Detector(DetectorParams.default())
+    detector.warmup()
+    streams, by_stream = [], {}
+    per_method: dict[str, list] = {m.name: [] for m in methods}
+    for stream, origin, fps, make_frames in tracking_sources(include_clips, include_generated,
+                                                             names, n_frames):
+        frames = list(make_frames())  # rendered once, shared by every method
+        streams.append({"name": stream, "origin": origin, "fps": fps, "frames": len(frames)})
+        by_stream[stream] = {}
+        for m in methods:
+            result = _track_stream(m, detector, frames, fps)
+            per_method[m.name].append(result)
+            by_stream[stream][m.name] = summarise_tracking([result])
+    overall = {m.name: summarise_tracking(per_method[m.name]) for m in methods}
+    return TrackingReport(streams=streams, methods=[m.name for m in methods],
+                          overall=overall, by_stream=by_stream)
+
+
+def format_tracking(report: TrackingReport) -> str:
+    """The tracking report as a plain-text table, per stream and overall, plus the targets."""
+    width = max(12, *(len(m) for m in report.methods))
+    head = (f"{'stream':<22} {'method':<{width}} {'frames':>6} {'pos':>5} {'reported':>8} "
+            f"{'med err':>8} {'p90 err':>8} {'jitter':>8} {'false rel':>9} {'reacq':>10}")
+    lines = [head]
+
+    def row(label: str, name: str, s: TrackingScores) -> str:
+        reacq = ("-" if not s.reacquire_frames else
+                 f"{s.median_reacquire_frames:g}/{max(s.reacquire_frames)}")
+        return (f"{label:<22} {name:<{width}} {s.n_frames:>6} {s.n_positives:>5} "
+                f"{_fmt(s.reported_rate, '.3f'):>8} "
+                f"{_fmt(s.median_steering_error_px, '.2f'):>6}px "
+                f"{_fmt(s.p90_steering_error_px, '.2f'):>6}px "
+                f"{_fmt(s.median_jitter_px, '.3f'):>6}px "
+                f"{s.n_false_reliable:>4}/{s.n_negatives:<4} {reacq:>10}")
+
+    for stream in report.streams:
+        for k, name in enumerate(report.methods):
+            lines.append(row(stream["name"] if k == 0 else "", name,
+                             report.by_stream[stream["name"]][name]))
+    for k, name in enumerate(report.methods):
+        lines.append(row("overall" if k == 0 else "", name, report.overall[name]))
+    lines.append("reported = positives with a steering reported (detect: reliable; track: state "
+                 "tracking); errors over reported positives; jitter = median |delta(steering - "
+                 "truth)| over consecutive reported positives; false rel = reported frames / "
+                 "frames without a target; reacq = frames from the target's (re)appearance to "
+                 "the first reported frame, median/max. detect(auto) and track+roi+pol get no "
+                 "controller polarity (auto, or the track's polarity).")
+    if {"detect", "track+roi"} <= set(report.methods):
+        t = report.targets()
+        b, s = report.overall["detect"], report.overall["track+roi"]
+        lines.append(
+            f"targets, track+roi vs detect: jitter {_fmt(s.median_jitter_px, '.3f')} vs "
+            f"{_fmt(b.median_jitter_px, '.3f')} px (halved: "
+            f"{'met' if t['jitter_halved'] else 'MISSED'}); false reliable "
+            f"{s.n_false_reliable} vs {b.n_false_reliable} (halved: "
+            f"{'met' if t['false_reliable_halved'] else 'MISSED'}); median error "
+            f"{_fmt(s.median_steering_error_px, '.2f')} vs "
+            f"{_fmt(b.median_steering_error_px, '.2f')} px (not worse: "
+            f"{'met' if t['median_error_not_worse'] else 'MISSED'})")
+    return "\n".join(lines)
+
+
 # --- output ---------------------------------------------------------------------------------
 
 def _fmt(value: float | None, spec: str) -> str:
@@ -837,7 +1189,8 @@ def format_table(report: EvaluationReport) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m detector evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--ablation]
-    [--json]``."""
+    [--json]``, or ``evaluate --tracking [--streams NAME...] [--frames N] [--no-clips]
+    [--no-generated] [--json]``."""
     parser = argparse.ArgumentParser(prog="python -m detector evaluate",
                                      description="Accuracy on generated scenes and the bundled clips.")
     parser.add_argument("--n", type=int, default=400, help="number of generated scenes (400)")
@@ -849,8 +1202,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-clips", action="store_true", help="score the generated scenes only")
     parser.add_argument("--ablation", action="store_true",
                         help="rows: the default preset with each of its changes undone in turn")
+    parser.add_argument("--tracking", action="store_true",
+                        help="tracked output against per-frame detection on the clips and "
+                             "generated video streams")
+    parser.add_argument("--streams", nargs="+", default=None, metavar="NAME",
+                        help="with --tracking: only these scenarios / streams")
+    parser.add_argument("--frames", type=int, default=None, metavar="N",
+                        help="with --tracking: at most N frames per stream")
+    parser.add_argument("--no-generated", action="store_true",
+                        help="with --tracking: the bundled clips only")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     args = parser.parse_args(argv)
+    if args.tracking:
+        if args.frames is not None and args.frames < 1:
+            parser.error("--frames must be at least 1")
+        known = set(VIDEO_SCENARIOS) | set(TRACKING_STREAMS)
+        unknown = sorted(set(args.streams or ()) - known)
+        if unknown:
+            parser.error(f"unknown stream(s) {', '.join(unknown)}; expected any of "
+                         f"{', '.join(sorted(known))}")
+        tracking = run_tracking(include_clips=not args.no_clips,
+                                include_generated=not args.no_generated,
+                                names=args.streams, n_frames=args.frames)
+        print(json.dumps(tracking.to_dict(), indent=2) if args.json
+              else format_tracking(tracking))
+        return 0
     if args.n < 1:
         parser.error("--n must be at least 1")
     if args.negatives is not None and args.negatives < 0:
