@@ -1086,8 +1086,9 @@ def format_tracking(report: TrackingReport) -> str:
             f"targets, track+roi vs detect: jitter {_fmt(s.median_jitter_px, '.3f')} vs "
             f"{_fmt(b.median_jitter_px, '.3f')} px (halved: "
             f"{'met' if t['jitter_halved'] else 'MISSED'}); false reliable "
-            f"{s.n_false_reliable} vs {b.n_false_reliable} (halved: "
-            f"{'met' if t['false_reliable_halved'] else 'MISSED'}); median error "
+            f"{s.n_false_reliable} vs {b.n_false_reliable} ("
+            f"{'not worse; nothing to halve' if b.n_false_reliable == 0 and t['false_reliable_halved'] else 'halved: met' if t['false_reliable_halved'] else 'halved: MISSED'}"
+            f"); median error "
             f"{_fmt(s.median_steering_error_px, '.2f')} vs "
             f"{_fmt(b.median_steering_error_px, '.2f')} px (not worse: "
             f"{'met' if t['median_error_not_worse'] else 'MISSED'})")
