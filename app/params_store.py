@@ -50,7 +50,9 @@ def field_errors(exc: ValueError) -> list[tuple[str, str]]:
 def build_params(base: DetectorParams, changes: dict[str, Any]) -> DetectorParams:
     """``base`` with ``changes``, validated; raises :class:`ParamsError` listing every bad field."""
     # JSON has one number type: 20 for a float field must not leave an int in the params.
-    coerced = {name: float(value) if name in _FLOAT_FIELDS and type(value) is int else value
+    # (an int too large for a float stays an int, so validation names it as not finite)
+    coerced = {name: float(value) if name in _FLOAT_FIELDS and type(value) is int
+               and abs(value) < 2**1023 else value
                for name, value in changes.items() if name in FIELD_NAMES}
     errors = [(name, f"unknown parameter; known: {', '.join(FIELD_NAMES)}")
               for name in changes if name not in FIELD_NAMES]

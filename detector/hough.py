@@ -64,6 +64,11 @@ class HoughTables:
         return len(self.slopes), len(self.intercepts_px)
 
 
+#: Largest accumulator, n_slopes x n_intercepts cells (64 MiB of int32; a Detector keeps three).
+#: Legal params can ask for far more: 89 deg in 0.05 deg steps with 1 px bins is 3 GB at 640x480.
+MAX_ACCUMULATOR_CELLS = 2**24
+
+
 def build_tables(rows: int, cols: int, angles_deg: tuple[float, ...],
                  intercept_bin_px: int) -> HoughTables:
     """Tables covering every line through a ``rows`` x ``cols`` frame at ``angles_deg``.
@@ -75,9 +80,14 @@ def build_tables(rows: int, cols: int, angles_deg: tuple[float, ...],
     slopes = np.tan(np.radians(slopes_deg))
     reach = float(np.abs(slopes).max()) * (rows - 1)
     intercept_min = -reach
+    n_intercepts = int(math.floor((cols - 1 + 2 * reach) / intercept_bin_px)) + 1
+    if len(slopes) * n_intercepts > MAX_ACCUMULATOR_CELLS:
+        raise ValueError(
+            f"the Hough accumulator for a {rows}x{cols} frame would have {len(slopes)} slopes x "
+            f"{n_intercepts} intercept bins, over the {MAX_ACCUMULATOR_CELLS} cell limit: raise "
+            "angle_step_deg or intercept_bin_px, lower angle_max_deg, or use a smaller frame")
     row_bins = np.rint((np.arange(rows)[:, None] * slopes[None, :] + intercept_min)
                        * (FIXED_ONE / intercept_bin_px)).astype(np.int32)
-    n_intercepts = int(math.floor((cols - 1 + 2 * reach) / intercept_bin_px)) + 1
     intercepts = intercept_min + (np.arange(n_intercepts) + 0.5) * intercept_bin_px
     return HoughTables(slopes_deg, slopes, row_bins, intercept_min,
                        intercept_bin_px, intercepts)

@@ -149,6 +149,9 @@ async def detect(request: Request, service: Service = Depends(get_service)):
         raise field_errors_response(exc.errors, "query") from None
     data = await read_upload(request, int(service.settings.max_upload_mb * 2**20))
     gray = await run_in_threadpool(decode_image, data)
-    detection = await run_in_threadpool(_detectors.detect, gray, params)
+    try:
+        detection = await run_in_threadpool(_detectors.detect, gray, params)
+    except ValueError as exc:  # e.g. params whose accumulator for this frame size is too large
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"cannot detect: {exc}") from None
     return {**detection.to_dict(), "image_shape": list(gray.shape),
             "params_version": None if overrides else state.version, "overrides": overrides}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import secrets
 import time
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from app.api.models import SampleList, SampleSource, SourceControl, SourceReques
 from app.service import Service
 from app.settings import SAMPLE_VIDEOS_DIR
 from app.sources import SourceNotFound, SourceSpec, resolve
+from detector import as_gray
 from detector.synthetic import VIDEO_SCENARIOS
 
 UPLOAD_VIDEO_BODY = {"content": {
@@ -54,34 +56,47 @@ def _store_upload(data: bytes, uploads: Path) -> SourceSpec:
 
     An image becomes a one-image folder (played in a loop); anything else must be a video.
     """
-    stamp = time.strftime("%Y%m%d-%H%M%S")
+    # A random suffix: two uploads in one second must not share (and so delete) a file.
+    stamp = f"{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
     if any(data.startswith(magic) for magic in MAGIC):
         folder = uploads / f"image-{stamp}"
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / "frame.png"
         path.write_bytes(data)
-        readable = cv2.imread(str(path)) is not None
+        frame = cv2.imread(str(path))
         spec = SourceSpec("folder", str(folder), f"upload:{folder.name}")
     else:
         uploads.mkdir(parents=True, exist_ok=True)
         path = uploads / f"video-{stamp}.bin"
         path.write_bytes(data)
         capture = cv2.VideoCapture(str(path))
-        readable = capture.isOpened() and capture.read()[0]
+        ok, frame = capture.read() if capture.isOpened() else (False, None)
         capture.release()
+        frame = frame if ok else None
         spec = SourceSpec("file", str(path), f"upload:{path.name}")
-    if not readable:
+    problem = None
+    if frame is None:
+        problem = HTTPException(status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
+                                "not a video or image OpenCV can read: send an MP4, AVI, MKV or MOV "
+                                "video, or a PNG, JPEG, BMP or TIFF image")
+    else:
+        try:
+            as_gray(frame)  # the detector would fail on every frame (e.g. 1 px wide)
+        except ValueError as exc:
+            problem = HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"unusable frames: {exc}")
+    if problem is not None:
         path.unlink(missing_ok=True)
-        raise HTTPException(status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
-                            "not a video or image OpenCV can read: send an MP4, AVI, MKV or MOV "
-                            "video, or a PNG, JPEG, BMP or TIFF image")
+        if spec.kind == "folder":
+            path.parent.rmdir()
+        raise problem
     return spec
 
 
 @router.post("/source/upload", response_model=SourceStatus, dependencies=[Depends(require_token)],
              openapi_extra={"requestBody": UPLOAD_VIDEO_BODY},
              responses={413: {"description": "Larger than --max-video-upload-mb"},
-                        415: {"description": "Not a video or image OpenCV reads"}})
+                        415: {"description": "Not a video or image OpenCV reads"},
+                        422: {"description": "Frames the detector cannot use (e.g. under 2x2 px)"}})
 async def upload_source(request: Request, service: Service = Depends(get_service)):
     """Upload a video (or one image) and play it. It is kept in the data directory's uploads/."""
     limit = int(service.settings.max_video_upload_mb * 2**20)
