@@ -215,7 +215,10 @@ def test_missing_startup_source_is_an_error_state_not_a_crash(start_server):
     assert status["state"] == "error" and "no such file" in status["message"]
     assert server.client.get("/api/health").json()["status"] == "ok"
     assert server.steering()["stale"] is True
-    assert server.client.put("/api/source", json={"source": "sway_drift"}).json()["state"] == "playing"
+    assert server.client.put("/api/source", json={"source": "sway_drift"}).status_code == 200
+    # The worker opens the new source between frames: "opening" first on a busy machine.
+    server.wait_for(lambda: server.client.get("/api/source").json()["state"] == "playing",
+                    what="the sample clip playing")
 
 
 def test_bad_startup_settings_exit_with_a_message(tmp_path):
