@@ -90,7 +90,10 @@ def resolve(spec: str) -> SourceSpec:
         return SourceSpec("camera", spec, spec)
     if _URL.match(spec):
         return SourceSpec("stream", spec, spec)
-    path = Path(spec).expanduser()
+    try:
+        path = Path(spec).expanduser()
+    except RuntimeError:  # "~someone" with no such user
+        path = Path(spec)
     if path.is_dir():
         return SourceSpec("folder", str(path), spec)
     if path.is_file():

@@ -71,7 +71,7 @@ def _unsafe_source(value: object) -> bool:
         return False
     try:
         exists = Path(text).expanduser().exists()
-    except (OSError, ValueError):
+    except (OSError, ValueError, RuntimeError):  # RuntimeError: "~user" with no such user
         exists = False
     return text.isdigit() or bool(_URL.match(text)) or exists
 
@@ -420,6 +420,13 @@ def test_params_that_need_a_huge_accumulator_are_refused_not_allocated(fuzz_serv
     fuzz_server.wait_for(lambda: "accumulator" in (fuzz_server.client.get("/api/source").json()["message"] or ""),
                          what="the source to report the accumulator limit")
     restore(fuzz_server)
+    assert_streaming(fuzz_server)
+
+
+def test_a_home_of_no_such_user_is_a_404_not_a_crash(fuzz_server):
+    # Path("~nobody-here").expanduser() raises RuntimeError: PUT /api/source used to answer 500
+    response = fuzz_server.client.put("/api/source", json={"source": "~no-such-user-here/clip.mp4"})
+    assert response.status_code == 404 and "no such file" in response.json()["detail"]
     assert_streaming(fuzz_server)
 
 
