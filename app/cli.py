@@ -35,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--rerun-memory-limit", help="live gRPC buffer for late viewers, e.g. 256MB or 10%%")
     serve.add_argument("--no-rerun-web-viewer", dest="rerun_web_viewer", action="store_false", default=None,
                        help="do not serve the Rerun web viewer at /rerun/")
+    serve.add_argument("--udp-target", metavar="HOST:PORT",
+                       help="push one JSON datagram of steering per frame to this address (default off)")
     serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     return parser
 

@@ -1,8 +1,15 @@
-"""The worker: read a frame, make it gray, detect, publish to the steering store and every sink.
+"""The worker: read a frame, make it gray, detect, track, publish to the steering store and every sink.
 
 One thread owns the source and the detector, so neither needs a lock. Other threads
 talk to it through commands (switch source, pause, step, seek) that it runs between
 frames, and through the params store, whose version it checks before every frame.
+
+After each detection a :class:`detector.track.Tracker` is updated with ``dt`` from the
+capture times. It is reset when the source switches, on a seek, after a gap of more than
+``TRACK_MAX_GAP_S`` (pause, reconnect), when the frame shape changes and when a params
+change alters the polarity. Its prior is not fed back into the next detection: on the
+bundled clips it did not lower the error (README, "Tracking across frames") and it would
+let the track's polarity override the params' own.
 """
 
 from __future__ import annotations
@@ -22,12 +29,15 @@ from app.params_store import ParamsStore
 from app.sinks.base import QueuedSink
 from app.sources import FrameSource, SourceDropped, SourceError, SourceFrame, SourceSpec, open_source
 from detector import Detection, Detector, DetectorParams, as_gray
+from detector.track import Tracker, TrackState
 
 log = logging.getLogger("cabletrack.pipeline")
 
 SourceState = Literal["idle", "opening", "playing", "paused", "reconnecting", "ended", "error"]
 RECONNECT_MAX_DELAY_S = 10.0
 _DETECTION_KEYS = tuple(k for k in Detection.__dataclass_fields__ if k not in Detection._ARRAYS)
+TRACK_MAX_GAP_S = 1.0   # a longer gap between frames (pause, reconnect) restarts the track
+_TRACK_RESET_PARAMS = ("polarity",)  # params whose change invalidates the track
 
 
 def json_default(value: Any) -> Any:
@@ -59,7 +69,8 @@ class FrameResult:
     params_version: int
     truth: dict[str, Any] | None
     stage_ms: dict[str, float]  # read, gray, detect, total (read to steering available)
-    summary: dict[str, Any]     # JSON-safe: frame fields plus the detection dict
+    summary: dict[str, Any]     # JSON-safe: frame fields, the detection dict and the track fields
+    track: TrackState | None = None
 
 
 def empty_summary() -> dict[str, Any]:
@@ -68,7 +79,22 @@ def empty_summary() -> dict[str, Any]:
                            "video_time_s": None, "source_fps": None, "params_version": None}
     out.update({k: None for k in _DETECTION_KEYS})
     out.update(found=False, reliable=False)
+    out.update(track_summary(None, None))
     return out
+
+
+def track_summary(detection: Detection | None, track: TrackState | None) -> dict[str, Any]:
+    """The tracking fields of a summary: ``state`` and ``confidence`` of the tracker, the
+    frame's own detection as ``raw_*`` and the tracker's smoothed line as ``tracked_*``."""
+    return {
+        "state": track.state if track else "searching",
+        "confidence": track.confidence if track else 0.0,
+        "raw_steering_x_px": detection.steering_x_px if detection else None,
+        "raw_steering_offset": detection.steering_offset if detection else None,
+        "tracked_steering_x_px": track.steering_x_px if track else None,
+        "tracked_steering_offset": track.steering_offset if track else None,
+        "tracked_angle_deg": track.angle_deg if track else None,
+    }
 
 
 class SteeringStore:
@@ -130,6 +156,9 @@ class Pipeline:
         self._latency_ms: deque[float] = deque(maxlen=2000)
         self._detect_ms: deque[float] = deque(maxlen=2000)
         self.detector_errors = 0
+        self._tracker = Tracker()
+        self._last_capture: float | None = None  # perf_counter s of the last tracked frame
+        self._track_shape: tuple[int, ...] | None = None
 
     # --- sinks -------------------------------------------------------------------------------
     def add_sink(self, sink: QueuedSink) -> None:
@@ -297,6 +326,9 @@ class Pipeline:
         captured_at = time.time()
         state = self.store.state
         if state.version != self._params_version:  # params apply between frames, never mid-frame
+            old = self._detector.params
+            if any(getattr(old, k) != getattr(state.params, k) for k in _TRACK_RESET_PARAMS):
+                self._reset_track()
             self._detector.params = state.params
             self._params_version = state.version
         try:
@@ -313,14 +345,16 @@ class Pipeline:
             if self._step_pending:
                 self._step_pending = False
         t_detect = time.perf_counter()
+        track = self._track(detection, t_read)
         index = self._frame_index
         summary = {"frame_index": index, "source_frame": frame.position, "captured_at": captured_at,
                    "video_time_s": frame.video_time_s, "source_fps": self._source.fps,
-                   "params_version": state.version, **detection.to_dict()}
+                   "params_version": state.version, **detection.to_dict(),
+                   **track_summary(detection, track)}
         stage_ms = {"gray": (t_gray - t_read) * 1e3, "detect": (t_detect - t_gray) * 1e3}
         result = FrameResult(index, frame.position, captured_at, t_read, frame.video_time_s,
                              self._source.fps, gray, detection, state.params, state.version,
-                             frame.truth, stage_ms, summary)
+                             frame.truth, stage_ms, summary, track)
         self.steering.update(result)
         stage_ms["total"] = (time.perf_counter() - t_read) * 1e3
         for sink in self._sinks:
@@ -330,6 +364,19 @@ class Pipeline:
         self._frame_times.append(t_read)
         self._latency_ms.append(stage_ms["total"])
         self._detect_ms.append(stage_ms["detect"])
+
+    def _track(self, detection: Detection, t_read: float) -> TrackState:
+        last, self._last_capture = self._last_capture, t_read
+        shape, self._track_shape = self._track_shape, tuple(detection.frame_shape)
+        if last is None or t_read - last > TRACK_MAX_GAP_S or shape != self._track_shape:
+            self._tracker.reset()
+            dt = 0.0
+        else:
+            dt = max(0.0, t_read - last)
+        return self._tracker.update(detection, dt)
+
+    def _reset_track(self) -> None:
+        self._last_capture = None  # the next frame resets the tracker, in the worker
 
     # --- commands, in the worker -------------------------------------------------------------------------
     def _run_commands(self) -> None:
@@ -345,6 +392,7 @@ class Pipeline:
         self._close_source()
         self._spec = spec
         self._reconnect_attempts = 0
+        self._reset_track()
         self._open(spec, reconnect=False)
 
     def _do_pause(self, frame: int | None) -> None:
@@ -375,6 +423,7 @@ class Pipeline:
             raise ValueError("seek needs a frame number")
         self._source.seek(frame)
         self._clock = None
+        self._reset_track()
         if self.state != "playing":  # show the frame sought to
             self._set_state("paused", None)
             self._step_pending = True

@@ -20,6 +20,7 @@ from app.settings import Settings
 from app.sinks.base import QueuedSink
 from app.sinks.rerun_sink import RerunSink
 from app.sinks.stream import StreamHub
+from app.sinks.udp import UdpSink
 from app.sinks.viser_panel import start_panel
 from app.sources import SourceNotFound, default_spec, resolve
 
@@ -59,6 +60,8 @@ class Service:
                                max_frames=s.sink_queue_frames)
         for sink in (self.stream, self.rerun):
             self.add_sink(sink)
+        if s.udp_target is not None:
+            self.add_sink(UdpSink(s.udp_target, max_frames=s.sink_queue_frames))
         self._unsubscribe = self.store.subscribe(self.rerun.notify)
         self.rerun.notify(self.store.state)
         panel = start_panel(self)  # None (logged) on a host it cannot protect

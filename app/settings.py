@@ -38,6 +38,16 @@ class Settings(BaseSettings):
     token: SecretStr | None = Field(None, description="Bearer token required by every state-changing call")
     sink_queue_frames: int = Field(4, ge=1, le=1000, description="Pending frames per sink before the oldest is dropped")
     jpeg_quality: int = Field(80, ge=10, le=100, description="JPEG quality of Rerun images and MJPEG frames")
+    udp_target: str | None = Field(None, description="HOST:PORT to push one JSON datagram per frame to "
+                                                     "(app/sinks/udp.py has the schema); None: off")
+
+    @field_validator("udp_target")
+    @classmethod
+    def _udp_target(cls, value: str | None) -> str | None:
+        if value is not None:
+            from app.sinks.udp import parse_target
+            parse_target(value)
+        return value
 
     @field_validator("preset")
     @classmethod

@@ -99,7 +99,20 @@ class DetectionFields(BaseModel):
     timings_ms: dict[str, float] | None = None
 
 
-class SteeringResponse(DetectionFields):
+class TrackFields(BaseModel):
+    """The tracker's view of the frame (detector/track.py), next to the frame's own detection."""
+
+    state: Literal["searching", "tracking", "coasting", "lost"] = Field(
+        description="The tracker's state; act on the steering only while tracking (and not stale)")
+    confidence: float = Field(ge=0.0, le=1.0, description="High only while tracking, decays while coasting")
+    raw_steering_x_px: float | None = Field(None, description="This frame's detection (= steering_x_px)")
+    raw_steering_offset: float | None = Field(None, description="This frame's detection (= steering_offset)")
+    tracked_steering_x_px: float | None = Field(None, description="The tracker's smoothed steering column, px")
+    tracked_steering_offset: float | None = Field(None, description="The tracker's smoothed offset in [-1, 1]")
+    tracked_angle_deg: float | None = Field(None, description="The tracker's smoothed angle from vertical")
+
+
+class SteeringResponse(TrackFields, DetectionFields):
     frame_index: int | None = Field(description="Frames processed this run before this one; null before the first")
     source_frame: int | None = Field(description="Position of the frame within its source")
     captured_at: float | None = Field(description="Unix time the frame was read, s")
@@ -107,7 +120,8 @@ class SteeringResponse(DetectionFields):
     source_fps: float | None
     params_version: int | None
     age_ms: float | None = Field(description="Time since the frame was read, ms")
-    stale: bool = Field(description="True when age_ms exceeds --stale-after-ms or no frame arrived yet")
+    stale: bool = Field(description="True when age_ms exceeds --stale-after-ms or no frame arrived yet; "
+                                    "state then stays as it was for the last frame")
 
 
 class DetectResponse(DetectionFields):

@@ -15,7 +15,10 @@ router = APIRouter(tags=["steering"])
 def get_steering(service: Service = Depends(get_service)) -> Response:
     """The latest frame's detection, pre-serialized by the worker, plus ``age_ms`` and ``stale``.
 
-    Ignore the steering when ``stale`` is true (no fresh frame) or ``reliable`` is false.
+    The frame's own detection is in the detection fields (also as ``raw_steering_*``); the
+    tracker's smoothed line is in ``tracked_*``, with its ``state`` and ``confidence``.
+    Ignore the steering when ``stale`` is true (no fresh frame) or ``state`` is not
+    ``tracking`` (``reliable`` is the single frame's own verdict).
     """
     # A ready-made body skips model validation: this is the hot path of a 100 Hz poller.
     return Response(service.pipeline.steering.json(), media_type="application/json")

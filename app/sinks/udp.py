@@ -1,0 +1,96 @@
+"""Push steering to a vehicle controller: one UDP JSON datagram per processed frame.
+
+Off by default; ``--udp-target HOST:PORT`` (or ``CABLETRACK_UDP_TARGET``) turns it on.
+Each datagram is one UTF-8 JSON object (no trailing newline) with these keys:
+
+``frame_index`` (int)
+    Frames processed this run before this one; rises by one per frame (a gap means
+    the sink dropped frames because sending fell behind).
+``captured_at`` (float)
+    Unix time the frame was read, s.
+``state`` ("searching" | "tracking" | "coasting" | "lost")
+    The tracker's state. Act on the steering only while ``tracking``.
+``confidence`` (float, 0..1)
+    The tracker's confidence.
+``stale`` (bool)
+    Always false: a datagram is only sent for a new frame. No datagram for longer
+    than the controller's own timeout means the steering is stale.
+``steering_offset`` (float | null)
+    This frame's detection, in [-1, 1], negative when the target is left of centre.
+``tracked_steering_offset`` (float | null)
+    The tracker's smoothed steering, same scale.
+``angle_deg`` (float | null)
+    This frame's detected angle from vertical, degrees.
+``votes``, ``total_points`` (int | null)
+    Feature points on the line and in the frame.
+``reliable`` (bool)
+    This frame's detection passed the reliability tests.
+``params_version`` (int)
+    Version of the detector params the frame was processed with.
+
+Sending happens in the sink's own thread with a bounded drop-oldest queue, so a slow
+or failing network never slows the detector; socket errors (unresolvable host, full
+buffer, unreachable network) are counted in ``/api/metrics`` (``sinks.udp``), never raised.
+"""
+
+from __future__ import annotations
+
+import socket
+from typing import Any
+
+from app.pipeline import FrameResult, dumps
+from app.sinks.base import QueuedSink
+
+DATAGRAM_KEYS = ("frame_index", "captured_at", "state", "confidence", "stale", "steering_offset",
+                 "tracked_steering_offset", "angle_deg", "votes", "total_points", "reliable",
+                 "params_version")
+
+
+def parse_target(target: str) -> tuple[str, int]:
+    """``"host:port"`` (IPv6 as ``"[::1]:port"``) as ``(host, port)``; ``ValueError`` otherwise."""
+    host, sep, port = target.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"expected HOST:PORT with a port in 1..65535, got {target!r}")
+    return host, int(port)
+
+
+def datagram(summary: dict[str, Any]) -> bytes:
+    """One frame's datagram, from its ``FrameResult.summary``."""
+    return dumps({**{k: summary.get(k) for k in DATAGRAM_KEYS}, "stale": False}).encode()
+
+
+class UdpSink(QueuedSink):
+    def __init__(self, target: str, max_frames: int = 4):
+        super().__init__("udp", max_frames=max_frames)
+        self.target = target
+        self.host, self.port = parse_target(target)
+        self.sent = 0
+        self.send_errors = 0
+        self._socket: socket.socket | None = None
+        self._address: Any = None
+
+    def _connect(self) -> None:
+        family, kind, proto, _, address = socket.getaddrinfo(self.host, self.port, type=socket.SOCK_DGRAM)[0]
+        sock = socket.socket(family, kind, proto)
+        sock.setblocking(False)  # a full send buffer is an error to count, not a wait
+        self._socket, self._address = sock, address
+
+    def handle_frame(self, result: FrameResult) -> None:
+        try:
+            if self._socket is None:
+                self._connect()
+            self._socket.sendto(datagram(result.summary), self._address)
+            self.sent += 1
+        except OSError as exc:  # socket.gaierror included
+            self.send_errors += 1
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+
+    def on_stop(self) -> None:
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None
+
+    def metrics(self) -> dict[str, Any]:
+        return {**super().metrics(), "target": self.target, "sent": self.sent, "send_errors": self.send_errors}
