@@ -14,6 +14,7 @@ let the track's polarity override the params' own.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import threading
@@ -72,6 +73,12 @@ class FrameResult:
     summary: dict[str, Any]     # JSON-safe: frame fields, the detection dict and the track fields
     track: TrackState | None = None
 
+    @functools.cached_property
+    def summary_json(self) -> str:
+        """``summary`` serialised once, in the worker (the steering store asks first), for
+        every reader of the frame."""
+        return dumps(self.summary)
+
 
 def empty_summary() -> dict[str, Any]:
     """The steering answer before any frame: nothing found, every position null."""
@@ -106,7 +113,7 @@ class SteeringStore:
 
     def update(self, result: FrameResult) -> None:
         # One tuple assignment: readers never see a body from one frame and a time from another.
-        self._latest = (dumps(result.summary)[:-1], result.captured_monotonic)
+        self._latest = (result.summary_json[:-1], result.captured_monotonic)
 
     def json(self) -> str:
         body, captured = self._latest

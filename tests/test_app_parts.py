@@ -207,6 +207,7 @@ def test_steering_store_goes_stale_by_age():
 
     class Result:
         summary = {**empty_summary(), "frame_index": 7, "found": True, "steering_x_px": np.float64(12.5)}
+        summary_json = dumps(summary)
         captured_monotonic = time.perf_counter()
     store.update(Result)
     fresh = json.loads(store.json())

@@ -107,13 +107,13 @@ class StreamHub(QueuedSink):
         if loop is None or loop.is_closed():
             return
         if self.messages.readers:
-            loop.call_soon_threadsafe(self.messages.publish, dumps(result.summary))
+            loop.call_soon_threadsafe(self.messages.publish, result.summary_json)
         if self.messages_with_arrays.readers:
             d = result.detection
             arrays = {"histogram": d.histogram, "accumulator": d.accumulator,
                       "slopes_deg": d.slopes_deg, "intercepts_px": d.intercepts_px}
             loop.call_soon_threadsafe(self.messages_with_arrays.publish,
-                                      dumps({**result.summary, **arrays}))
+                                      result.summary_json[:-1] + "," + dumps(arrays)[1:])
         if self.jpegs.readers:
             ok, jpeg = cv2.imencode(".jpg", annotate(result.gray, result.detection),
                                     [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
