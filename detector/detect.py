@@ -138,8 +138,7 @@ class _Workspace:
         self.shape = (rows, cols)
         self.hist4 = np.zeros((4, 256), np.int64)
         self.diff_hist = np.zeros(256, np.int64)
-        self.background, self.difference = (
-            np.zeros((scanned_rows, cols), np.uint8) for _ in range(2))
+        self.background = np.zeros((scanned_rows, cols), np.uint8)
         # The scan reads whole 64-bit words; padding columns stay 0 and mean "off target".
         self.mask_padded = np.zeros((scanned_rows, -(-cols // 8) * 8), np.uint8)
         self.mask = self.mask_padded[:, :cols]
@@ -288,7 +287,7 @@ class Detector:
         for slot, name in enumerate(candidates):
             t0 = time.perf_counter()
             features.target_mask(processed, POLARITY_SIGNS[name], mean_level, background,
-                                 offset, ws.difference, ws.mask)
+                                 offset, ws.mask)
             scan = features.scan_mask(
                 ws.mask_padded, cols=cols, row_step=params.row_step,
                 width_min_px=params.width_min_px, width_max_px=params.width_max_px,

@@ -116,19 +116,21 @@ def row_statistics(gray: np.ndarray, row_step: int, with_noise: bool, hist4: np.
 
 
 @njit(cache=True, nogil=True)
-def _correct_edge(row, out, half, scale, first, step):
-    # Column first + step * c mirrors k = half - c pixels g(1)..g(k), counted inward from
-    # the edge; the odd extension has 2 g(0) - g(j) there instead, which adds
-    # 2 * (k * g(0) - S(k)) to the window's sum, S(k) = g(1) + ... + g(k).
-    edge_level = np.int64(row[first])
-    mirrored_sum = np.int64(0)
+def _correct_edge(row, out, half, scale, weight, inward):
+    # ``row`` and ``out`` run inward from one edge (a reversed view for the right edge).
+    # Column c mirrors k = half - c pixels g(1)..g(k); the odd extension has 2 g(0) - g(j)
+    # there instead, which adds scale * (k * g(0) - S(k)) to the window's mean,
+    # S(k) = g(1) + ... + g(k). The prefix sums go first so that the second loop has no
+    # carried dependency and compiles to SIMD; float32 is exact enough: a rounding
+    # boundary is at least 1 / (2 * window) away and the error is below 1e-4.
+    total = np.int32(0)
     for j in range(1, half + 1):
-        mirrored_sum += row[first + step * j]
+        total += row[j]
+        inward[half - j] = total
+    edge_level = np.float32(row[0])
     for c in range(half):
-        k = half - c
-        value = out[first + step * c] + scale * (k * edge_level - mirrored_sum) + 0.5
-        out[first + step * c] = 0 if value < 0.0 else (255 if value > 255.0 else int(value))
-        mirrored_sum -= row[first + step * k]
+        value = np.float32(out[c]) + scale * (weight[c] * edge_level - inward[c]) + np.float32(0.5)
+        out[c] = np.uint8(min(max(value, np.float32(0.0)), np.float32(255.0)))
 
 
 @njit(cache=True, nogil=True)
@@ -136,10 +138,14 @@ def _odd_border_correction(rows, background, half, window):
     n_rows, cols = rows.shape
     if cols <= 2 * half + 1:
         return  # the window spans the frame: no edge region to correct
-    scale = 2.0 / window
+    scale = np.float32(2.0 / window)
+    weight = np.empty(half, np.float32)  # k = half - c: pixels mirrored at column c
+    for c in range(half):
+        weight[c] = half - c
+    inward = np.empty(half, np.float32)  # S(half - c)
     for r in range(n_rows):
-        _correct_edge(rows[r], background[r], half, scale, 0, 1)
-        _correct_edge(rows[r], background[r], half, scale, cols - 1, -1)
+        _correct_edge(rows[r], background[r], half, scale, weight, inward)
+        _correct_edge(rows[r, ::-1], background[r, ::-1], half, scale, weight, inward)
 
 
 def running_background(rows: np.ndarray, window_px: int, out: np.ndarray) -> np.ndarray:
@@ -166,7 +172,7 @@ def running_background(rows: np.ndarray, window_px: int, out: np.ndarray) -> np.
 
 
 def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.ndarray | None,
-                contrast_offset: float, difference: np.ndarray, mask: np.ndarray) -> np.ndarray:
+                contrast_offset: float, mask: np.ndarray) -> np.ndarray:
     """1 where a pixel is on the target's side, else 0.
 
     Parameters
@@ -180,8 +186,11 @@ def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.nd
     background : (n, cols) uint8 array or None
         Local threshold from ``running_background``; a pixel is on target when it
         is darker (brighter) than it by more than ``contrast_offset`` gray levels.
-    difference, mask : (n, cols) uint8 scratch arrays
-        ``mask`` receives the result and is returned.
+        It is left unchanged, so both polarities can be tried on it.
+    mask : (n, cols) uint8 array
+        Receives the result and is returned. The difference from the background is
+        formed in it first: no third frame-sized buffer, whose cache misses cost
+        more than the pass itself.
     """
     if background is None:
         if sign == DARK:
@@ -190,12 +199,11 @@ def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.nd
             return cv2.threshold(rows, level, 1, cv2.THRESH_BINARY_INV, dst=mask)[1]
         return cv2.threshold(rows, math.floor(threshold), 1, cv2.THRESH_BINARY, dst=mask)[1]
     if sign == DARK:
-        cv2.subtract(background, rows, dst=difference)
+        cv2.subtract(background, rows, dst=mask)
     else:
-        cv2.subtract(rows, background, dst=difference)
+        cv2.subtract(rows, background, dst=mask)
     # Saturated uint8 difference > floor(offset)  <=>  difference > offset.
-    return cv2.threshold(difference, math.floor(contrast_offset), 1, cv2.THRESH_BINARY,
-                         dst=mask)[1]
+    return cv2.threshold(mask, math.floor(contrast_offset), 1, cv2.THRESH_BINARY, dst=mask)[1]
 
 
 @njit(cache=True, nogil=True, inline="always")
