@@ -24,18 +24,13 @@ import math
 import cv2
 import numpy as np
 from numba import njit
+from numba.cpython.unsafe.numbers import trailing_zeros
 
 DARK, BRIGHT = 1, -1
 """Polarity signs: the target lies below (DARK) or above (BRIGHT) the threshold."""
 
 #: Noise is estimated on at most this many evenly spaced processed rows.
 NOISE_ROWS = 8
-
-_DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
-_DEBRUIJN_INDEX = np.zeros(64, np.int64)
-for _bit in range(64):
-    _DEBRUIJN_INDEX[((1 << _bit) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _bit
-del _bit
 
 
 @njit(cache=True, nogil=True)
@@ -207,10 +202,10 @@ def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.nd
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _emit(points, n, row, start, last, width_min, width_max, edge_last):
+def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok):
     width = last - start + 1
-    if (width_min <= width <= width_max and n < points.shape[0]
-            and (edge_last < 0 or (start > 0 and last < edge_last))):
+    if (width_min <= width <= width_max and start >= first_ok and last <= last_ok
+            and n < points.shape[0]):
         points[n, 0] = row
         points[n, 1] = 0.5 * (start + last)
         return n + 1
@@ -223,43 +218,46 @@ def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, d
     n_rows, padded = mask.shape
     words_per_row = padded // 8
     words = mask.reshape(-1).view(np.uint64)
-    edge_last = cols - 1 if drop_edge_runs else -1
+    # Edge runs end at the first or last column; the padding columns are always 0.
+    first_ok, last_ok = (1, cols - 2) if drop_edge_runs else (0, padded)
+    # A row never holds more than padded / 2 runs, so this limit never bypasses one.
+    row_limit = noisy_max if noisy_max > 0 else padded
     eight = np.uint64(8)
     one = np.uint64(1)
     n = 0
     bypassed = 0
     for r in range(n_rows):
         row_first_point = n
+        row = np.float32(r * row_step)
         start = -1     # the open run, possibly bridging small gaps: [start, last]
         last = -1
         previous = np.uint64(0)
         base = r * words_per_row
         for w in range(words_per_row):
-            if noisy_max > 0 and n - row_first_point > noisy_max:
-                break  # the row is bypassed whatever the rest of it holds
             word = words[base + w]
             # Byte k of `changes` is 1 where pixel 8w + k differs from the pixel before it.
             changes = word ^ ((word << eight) | previous)
             previous = word >> np.uint64(56)
             while changes:
-                lowest = changes & (~changes + one)
-                changes ^= lowest
-                bit = _DEBRUIJN_INDEX[(lowest * _DEBRUIJN) >> np.uint64(58)]
+                bit = trailing_zeros(changes)
+                changes &= changes - one
                 c = w * 8 + (bit >> 3)
                 if (word >> np.uint64(bit)) & one:
                     if start >= 0 and c - last - 1 > gap_max:
-                        n = _emit(points, n, r * row_step, start, last, width_min, width_max,
-                                  edge_last)
+                        n = _emit(points, n, row, start, last, width_min, width_max, first_ok,
+                                  last_ok)
                         start = -1
                     if start < 0:
                         start = c
                 else:
                     last = c - 1
+            if n - row_first_point > row_limit:
+                break  # the row is bypassed whatever the rest of it holds
         if previous and w == words_per_row - 1:
             last = padded - 1
         if start >= 0:
-            n = _emit(points, n, r * row_step, start, last, width_min, width_max, edge_last)
-        if noisy_max > 0 and n - row_first_point > noisy_max:
+            n = _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok)
+        if n - row_first_point > row_limit:
             n = row_first_point
             bypassed += 1
     return n, n_rows - bypassed, bypassed
