@@ -117,6 +117,10 @@ def _add_votes(points, n_points, mask, selected, row_bins, fixed_scale, accumula
 def _window_sums_max(row, window):
     """Largest sum of ``window`` adjacent entries of ``row`` (0 if it has fewer)."""
     best = 0
+    if window == 1:  # the paper's single-cell peak: a plain maximum, which compiles to SIMD
+        for b in range(row.shape[0]):
+            best = max(best, row[b])
+        return best
     total = 0
     for b in range(row.shape[0]):
         total += row[b]
