@@ -114,20 +114,24 @@ def _add_votes(points, n_points, mask, selected, row_bins, fixed_scale, accumula
 
 
 @njit(cache=True, nogil=True)
-def _window_sums_max(row, window):
-    """Largest sum of ``window`` adjacent entries of ``row`` (0 if it has fewer)."""
+def _window_sums_max(row, window, sums):
+    """Largest sum of ``window`` adjacent entries of ``row`` (0 if it has fewer).
+
+    ``sums`` is scratch as long as ``row``. Adding shifted copies of the row, instead
+    of keeping a running total, leaves no carried dependency: each pass compiles to SIMD.
+    """
+    n = row.shape[0] - window + 1
+    if n <= 0:
+        return 0
+    for b in range(n):
+        sums[b] = row[b]
+    for j in range(1, window):
+        for b in range(n):
+            sums[b] += row[b + j]
     best = 0
-    if window == 1:  # the paper's single-cell peak: a plain maximum, which compiles to SIMD
-        for b in range(row.shape[0]):
-            best = max(best, row[b])
-        return best
-    total = 0
-    for b in range(row.shape[0]):
-        total += row[b]
-        if b >= window:
-            total -= row[b - window]
-        best = max(best, total)
-    return best if row.shape[0] >= window else 0
+    for b in range(n):
+        best = max(best, sums[b])
+    return best
 
 
 @njit(cache=True, nogil=True)
@@ -135,10 +139,11 @@ def _window_peak(accumulator, window):
     n_slopes, n_bins = accumulator.shape
     centre = n_slopes // 2
     best, best_s = -1, centre
+    sums = np.empty(n_bins, accumulator.dtype)  # one row: not proportional to the accumulator
     # Slopes are visited from vertical outwards, so a tie goes to the one nearest vertical.
     for k in range(n_slopes):
         s = centre + (k + 1) // 2 if k % 2 else centre - k // 2
-        votes = _window_sums_max(accumulator[s], window)
+        votes = _window_sums_max(accumulator[s], window, sums)
         if votes > best:
             best, best_s = votes, s
     # Only the winning slope needs the position of its best window.
