@@ -190,6 +190,20 @@ def _as_uint8(image: np.ndarray) -> np.ndarray:
     return image.astype(np.uint8)
 
 
+def _new_frozen(cls: type, **values: Any) -> Any:
+    """``cls(**values)`` for a frozen dataclass with neither defaults nor ``__post_init__``.
+
+    The generated ``__init__`` sets each field through ``object.__setattr__``: about
+    6 us for Detection's 25 fields, 6 % of a 640x480 frame at ``row_step=10``.
+    """
+    if values.keys() != cls.__dataclass_fields__.keys():
+        raise TypeError(f"{cls.__name__} needs exactly the fields "
+                        f"{', '.join(cls.__dataclass_fields__)}")
+    instance = object.__new__(cls)
+    instance.__dict__.update(values)
+    return instance
+
+
 def _keep_band(points: np.ndarray, n: int, prior: Any) -> int:
     """Compact the first ``n`` points to those within ``prior.half_width_px`` of its line."""
     head = points[:n]
@@ -365,8 +379,8 @@ class Detector:
                 slope=line.slope, intercept_px=line.intercept_px,
                 ends_px=((float(first[0]), float(first[1])), (float(last[0]), float(last[1]))))
         sign = POLARITY_SIGNS[polarity]
-        return Detection(
-            found=found, reliable=reliable, **position,
+        return _new_frozen(
+            Detection, found=found, reliable=reliable, **position,
             votes=line.votes if found else 0, total_points=n,
             threshold=mean_level - sign * offset, contrast_offset=offset,
             polarity_used=polarity, rows_used=rows_used, rows_bypassed=rows_bypassed,
