@@ -291,8 +291,11 @@ class Detector:
             offset, background = 0.0, None
         else:
             offset = max(params.contrast_min_gray, params.contrast_noise_k * sigma)
-            background = features.running_background(processed, params.background_window_px,
-                                                     ws.background)
+            # One polarity turns the background into its own mask in place: a frame-sized
+            # buffer less to bring into the cache. "auto" needs it twice, so keeps a copy.
+            background = features.running_background(
+                processed, params.background_window_px,
+                ws.background if polarity == "auto" else ws.mask)
         after_threshold = time.perf_counter()
 
         candidates = ("dark", "bright") if polarity == "auto" else (polarity,)
