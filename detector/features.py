@@ -181,7 +181,8 @@ def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.nd
     background : (n, cols) uint8 array or None
         Local threshold from ``running_background``; a pixel is on target when it
         is darker (brighter) than it by more than ``contrast_offset`` gray levels.
-        It is left unchanged, so both polarities can be tried on it.
+        It may be ``mask`` itself, when one polarity is tried; otherwise it is left
+        unchanged, so both polarities can be tried on it.
     mask : (n, cols) uint8 array
         Receives the result and is returned. The difference from the background is
         formed in it first: no third frame-sized buffer, whose cache misses cost
