@@ -28,7 +28,8 @@ import numpy as np
 
 from app.params_store import ParamsStore
 from app.sinks.base import QueuedSink
-from app.sources import FrameSource, SourceDropped, SourceError, SourceFrame, SourceSpec, open_source
+from app.sources import (FrameSource, FrameUnreadable, SourceDropped, SourceError, SourceFrame, SourceSpec,
+                         open_source)
 from detector import Detection, Detector, DetectorParams, as_gray
 from detector.track import Tracker, TrackState
 
@@ -163,6 +164,7 @@ class Pipeline:
         self._latency_ms: deque[float] = deque(maxlen=2000)
         self._detect_ms: deque[float] = deque(maxlen=2000)
         self.detector_errors = 0
+        self.corrupt_frames = 0  # frames of the current source that did not decode and were skipped
         self._tracker = Tracker()
         self._last_capture: float | None = None  # perf_counter s of the last tracked frame
         self._track_shape: tuple[int, ...] | None = None
@@ -226,6 +228,7 @@ class Pipeline:
             "live": bool(source and source.live),
             "paced": not self.as_fast_as_possible,
             "reconnect_attempts": self._reconnect_attempts,
+            "corrupt_frames": self.corrupt_frames,
         }
 
     def metrics(self) -> dict[str, Any]:
@@ -312,6 +315,14 @@ class Pipeline:
     def _read(self) -> SourceFrame | None:
         try:
             frame = self._source.read()
+        except FrameUnreadable as exc:
+            self.corrupt_frames += 1
+            if self.corrupt_frames <= 5:
+                log.warning("%s", exc)
+            self.message = str(exc)
+            if self._clock is not None:  # the frame's time slot passes without a frame
+                self._clock = (self._clock[0], self._clock[1] + 1)
+            return None
         except SourceDropped as exc:
             self._close_source()
             self._schedule_reconnect(str(exc))
@@ -399,6 +410,7 @@ class Pipeline:
         self._close_source()
         self._spec = spec
         self._reconnect_attempts = 0
+        self.corrupt_frames = 0
         self._reset_track()
         self._open(spec, reconnect=False)
 
@@ -442,16 +454,20 @@ class Pipeline:
 
     # --- source state ----------------------------------------------------------------------------------------
     def _open(self, spec: SourceSpec, reconnect: bool) -> None:
+        """Open ``spec``. A source that played before keeps being retried with backoff when it
+        fails to open (a file that vanished may come back); a new one that fails is an error."""
         if not reconnect:
             self._set_state("opening", None)
         try:
             self._source = self._open_source(spec, **self._open_options)
-        except SourceDropped as exc:
-            self._schedule_reconnect(str(exc))
+        except (SourceDropped, SourceError) as exc:
+            if reconnect or isinstance(exc, SourceDropped):
+                self._schedule_reconnect(str(exc))
+            else:
+                self._set_state("error", str(exc))
             return
         except Exception as exc:
-            self._set_state("error", str(exc) if isinstance(exc, SourceError)
-                            else f"{type(exc).__name__}: {exc}")
+            self._set_state("error", f"{type(exc).__name__}: {exc}")
             return
         self._reconnect_attempts = 0
         self._clock = None

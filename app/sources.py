@@ -11,13 +11,20 @@ A source spec is one string:
 ``resolve`` turns a spec into a :class:`SourceSpec` (``SourceNotFound`` when nothing
 matches); ``open_source`` opens it, which may be slow for cameras and streams, so the
 worker does that in its own thread.
+
+Faults. ``read`` raises :class:`FrameUnreadable` for one frame that does not decode (the
+source has already moved past it), :class:`SourceDropped` when a camera or stream stops, or
+when a video file or image folder vanishes, is replaced or shrinks under us (reopening it is
+worth trying), and :class:`SourceError` when retrying will not help.
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import os
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -31,6 +38,10 @@ SourceKind = Literal["sample", "file", "camera", "stream", "folder", "synthetic"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 DEFAULT_SAMPLES = ("sway_drift", "lighting_switch", "lost_found", "turbid", "chain_seafloor")
 _URL = re.compile(r"^[a-z][a-z0-9+.-]*://", re.IGNORECASE)
+FILE_CHECK_INTERVAL_S = 1.0  # how often a playing file or folder is checked for still being there
+# A stream that stops sending would otherwise hold the worker in FFmpeg for OpenCV's 30 s default.
+STREAM_OPEN_TIMEOUT_MS = 5000
+STREAM_READ_TIMEOUT_MS = 3000
 
 
 class SourceNotFound(LookupError):
@@ -38,11 +49,15 @@ class SourceNotFound(LookupError):
 
 
 class SourceError(RuntimeError):
-    """The source is broken (does not open, or ends corrupt); retrying will not help."""
+    """The source is broken (does not open, or cannot seek); retrying at once will not help."""
 
 
 class SourceDropped(RuntimeError):
-    """A camera or stream stopped delivering; worth retrying."""
+    """A camera or stream stopped delivering, or a file went away; worth retrying."""
+
+
+class FrameUnreadable(RuntimeError):
+    """One frame did not decode; the source skipped it and the next ``read`` goes on after it."""
 
 
 @dataclass(frozen=True)
@@ -124,12 +139,21 @@ class FrameSource:
 
 
 class VideoFileSource(FrameSource):
+    """A video file. Unreadable frames are skipped (``FrameUnreadable``); a file that vanishes,
+    is replaced or is truncated while it plays raises ``SourceDropped`` so the worker reopens it.
+
+    On Linux a deleted file stays readable through the open handle, so the path itself is
+    checked every ``FILE_CHECK_INTERVAL_S`` and whenever a read fails.
+    """
+
     seekable = True
 
     def __init__(self, spec: SourceSpec, loop: bool):
         super().__init__(spec)
         self.kind = spec.kind
         self.loop = loop
+        self._identity = _file_identity(spec.target)  # before opening: a later change is then seen
+        self._checked_at = time.monotonic()
         self._cap = cv2.VideoCapture(spec.target)
         if not self._cap.isOpened():
             raise SourceError(f"cannot open {spec.target}: not a video OpenCV can read")
@@ -146,6 +170,8 @@ class VideoFileSource(FrameSource):
         return ok
 
     def read(self) -> SourceFrame | None:
+        if time.monotonic() - self._checked_at > FILE_CHECK_INTERVAL_S:
+            self._check_file()
         image, self._pending = (self._pending if self._pending is not None else self._next_image()), None
         if image is None:
             return None
@@ -158,16 +184,34 @@ class VideoFileSource(FrameSource):
         ok, image = self._cap.read()
         if ok:
             return image
-        if self.frame_count is not None and self._position < self.frame_count - 1:
-            raise SourceError(f"{self.spec.target} ends corrupt: no frame {self._position} "
-                              f"of {self.frame_count}")
-        if not self.loop:
-            return None
-        self.seek(0)
-        ok, image = self._cap.read()
-        if not ok:
-            raise SourceError(f"{self.spec.target}: frame 0 is unreadable after looping")
-        return image
+        # frame_count can over-report by one, so failing on the last frame is the end too
+        at_end = self.frame_count is None or self._position >= self.frame_count - 1
+        if at_end:
+            if not self.loop:
+                return None
+            self.seek(0)
+            ok, image = self._cap.read()
+            if ok:
+                return image
+        self._check_file()  # a truncated file fails here, at its new end
+        frame = self._position
+        self._position += 1
+        self._cap.set(cv2.CAP_PROP_POS_FRAMES, self._position)
+        raise FrameUnreadable(f"{self.spec.target}: frame {frame} is unreadable; skipped")
+
+    def _check_file(self) -> None:
+        """Raise ``SourceDropped`` unless the path still holds the file that was opened, at
+        least as long as it was (growth is fine: it may still be being written)."""
+        self._checked_at = time.monotonic()
+        target, (device, inode, size) = self.spec.target, self._identity
+        try:
+            now = os.stat(target)
+        except OSError as exc:
+            raise SourceDropped(f"{target} vanished ({exc.strerror})") from None
+        if (now.st_dev, now.st_ino) != (device, inode):
+            raise SourceDropped(f"{target} was replaced by another file")
+        if now.st_size < size:
+            raise SourceDropped(f"{target} was truncated to {now.st_size} bytes (it had {size})")
 
     def seek(self, frame: int) -> None:
         if frame < 0 or (self.frame_count is not None and frame >= self.frame_count):
@@ -188,8 +232,12 @@ class CaptureSource(FrameSource):
     def __init__(self, spec: SourceSpec):
         super().__init__(spec)
         self.kind = spec.kind
-        target: int | str = int(spec.target) if spec.kind == "camera" else spec.target
-        self._cap = cv2.VideoCapture(target)
+        if spec.kind == "camera":
+            self._cap = cv2.VideoCapture(int(spec.target))
+        else:
+            self._cap = cv2.VideoCapture(spec.target, cv2.CAP_ANY, [
+                cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, STREAM_OPEN_TIMEOUT_MS,
+                cv2.CAP_PROP_READ_TIMEOUT_MSEC, STREAM_READ_TIMEOUT_MS])
         if not self._cap.isOpened():
             self._cap.release()
             raise SourceDropped(f"cannot open {spec.kind} {spec.target}")
@@ -228,11 +276,13 @@ class ImageFolderSource(FrameSource):
                 return None
             self._position = 0
         path = self._paths[self._position]
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if image is None:
-            raise SourceError(f"{path} is not a readable image")
         position = self._position
         self._position += 1
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            if not Path(self.spec.target).is_dir():
+                raise SourceDropped(f"{self.spec.target} vanished")
+            raise FrameUnreadable(f"{path} is not a readable image; skipped")
         return SourceFrame(image, position, position / self.fps)
 
     def seek(self, frame: int) -> None:
@@ -268,6 +318,15 @@ def open_source(spec: SourceSpec, *, loop: bool = True, folder_fps: float = 10.0
     if spec.kind == "folder":
         return ImageFolderSource(spec, folder_fps, loop)
     return SyntheticSource(spec)
+
+
+def _file_identity(path: str) -> tuple[int, int, int]:
+    """(device, inode, size in bytes) of ``path``; ``SourceError`` if it cannot be read."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise SourceError(f"cannot open {path}: {exc.strerror}") from None
+    return st.st_dev, st.st_ino, st.st_size
 
 
 def _sidecar_truth(video: Path) -> list[dict[str, Any]] | None:

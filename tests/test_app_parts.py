@@ -14,8 +14,8 @@ from app.params_store import ParamsError, ParamsStore, PresetStore, validate_pre
 from app.pipeline import SteeringStore, dumps, empty_summary
 from app.sinks.base import QueuedSink
 from app.sinks.stream import Latest
-from app.sources import (ImageFolderSource, SourceError, SourceNotFound, SyntheticSource, VideoFileSource,
-                         open_source, resolve)
+from app.sources import (FrameUnreadable, ImageFolderSource, SourceError, SourceNotFound, SyntheticSource,
+                         VideoFileSource, open_source, resolve)
 from detector import DetectorParams
 
 
@@ -134,8 +134,9 @@ def test_image_folder_and_synthetic_sources(tmp_path):
     assert [int(folder.read().image.mean()) for _ in range(4)] == [0, 50, 100, 0]
     (tmp_path / "f1.png").write_bytes(b"broken")
     folder.seek(1)
-    with pytest.raises(SourceError, match="not a readable image"):
+    with pytest.raises(FrameUnreadable, match="not a readable image; skipped"):
         folder.read()
+    assert int(folder.read().image.mean()) == 100  # the next image plays
     synthetic = open_source(resolve("synthetic:sway_drift"))
     assert isinstance(synthetic, SyntheticSource) and not synthetic.seekable
     frame = synthetic.read()

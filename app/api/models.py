@@ -153,14 +153,17 @@ class SourceStatus(BaseModel):
     spec: str | None = Field(description="The source as given")
     kind: Literal["sample", "file", "camera", "stream", "folder", "synthetic"] | None
     state: Literal["idle", "opening", "playing", "paused", "reconnecting", "ended", "error"]
-    message: str | None = Field(description="Why the source is in error or reconnecting")
+    message: str | None = Field(description="Why the source is in error or reconnecting; while playing, "
+                                            "the last frame skipped as unreadable, if any")
     fps: float | None
     frame_count: int | None
     position: int | None = Field(description="Source position of the last processed frame")
     seekable: bool
     live: bool
     paced: bool = Field(description="False with --as-fast-as-possible")
-    reconnect_attempts: int
+    reconnect_attempts: int = Field(description="Failed reopen attempts since the source last played; "
+                                                "retries back off from 0.5 s to 10 s")
+    corrupt_frames: int = Field(description="Frames of this source that did not decode and were skipped")
 
 
 class SampleSource(BaseModel):
