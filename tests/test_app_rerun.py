@@ -146,10 +146,10 @@ def test_disk_full_stops_the_recording_not_the_stream(start_server):
 
 def test_low_disk_space_and_unwritable_paths(start_server, tmp_path):
     server = start_server("--source", "sway_drift", env={"CABLETRACK_RECORD_MIN_FREE_MB": "1e12"})
-    server.client.post("/api/recordings", json={"action": "start", "name": "low"}).raise_for_status()
-    listing = server.wait_for(lambda: (r := server.client.get("/api/recordings").json())["last_error"] and r,
-                              timeout_s=5, what="the low-space stop")
-    assert "disk full" in listing["last_error"]
+    response = server.client.post("/api/recordings", json={"action": "start", "name": "low"})
+    assert response.status_code == 507 and "disk full" in response.json()["detail"]
+    listing = server.client.get("/api/recordings").json()
+    assert listing["active"] is None and "disk full" in listing["last_error"]
     assert server.client.post("/api/recordings", json={"action": "stop"}).status_code == 409
 
     blocked = tmp_path / "blocked"

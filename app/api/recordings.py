@@ -49,6 +49,6 @@ def download_recording(recording_id: str = Path(description="The recording's nam
     if not SAFE_NAME.match(recording_id):
         raise field_errors_response([("recording_id", "use 1-64 letters, digits, '_' or '-'")], "path")
     path = service.rerun.recording_path(recording_id)
-    if path is None or not path.is_file():
+    if path is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no recording {recording_id!r}")
     return FileResponse(path, media_type="application/octet-stream", filename=f"{recording_id}.rrd")

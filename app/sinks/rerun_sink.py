@@ -311,10 +311,9 @@ class RerunSink(QueuedSink):
         return [rec.to_dict() for rec in known.values()]
 
     def recording_path(self, recording_id: str) -> Path | None:
+        """The file of a recording, if it exists (a start that failed leaves none)."""
         rec = self._recordings.get(recording_id)
-        if rec is not None:
-            return rec.path
-        path = self.recordings_dir / f"{recording_id}.rrd"
+        path = rec.path if rec is not None else self.recordings_dir / f"{recording_id}.rrd"
         return path if path.is_file() else None
 
     @property
@@ -375,9 +374,8 @@ class RerunSink(QueuedSink):
         if rec is None or time.monotonic() - rec.last_flush < FLUSH_INTERVAL_S:
             return
         rec.last_flush = time.monotonic()
-        free_mb = shutil.disk_usage(rec.path.parent).free / 1e6
-        if free_mb < self.min_free_mb:
-            self._fail(rec, f"disk full: {free_mb:.0f} MB free, below the {self.min_free_mb:.0f} MB kept free")
+        if (problem := self._space_problem(rec.path.parent)) is not None:
+            self._fail(rec, problem, writable=True)
             return
         try:
             # Regular flushes keep the file readable up to the last second if the server is killed.
@@ -398,6 +396,12 @@ class RerunSink(QueuedSink):
         super().close(timeout_s)  # long enough for a recording's footer to be written
 
     # --- recordings, in the sink thread -----------------------------------------------------------------
+    def _space_problem(self, folder: Path) -> str | None:
+        free_mb = shutil.disk_usage(folder).free / 1e6
+        if free_mb < self.min_free_mb:
+            return f"disk full: {free_mb:.0f} MB free, below the {self.min_free_mb:.0f} MB kept free"
+        return None
+
     def _streams(self) -> list[rr.RecordingStream]:
         return [self.live] if self._active is None else [self.live, self._active.stream]
 
@@ -412,6 +416,8 @@ class RerunSink(QueuedSink):
         stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id, batcher_config=batcher)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
+            if (problem := self._space_problem(path.parent)) is not None:  # it would stop within a second
+                raise OSError(problem)
             # No footer while recording: the footer's index would grow in memory for the whole run.
             stream.set_sinks(rr.FileSink(str(path), write_footer=False), default_blueprint=blueprint())
         except Exception as exc:
@@ -454,16 +460,19 @@ class RerunSink(QueuedSink):
         if result is not None:
             result.set_result(rec.to_dict())
 
-    def _fail(self, rec: Recording, message: str) -> None:
-        """Stop a recording that can no longer write; the live stream carries on."""
+    def _fail(self, rec: Recording, message: str, writable: bool = False) -> None:
+        """Stop a recording that can no longer (``writable``: should no longer) write; the live
+        stream carries on. The error is reported once the file is as complete as it will be."""
         log.error("recording %s stopped: %s", rec.id, message)
         self._active = None
         stream, rec.stream = rec.stream, None
-        rec.error = self.last_recording_error = message
         rec.stopped_at = time.time()
         self._forget(stream)
-        # A sink that failed to write may never finish closing: abandon it in a daemon thread.
-        threading.Thread(target=stream.disconnect, name="rerun-abandon", daemon=True).start()
+        if writable:  # what is still batched fits in the space kept free: write it out
+            _close_stream(stream)
+        else:  # a sink that failed to write may never finish closing: abandon it in a daemon thread
+            threading.Thread(target=stream.disconnect, name="rerun-abandon", daemon=True).start()
+        rec.error = self.last_recording_error = message
 
     def _forget(self, stream: rr.RecordingStream) -> None:
         self._logged = {k: v for k, v in self._logged.items() if k[0] != id(stream)}
