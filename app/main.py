@@ -134,6 +134,9 @@ class Server(uvicorn.Server):
 def make_server(settings: Settings, log_level: str = "info", on_started=None) -> Server:
     """A uvicorn server for the app; ``on_started(service)`` runs once the port is bound."""
     app = create_app(settings)
+    # No permessage-deflate: it compresses every frame's message again for each WebSocket
+    # client (38 % of the event loop's time with 50 clients), to save a kilobyte per message.
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
-                            timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S, lifespan="on")
+                            timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S, lifespan="on",
+                            ws_per_message_deflate=False)
     return Server(config, app.state.service, on_started)
