@@ -49,11 +49,11 @@ def _detect(args: argparse.Namespace) -> int:
 
 
 def _make_videos(args: argparse.Namespace) -> int:
-    from .synthetic import VIDEO_SCENARIOS, video_frames
+    from .synthetic import SAMPLE_SCENARIOS, VIDEO_SCENARIOS, video_frames
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    names = args.names or list(VIDEO_SCENARIOS)
+    names = args.names or list(SAMPLE_SCENARIOS)
     for name in names:
         if name not in VIDEO_SCENARIOS:
             print(f"error: unknown scenario {name!r}; expected one of "

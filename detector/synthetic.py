@@ -106,6 +106,14 @@ class SceneSpec:
     time_s : scene time, s: fish swim and marine snow drifts with it.
     layout_seed : seeds the layout (patches, fish, snow, textures); None uses ``seed``.
         A video keeps it fixed while ``seed`` changes per frame.
+    line_distractor_x_px : steering column (at the middle row) of a second, straight,
+        near-vertical line that is not the target (another rope, the edge of a fish
+        school), px; None for none. It is not in the truth.
+    line_distractor_angle_deg, line_distractor_width_px : its angle from vertical,
+        degrees, and width, px.
+    line_distractor_contrast : its gray-level change after the veil: negative darker
+        than the water, positive brighter (a pale rope).
+    line_distractor_extent : row-fraction span where it shows.
     """
 
     shape: tuple[int, int] = (480, 640)
@@ -138,6 +146,11 @@ class SceneSpec:
     scroll_px: tuple[float, float] = (0.0, 0.0)
     time_s: float = 0.0
     layout_seed: int | None = None
+    line_distractor_x_px: float | None = None
+    line_distractor_angle_deg: float = 0.0
+    line_distractor_width_px: float = 12.0
+    line_distractor_contrast: float = -40.0
+    line_distractor_extent: tuple[float, float] = (0.0, 1.0)
 
     def __post_init__(self) -> None:
         """Normalise sequences to tuples and reject out-of-range values (ValueError)."""
@@ -147,6 +160,7 @@ class SceneSpec:
         set_("extent", tuple(float(v) for v in self.extent))
         set_("spot_center", tuple(float(v) for v in self.spot_center))
         set_("scroll_px", tuple(float(v) for v in self.scroll_px))
+        set_("line_distractor_extent", tuple(float(v) for v in self.line_distractor_extent))
         problems = []
         if len(self.shape) != 2 or min(self.shape) < 16:
             problems.append("shape: must be (rows, cols), both >= 16")
@@ -158,6 +172,12 @@ class SceneSpec:
             problems.append(f"condition: must be None or one of {CONDITIONS}")
         if not abs(self.angle_deg) < 89.0:
             problems.append("angle_deg: must lie in (-89, 89)")
+        if not (abs(self.line_distractor_angle_deg) < 89.0 and self.line_distractor_width_px > 0):
+            problems.append("line_distractor_angle_deg: must lie in (-89, 89); "
+                            "line_distractor_width_px: must be > 0")
+        if len(self.line_distractor_extent) != 2 \
+                or not 0 <= self.line_distractor_extent[0] < self.line_distractor_extent[1] <= 1:
+            problems.append("line_distractor_extent: must be (start, end) with 0 <= start < end <= 1")
         if not self.width_px > 0 or self.contrast < 0 or self.noise_sigma < 0 or self.blur_px < 0:
             problems.append("width_px must be > 0; contrast, noise_sigma, blur_px >= 0")
         if not (0 <= self.vignette <= 1 and 0 <= self.backscatter <= 1):
@@ -626,6 +646,18 @@ def _fish(spec: SceneSpec) -> tuple[np.ndarray, np.ndarray]:
     return canvas[..., 0], canvas[..., 1]
 
 
+def _line_distractor(spec: SceneSpec) -> np.ndarray:
+    """Gray-level offset (float32, ``spec.shape``) of the second line: a plain solid
+    bar (like a cable, with the target's fouling), drawn before the veil at
+    ``line_distractor_contrast / transmission`` so it shows that contrast after it."""
+    other = dataclasses.replace(
+        spec, target="cable", steering_x_px=spec.line_distractor_x_px,
+        angle_deg=spec.line_distractor_angle_deg, width_px=spec.line_distractor_width_px,
+        sag_px=0.0, gaps=(), extent=spec.line_distractor_extent, line_distractor_x_px=None)
+    centre = _centreline(other, np.arange(spec.shape[0], dtype=np.float64))
+    return _target(other, centre) * np.float32(spec.line_distractor_contrast / _transmission(spec))
+
+
 def _haze(spec: SceneSpec) -> np.ndarray:
     """Gray level of the backscatter veil on the coarse grid (float32): a bright haze,
     brighter towards the top, in natural light; the lamp's glow in spotlight."""
@@ -693,7 +725,7 @@ def _conditions(spec: SceneSpec, has_target: bool) -> tuple[str, ...]:
         "vignette": spec.vignette >= 0.3,
         "turbid": spec.backscatter >= 0.4 or spec.blur_px >= 2.0,
         "snow": spec.marine_snow >= 100 * area,
-        "distractors": spec.dark_patches > 0 or spec.fish > 0,
+        "distractors": spec.dark_patches > 0 or spec.fish > 0 or spec.line_distractor_x_px is not None,
         "seafloor": spec.seafloor,
         "jpeg": spec.jpeg_quality is not None,
         "gaps": has_target and (bool(spec.gaps) or spec.extent != (0.0, 1.0)),
@@ -758,6 +790,8 @@ def render_scene(spec: SceneSpec) -> tuple[np.ndarray, SceneTruth]:
         image += _seafloor(spec) * illum
     if spec.dark_patches:
         image += _dark_patches(spec) * illum
+    if spec.line_distractor_x_px is not None:
+        image += _line_distractor(spec) * illum
     fish, fish_cover = _fish(spec) if spec.fish else (0.0, 0.0)
     centre = _centreline(spec, np.arange(spec.shape[0], dtype=np.float64))
     t = _transmission(spec)
@@ -1047,6 +1081,153 @@ def _chain_seafloor(t: float, shape: tuple[int, int]) -> SceneSpec:
     )
 
 
+def _bump(t: float, start_s: float, rise_s: float, hold_s: float) -> float:
+    """0 before ``start_s``, a smooth rise over ``rise_s`` to 1, held ``hold_s``, a smooth fall."""
+    return _smoothstep((t - start_s) / rise_s) * (1 - _smoothstep((t - start_s - rise_s - hold_s) / rise_s))
+
+
+def _sweeping_gap(t: float, speed: float, height: float) -> tuple[tuple[float, float], ...]:
+    """A band of hidden rows (a passing silt cloud or fish) sweeping down the frame,
+    ``height`` row fractions tall, at ``speed`` frames-heights per second."""
+    band = (t * speed) % (1.0 + 2 * height) - height
+    low, high = max(0.0, band), min(1.0, band + height)
+    return ((low, high),) if high - low > 0.01 else ()
+
+
+def _occlusion(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """A faint swaying cable over a cluttered seafloor; a band of rows hidden by a
+    passing cloud sweeps down the frame, and from 3.0 s to 4.2 s the whole cable
+    is hidden (target-free frames with clutter)."""
+    rows, cols = shape
+    gaps = ((0.0, 1.0),) if 3.0 <= t < 4.2 else _sweeping_gap(t, 0.35, 0.3)
+    return SceneSpec(
+        shape=shape, target="cable", lighting="natural",
+        steering_x_px=cols * (0.5 + 0.14 * _wave(t, 5.0) + 0.03 * _wave(t, 1.7, 0.4)),
+        angle_deg=7.0 * _wave(t, 4.0, 0.2), width_px=8.0 * cols / 640, contrast=16.0,
+        brightness=125.0, gradient=30.0, gradient_angle_deg=-80.0, gaps=gaps, seafloor=True,
+        seafloor_top=0.0, dark_patches=3, fish=6, marine_snow=int(300 * cols * rows / 307200),
+        noise_sigma=4.0, backscatter=0.3, blur_px=1.2, vignette=0.3, scroll_px=(18.0 * t, 0.0))
+
+
+def _murky(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """The sway_drift motion at the edge of visibility: low contrast, heavy noise,
+    JPEG, marine snow, fish and dark patches."""
+    rows, cols = shape
+    drift = 12.0 * cols / 640 * t
+    return SceneSpec(
+        shape=shape, target="cable", lighting="natural",
+        steering_x_px=cols * (0.56 + 0.16 * _wave(t, 5.5) + 0.04 * _wave(t, 2.3, 1.0)) - drift,
+        angle_deg=9.0 * _wave(t, 4.5, 0.6) + 3.0 * _wave(t, 1.9), width_px=9.0 * cols / 640,
+        contrast=13.0, brightness=135.0, gradient=35.0, gradient_angle_deg=-70.0, vignette=0.3,
+        backscatter=0.35, blur_px=1.5, marine_snow=int(300 * cols * rows / 307200),
+        noise_sigma=5.0, jpeg_quality=40, dark_patches=2, fish=2, scroll_px=(20.0 * t, drift))
+
+
+def _crossing_rope(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """A faint cable, partly hidden by a sweeping silt band, while a darker, thicker
+    rope swings across the frame twice (outvoting the cable where it is hidden);
+    from 6.5 s to 7.7 s the cable is out of sight and only the rope shows."""
+    rows, cols = shape
+    k = cols / 640
+    gaps = ((0.0, 1.0),) if 6.5 <= t < 7.7 else _sweeping_gap(t, 0.3, 0.3)
+    return SceneSpec(
+        shape=shape, target="cable", lighting="natural",
+        steering_x_px=cols * (0.42 + 0.08 * _wave(t, 6.0) + 0.02 * _wave(t, 1.9, 0.7)),
+        angle_deg=5.0 * _wave(t, 5.0, 0.4), width_px=8.0 * k, contrast=22.0, gaps=gaps,
+        brightness=125.0, gradient=25.0, gradient_angle_deg=-80.0, backscatter=0.25, blur_px=1.2,
+        marine_snow=int(150 * cols * rows / 307200), noise_sigma=4.0, vignette=0.25,
+        line_distractor_x_px=cols * (0.5 - 0.55 * math.cos(2 * math.pi * t / 10.0)),
+        line_distractor_angle_deg=-6.0 + 3.0 * _wave(t, 3.7), line_distractor_width_px=16.0 * k,
+        line_distractor_contrast=-35.0, scroll_px=(15.0 * t, 0.0))
+
+
+def _fish_school(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """A cable among many fish; from 3 s the dark edge of a fish school moves in from
+    the right, and from 4.5 s the cable slides out of the left edge for about 2.5 s
+    while the school stays."""
+    rows, cols = shape
+    away = _bump(t, 4.5, 1.5, 1.2)
+    return SceneSpec(
+        shape=shape, target="cable", lighting="natural",
+        steering_x_px=cols * (0.4 + 0.05 * _wave(t, 4.0) - 0.75 * away), angle_deg=4.0 * _wave(t, 3.5),
+        width_px=10.0 * cols / 640, contrast=30.0, brightness=130.0, gradient=20.0,
+        gradient_angle_deg=-90.0, backscatter=0.2, blur_px=1.0, noise_sigma=3.0, vignette=0.2,
+        marine_snow=int(80 * cols * rows / 307200), fish=20,
+        line_distractor_x_px=cols * (1.25 - 0.55 * _smoothstep((t - 3.0) / 2.0) + 0.05 * _wave(t, 7.0)),
+        line_distractor_angle_deg=8.0 + 4.0 * _wave(t, 5.0), line_distractor_width_px=30.0 * cols / 640,
+        line_distractor_contrast=-30.0, line_distractor_extent=(0.3, 0.75),
+        scroll_px=(10.0 * t, -0.75 * cols * away))
+
+
+def _snow_bursts(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """A swaying cable under heavy sensor noise, with bursts of dense marine snow every
+    2.5 s; from 6.0 s the cable slides out of the right edge for about 1.5 s."""
+    rows, cols = shape
+    area = cols * rows / 307200
+    burst = max(0.0, _wave(t, 2.5, -1.0)) ** 4
+    away = _bump(t, 5.8, 1.0, 0.8)
+    return SceneSpec(
+        shape=shape, target="cable", lighting="natural",
+        steering_x_px=cols * (0.5 + 0.12 * _wave(t, 5.5) + 0.03 * _wave(t, 2.1, 1.0) + 0.7 * away),
+        angle_deg=7.0 * _wave(t, 4.5, 0.6), width_px=9.0 * cols / 640, contrast=24.0,
+        brightness=130.0, gradient=30.0, gradient_angle_deg=-70.0, backscatter=0.25, blur_px=1.0,
+        marine_snow=int((150 + 1500 * burst) * area), noise_sigma=6.5, vignette=0.25, fish=2,
+        scroll_px=(20.0 * t, 0.7 * cols * away))
+
+
+def _turbidity_pulses(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """A cable through two sediment clouds (2.5 s and 6.5 s): the veil and blur thicken
+    and the cable fades almost to the noise, and in the second cloud it is gone
+    for about 0.8 s; a silt band sweeps across between."""
+    rows, cols = shape
+    cloud = max(_bump(t, 2.0, 0.8, 0.6), _bump(t, 6.0, 0.8, 1.2))
+    gone = 7.0 <= t < 7.8
+    return SceneSpec(
+        shape=shape, target="cable", lighting="natural",
+        steering_x_px=cols * (0.5 + 0.1 * _wave(t, 6.0) + 0.03 * _wave(t, 2.3)), angle_deg=6.0 * _wave(t, 5.0),
+        width_px=10.0 * cols / 640, contrast=32.0 * (1 - 0.8 * cloud), brightness=125.0,
+        gradient=20.0, gradient_angle_deg=-90.0, backscatter=0.2 + 0.6 * cloud, blur_px=1.0 + 2.5 * cloud,
+        marine_snow=int((80 + 300 * cloud) * cols * rows / 307200), noise_sigma=3.5, vignette=0.3,
+        gaps=((0.0, 1.0),) if gone else _sweeping_gap(t, 0.25, 0.25), scroll_px=(15.0 * t, 0.0))
+
+
+def _light_flicker(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """A failing lamp switches on and off (2.0-3.5 s, 4.2-4.6 s, 6.0-8.5 s); from 1 s a
+    pale rope, brighter than the water, swings in beside the cable; a silt band
+    sweeps over the cable; from 8.6 s to 9.3 s the cable is out of sight."""
+    rows, cols = shape
+    spot = 2.0 <= t < 3.5 or 4.2 <= t < 4.6 or 6.0 <= t < 8.5
+    gaps = ((0.0, 1.0),) if 8.6 <= t < 9.3 else _sweeping_gap(t, 0.3, 0.35)
+    return SceneSpec(
+        shape=shape, target="cable", lighting="spotlight" if spot else "natural",
+        steering_x_px=cols * (0.38 + 0.08 * _wave(t, 6.0)), angle_deg=5.0 * _wave(t, 5.0, 0.3),
+        width_px=9.0 * cols / 640, contrast=45.0 if spot else 28.0, gaps=gaps,
+        brightness=100.0 if spot else 125.0, gradient=0.0 if spot else 25.0, gradient_angle_deg=-90.0,
+        spot_center=(0.45, 0.45), spot_size=0.4, backscatter=0.25, blur_px=1.0,
+        marine_snow=int(80 * cols * rows / 307200), noise_sigma=3.0, vignette=0.2, fish=3,
+        line_distractor_x_px=cols * (1.25 - 0.53 * _smoothstep((t - 1.0) / 1.2) + 0.06 * _wave(t, 7.0, 1.0)),
+        line_distractor_angle_deg=-4.0 + 3.0 * _wave(t, 6.0), line_distractor_width_px=14.0 * cols / 640,
+        line_distractor_contrast=35.0, scroll_px=(15.0 * t, 0.0))
+
+
+def _search_empty(t: float, shape: tuple[int, int]) -> SceneSpec:
+    """The vehicle turns away from the cable at 2 s and searches over a cluttered
+    seafloor (dark patches, fish, a piece of rope from 5 s to 7 s) for about 5 s
+    before the cable comes back from the left at 8 s."""
+    rows, cols = shape
+    away = _bump(t, 2.0, 1.5, 4.5)
+    rope = _bump(t, 4.5, 0.5, 1.5)
+    return SceneSpec(
+        shape=shape, target="cable", lighting="natural",
+        steering_x_px=cols * (0.5 + 0.06 * _wave(t, 5.0) - 0.9 * away), angle_deg=5.0 * _wave(t, 4.0),
+        width_px=9.0 * cols / 640, contrast=35.0, brightness=120.0, gradient=30.0,
+        gradient_angle_deg=-60.0, seafloor=True, seafloor_top=0.0, dark_patches=3, fish=5,
+        backscatter=0.15, blur_px=0.9, marine_snow=int(60 * cols * rows / 307200), noise_sigma=3.0,
+        vignette=0.3, line_distractor_x_px=cols * (1.3 - 0.7 * rope), line_distractor_angle_deg=15.0,
+        line_distractor_width_px=7.0 * cols / 640, line_distractor_contrast=-35.0,
+        line_distractor_extent=(0.2, 0.9), scroll_px=(25.0 * t, -0.9 * cols * away))
+
+
 @dataclass(frozen=True)
 class _Scenario:
     description: str
@@ -1065,10 +1246,32 @@ _SCENARIOS: dict[str, _Scenario] = {
                         8.0, _turbid),
     "chain_seafloor": _Scenario("a chain lying on a rippled seafloor seen from above, fish swimming through",
                                 8.0, _chain_seafloor),
+    # Harder streams for the tracking evaluation (no bundled clip).
+    "occlusion": _Scenario("a faint cable over a cluttered seafloor, a sweeping occluding band, fully "
+                           "hidden 3.0-4.2 s", 8.0, _occlusion),
+    "murky": _Scenario("sway_drift motion at the edge of visibility (contrast 13, noise 5, JPEG 40)",
+                       8.0, _murky),
+    "crossing_rope": _Scenario("a faint, partly hidden cable while a darker, thicker rope swings across "
+                               "twice; only the rope shows 6.5-7.7 s", 10.0, _crossing_rope),
+    "fish_school": _Scenario("a cable among many fish, the dark edge of a fish school moves in, the "
+                             "cable leaves the frame for about 2.5 s", 10.0, _fish_school),
+    "snow_bursts": _Scenario("heavy sensor noise (sigma 6.5) and bursts of dense marine snow; the cable "
+                             "leaves the frame for about 1.5 s", 10.0, _snow_bursts),
+    "turbidity_pulses": _Scenario("two sediment clouds: thick veil and blur, the cable fades almost to "
+                                  "the noise and is gone for 0.8 s", 10.0, _turbidity_pulses),
+    "light_flicker": _Scenario("a failing lamp switches on and off three times, a pale rope swings in "
+                               "beside the cable; the cable is out of sight 8.6-9.3 s", 10.0, _light_flicker),
+    "search_empty": _Scenario("the vehicle turns away and searches a cluttered seafloor (with a piece "
+                              "of rope) for about 5 s before the cable comes back", 12.0, _search_empty),
 }
 
 VIDEO_SCENARIOS: dict[str, str] = {name: s.description for name, s in _SCENARIOS.items()}
 """Video scenario name -> one-line description (see :func:`video_frames`)."""
+
+SAMPLE_SCENARIOS: tuple[str, ...] = ("sway_drift", "lighting_switch", "lost_found", "turbid",
+                                     "chain_seafloor")
+"""The scenarios the bundled clips in ``sample_videos/`` are made from; the others are
+harder streams for ``evaluate --tracking``, generated in memory."""
 
 
 def video_frames(name: str, n_frames: int | None = None, shape: tuple[int, int] = (480, 640),

@@ -7,12 +7,14 @@ import json
 import math
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from detector.synthetic import (
     CONDITIONS,
+    SAMPLE_SCENARIOS,
     VIDEO_SCENARIOS,
     SceneSpec,
     random_spec,
@@ -281,3 +283,28 @@ def test_lost_found_loses_the_target_for_about_a_second_and_a_half():
 def test_unknown_video_is_rejected():
     with pytest.raises(ValueError):
         next(video_frames("disco"))
+
+
+def test_line_distractor_draws_a_second_line_that_is_not_in_the_truth():
+    plain = SceneSpec(steering_x_px=200.0, noise_sigma=0.0)
+    spec = dataclasses.replace(plain, line_distractor_x_px=450.0, line_distractor_width_px=12.0,
+                               line_distractor_contrast=-40.0)
+    gray, truth = render_scene(spec)
+    base, base_truth = render_scene(plain)
+    assert truth.steering_x_px == base_truth.steering_x_px == 200.0
+    assert "distractors" in truth.conditions and "distractors" not in base_truth.conditions
+    row = ROWS // 2
+    assert int(base[row, 450]) - int(gray[row, 450]) > 30          # dark line at its column
+    assert np.array_equal(gray[:, :380], base[:, :380])             # nothing else changes
+    pale, _ = render_scene(dataclasses.replace(spec, line_distractor_contrast=30.0,
+                                               line_distractor_extent=(0.5, 1.0)))
+    assert int(pale[ROWS - 10, 450]) - int(base[ROWS - 10, 450]) > 20
+    assert abs(int(pale[10, 450]) - int(base[10, 450])) <= 1        # outside its extent
+    with pytest.raises(ValueError, match="line_distractor"):
+        SceneSpec(line_distractor_x_px=1.0, line_distractor_width_px=0.0)
+
+
+def test_sample_scenarios_are_the_bundled_clips():
+    assert set(SAMPLE_SCENARIOS) < set(VIDEO_SCENARIOS)
+    bundled = Path(__file__).resolve().parent.parent / "sample_videos"
+    assert {p.stem for p in bundled.glob("*.mp4")} == set(SAMPLE_SCENARIOS)
