@@ -18,6 +18,11 @@ MIN_LINE_POINTS = 2
 
 POLARITY_SIGNS = {"dark": features.DARK, "bright": features.BRIGHT}
 
+#: Share of a prior's target contrast (``prior.contrast_gray``) that a pixel must
+#: differ from the running background by, at least, in background mode: the
+#: track's own brightness raises the threshold above fainter clutter.
+PRIOR_CONTRAST_SHARE = 0.4
+
 #: Least-squares passes when ``params.refine``: fit the voters, re-take the points near
 #: the fit, and fit those again.
 REFINE_ITERATIONS = 2
@@ -262,12 +267,17 @@ class Detector:
             Copy the accumulator into the result. Without it ``accumulator`` is
             None and a frame allocates nothing in proportion to the accumulator.
         prior : object or None
-            A region of interest from past frames (e.g. ``track.TrackPrior``): any
-            object with ``slope``, ``intercept_px`` and ``half_width_px``. When
-            ``half_width_px`` is not None, only feature points within that many px
-            (along the row) of the line ``c = slope * r + intercept_px`` vote, and
-            ``total_points``, ``features`` and the runner-up are those of the band.
-            None (the default) changes nothing.
+            What past frames tell (e.g. ``track.TrackPrior``): any object with
+            ``slope``, ``intercept_px`` and ``half_width_px``, and optionally
+            ``polarity`` and ``contrast_gray``. When ``half_width_px`` is not
+            None, only feature points within that many px (along the row) of the
+            line ``c = slope * r + intercept_px`` vote, and ``total_points``,
+            ``features`` and the runner-up are those of the band. With
+            ``polarity`` "dark" or "bright" and ``polarity="auto"``, that
+            polarity's line is kept unless only the other one is reliable. With
+            ``contrast_gray`` (gray levels) in background mode, the contrast
+            offset is at least ``PRIOR_CONTRAST_SHARE`` of it. None (the default)
+            changes nothing.
 
         Raises
         ------
@@ -291,6 +301,9 @@ class Detector:
             offset, background = 0.0, None
         else:
             offset = max(params.contrast_min_gray, params.contrast_noise_k * sigma)
+            prior_contrast = getattr(prior, "contrast_gray", None) if prior is not None else None
+            if prior_contrast is not None:
+                offset = max(offset, PRIOR_CONTRAST_SHARE * float(prior_contrast))
             # One polarity turns the background into its own mask in place: a frame-sized
             # buffer less to bring into the cache. "auto" needs it twice, so keeps a copy.
             background = features.running_background(
@@ -319,7 +332,8 @@ class Detector:
             found.append((slot, name, scan, line))
             features_s += t1 - t0
             hough_s += time.perf_counter() - t1
-        slot, name, scan, line = max(found, key=lambda c: self._rank(c[2], c[3]))
+        preferred = getattr(prior, "polarity", None) if prior is not None else None
+        slot, name, scan, line = max(found, key=lambda c: self._rank(c[2], c[3], c[1] == preferred))
         timings = {"threshold": (after_threshold - start) * 1e3, "features": features_s * 1e3,
                    "hough": hough_s * 1e3}
         detection = self._report(ws, slot, name, scan, line, mean_level, offset, histogram,
@@ -355,10 +369,12 @@ class Detector:
                     and fraction * margin >= p.min_line_score)
         return reliable, fraction, margin
 
-    def _rank(self, scan: tuple[int, int, int], line: hough.Link) -> tuple[bool, float]:
-        """Order of candidates for polarity "auto": reliable first, then votes x margin."""
+    def _rank(self, scan: tuple[int, int, int], line: hough.Link, preferred: bool
+              ) -> tuple[bool, bool, float]:
+        """Order of candidates for polarity "auto": reliable first, then the prior's
+        polarity (``preferred``), then votes x margin."""
         reliable, _, margin = self._reliability(scan, line)
-        return reliable, line.votes * margin
+        return reliable, preferred, line.votes * margin
 
     def _report(self, ws: _Workspace, slot: int, polarity: str, scan: tuple[int, int, int],
                 line: hough.Link, mean_level: float, offset: float, histogram: np.ndarray,
