@@ -3,6 +3,9 @@
 One thread owns the source and the detector, so neither needs a lock. Other threads
 talk to it through commands (switch source, pause, step, seek) that it runs between
 frames, and through the params store, whose version it checks before every frame.
+Sources are opened (and reopened after a drop) in a thread of their own, so a camera or
+stream slow to answer never holds the worker; a read that hangs is bounded by the
+stream's read timeout (app/sources.py).
 
 After each detection a :class:`detector.track.Tracker` is updated with ``dt`` from the
 capture times. It is reset when the source switches, on a seek, after a gap of more than
@@ -130,7 +133,58 @@ class _Command:
     action: str
     args: dict[str, Any]
     done: threading.Event = field(default_factory=threading.Event)
+    result: Any = None
     error: Exception | None = None
+
+
+class _Opening:
+    """``open_source`` in its own thread, so a camera or stream that is slow to answer never
+    holds the worker (and the commands it runs). The worker takes the result once ``finished``
+    or abandons it when a switch comes first; an abandoned source is closed by whoever has it."""
+
+    def __init__(self, open_fn: Callable[..., FrameSource], spec: SourceSpec, options: dict[str, Any],
+                 reconnect: bool, on_finished: Callable[[], None]):
+        self.spec, self.reconnect = spec, reconnect
+        self.taken = threading.Event()  # set by the worker once the result is applied (or abandoned)
+        self._finished = threading.Event()
+        self._source: FrameSource | None = None
+        self._error: Exception | None = None
+        self._abandoned = False
+        self._lock = threading.Lock()  # the opening thread finishing vs. the worker abandoning
+        threading.Thread(target=self._run, args=(open_fn, options, on_finished), name="source-open",
+                         daemon=True).start()
+
+    def _run(self, open_fn: Callable[..., FrameSource], options: dict[str, Any],
+             on_finished: Callable[[], None]) -> None:
+        source, error = None, None
+        try:
+            source = open_fn(self.spec, **options)
+        except Exception as exc:
+            error = exc
+        with self._lock:
+            if not self._abandoned:
+                self._source, self._error = source, error
+                self._finished.set()
+                source = None
+        if source is not None:
+            source.close()
+        on_finished()
+
+    @property
+    def finished(self) -> bool:
+        return self._finished.is_set()
+
+    @property
+    def result(self) -> tuple[FrameSource | None, Exception | None]:
+        return self._source, self._error
+
+    def abandon(self) -> None:
+        with self._lock:
+            self._abandoned = True
+            source, self._source = self._source, None
+        if source is not None:
+            source.close()
+        self.taken.set()
 
 
 class Pipeline:
@@ -152,6 +206,7 @@ class Pipeline:
         # Worker-owned state; the status fields are read by other threads without a lock.
         self._spec: SourceSpec | None = None
         self._source: FrameSource | None = None
+        self._opening: _Opening | None = None
         self.state: SourceState = "idle"
         self.message: str | None = None
         self._step_pending = False
@@ -182,13 +237,15 @@ class Pipeline:
 
     # --- lifecycle -----------------------------------------------------------------------------
     def start(self, spec: SourceSpec | None, error: str | None = None) -> None:
-        """Run the worker on ``spec``; without one, wait in the error state ``error`` for a switch."""
+        """Run the worker on ``spec`` and wait (as ``switch`` does) until it opened, so a server
+        that answers has its source playing or in error; without one, wait in the error state
+        ``error`` for a switch."""
         if spec is None and error is not None:
             self._set_state("error", error)
         self._thread = threading.Thread(target=self._run, name="pipeline", daemon=True)
         self._thread.start()
         if spec is not None:
-            self._submit("switch", spec=spec)
+            self.switch(spec)
 
     def stop(self, timeout_s: float = 5.0) -> None:
         self._stopping = True
@@ -198,8 +255,15 @@ class Pipeline:
 
     # --- commands (any thread) ---------------------------------------------------------------------
     def switch(self, spec: SourceSpec, wait_s: float = 3.0) -> None:
-        """Play ``spec`` instead of the current source; waits until it opened (or failed)."""
-        self._run_command("switch", wait_s, spec=spec)
+        """Play ``spec`` instead of the current source; waits up to ``wait_s`` until it opened
+        (or failed)."""
+        deadline = time.monotonic() + wait_s
+        command = self._submit("switch", spec=spec)
+        if not command.done.wait(wait_s):
+            return
+        if command.error is not None:
+            raise command.error
+        command.result.taken.wait(max(0.0, deadline - time.monotonic()))
 
     def control(self, action: str, frame: int | None = None, wait_s: float = 3.0) -> None:
         """pause | resume | step | seek. Raises ``RuntimeError`` (wrong state) or ``ValueError``."""
@@ -260,10 +324,12 @@ class Pipeline:
             except Exception:  # a bug here must not end the worker: log, breathe, go on
                 log.exception("pipeline step failed")
                 self._wait(0.1)
+        self._abandon_opening()
         self._close_source()
 
     def _step(self) -> None:
         self._run_commands()
+        self._take_opened()
         if not self._ready_to_read():
             self._wait(self._idle_wait_s())
             return
@@ -284,12 +350,12 @@ class Pipeline:
         return woken
 
     def _idle_wait_s(self) -> float:
-        if self.state == "reconnecting":
+        if self.state == "reconnecting" and self._opening is None:
             return max(0.0, self._reconnect_at - time.perf_counter())
         return 1.0
 
     def _ready_to_read(self) -> bool:
-        if self.state == "reconnecting" and time.perf_counter() >= self._reconnect_at:
+        if self.state == "reconnecting" and self._opening is None and time.perf_counter() >= self._reconnect_at:
             self._open(self._spec, reconnect=True)
         if self.state == "playing":
             return True
@@ -401,18 +467,19 @@ class Pipeline:
         while self._commands:
             command = self._commands.popleft()
             try:
-                getattr(self, f"_do_{command.action}")(**command.args)
+                command.result = getattr(self, f"_do_{command.action}")(**command.args)
             except Exception as exc:
                 command.error = exc
             command.done.set()
 
-    def _do_switch(self, spec: SourceSpec) -> None:
+    def _do_switch(self, spec: SourceSpec) -> _Opening:
+        self._abandon_opening()
         self._close_source()
         self._spec = spec
         self._reconnect_attempts = 0
         self.corrupt_frames = 0
         self._reset_track()
-        self._open(spec, reconnect=False)
+        return self._open(spec, reconnect=False)
 
     def _do_pause(self, frame: int | None) -> None:
         self._require_source("pause")
@@ -453,22 +520,38 @@ class Pipeline:
                                + (f" ({self.message})" if self.message else ""))
 
     # --- source state ----------------------------------------------------------------------------------------
-    def _open(self, spec: SourceSpec, reconnect: bool) -> None:
-        """Open ``spec``. A source that played before keeps being retried with backoff when it
-        fails to open (a file that vanished may come back); a new one that fails is an error."""
+    def _open(self, spec: SourceSpec, reconnect: bool) -> _Opening:
+        """Start opening ``spec`` in its own thread; ``_take_opened`` picks up the result."""
         if not reconnect:
             self._set_state("opening", None)
+        self._opening = _Opening(self._open_source, spec, self._open_options, reconnect, self._wake.set)
+        return self._opening
+
+    def _take_opened(self) -> None:
+        """Apply an open that finished; a switch waiting for it then answers with the state."""
+        opening = self._opening
+        if opening is None or not opening.finished:
+            return
+        self._opening = None
         try:
-            self._source = self._open_source(spec, **self._open_options)
-        except (SourceDropped, SourceError) as exc:
-            if reconnect or isinstance(exc, SourceDropped):
+            self._play_opened(opening)
+        finally:  # the state is set: a waiting switch can answer with it
+            opening.taken.set()
+
+    def _play_opened(self, opening: _Opening) -> None:
+        """Play the opened source. A source that played before keeps being retried with backoff
+        when it fails to open (a file that vanished may come back); a new one that fails is an error."""
+        source, exc = opening.result
+        if isinstance(exc, (SourceDropped, SourceError)):
+            if opening.reconnect or isinstance(exc, SourceDropped):
                 self._schedule_reconnect(str(exc))
             else:
                 self._set_state("error", str(exc))
             return
-        except Exception as exc:
+        if exc is not None:
             self._set_state("error", f"{type(exc).__name__}: {exc}")
             return
+        self._source = source
         self._reconnect_attempts = 0
         self._clock = None
         self._set_state("playing", None)
@@ -478,6 +561,11 @@ class Pipeline:
         self._reconnect_attempts += 1
         self._reconnect_at = time.perf_counter() + delay
         self._set_state("reconnecting", f"{message}; retry {self._reconnect_attempts} in {delay:.1f} s")
+
+    def _abandon_opening(self) -> None:
+        if self._opening is not None:
+            self._opening.abandon()
+            self._opening = None
 
     def _close_source(self) -> None:
         if self._source is not None:

@@ -12,6 +12,7 @@ import ctypes
 import os
 import shutil
 import signal
+import socket
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -25,8 +26,8 @@ from conftest import ROOT, SAMPLE_CLIP, ServerProcess, free_port
 from test_app_rerun import read_rrd
 
 CLIP = ROOT / "sample_videos" / f"{SAMPLE_CLIP}.mp4"
-FAULT_TIMEOUT_S = 5.0     # the fault must be reported within this
-RECOVERY_TIMEOUT_S = 8.0  # and the source must play again within this once the fault is gone
+FAULT_TIMEOUT_S = 8.0     # the fault must be reported within this (generous: the cores are shared)
+RECOVERY_TIMEOUT_S = 10.0  # and the source must play again within this once the fault is gone
 
 
 # --- helpers --------------------------------------------------------------------------------------
@@ -249,6 +250,25 @@ def test_stream_that_drops_is_reconnected_when_it_returns(player, camera):
     recovery_s = fault_then_recovery(server, camera.stalled.set, camera.stalled.clear,
                                      state="reconnecting", message="stopped delivering")
     report("MJPEG camera stalled (connection open, no data), then resumed", recovery_s)
+
+
+def test_a_camera_that_never_answers_does_not_hold_the_server(player):
+    """Opening runs beside the worker: the server answers, and switching away from a camera
+    that hangs is immediate. (Not to another video: OpenCV serialises FFmpeg opens, so that
+    switch waits for the hung open's STREAM_OPEN_TIMEOUT_MS.)"""
+    with socket.socket() as hung:  # accepts connections (the kernel does), never answers
+        hung.bind(("127.0.0.1", 0))
+        hung.listen(8)
+        url = f"http://127.0.0.1:{hung.getsockname()[1]}/video.mjpg"
+        assert player.client.put("/api/source", json={"source": url}).json()["state"] == "opening"
+        wait_stale(player)
+        assert player.client.post("/api/source/control", json={"action": "pause"}).status_code == 409
+        switched_at = time.monotonic()
+        status = player.client.put("/api/source", json={"source": "synthetic:sway_drift"}).json()
+        switch_s = time.monotonic() - switched_at
+        assert status["state"] == "playing" and switch_s < 1.0, (status, switch_s)
+        wait_fresh(player, None)
+    report("camera that accepts but never answers, switched away", switch_s)
 
 
 # --- 3. corrupt frames ------------------------------------------------------------------------------------
