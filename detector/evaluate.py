@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import math
 import sys
@@ -65,8 +64,8 @@ import numpy as np
 from .detect import Detector
 from .params import DetectorParams
 from .track import Tracker, TrackerParams
-from .synthetic import (CONDITIONS, VIDEO_SCENARIOS, SceneSpec, SceneTruth, random_spec,
-                        render_scene, scene_set, video_frames)
+from .synthetic import (CONDITIONS, SAMPLE_SCENARIOS, VIDEO_SCENARIOS, SceneSpec, SceneTruth,
+                        random_spec, render_scene, scene_set, video_frames)
 
 #: Bundled clips live beside the package, at the project's top level.
 SAMPLE_VIDEOS_DIR = Path(__file__).resolve().parent.parent / "sample_videos"
@@ -330,7 +329,7 @@ class ClipSource:
     Attributes
     ----------
     name : str
-        The ``VIDEO_SCENARIOS`` key.
+        The ``SAMPLE_SCENARIOS`` key.
     origin : str
         ``"sample_videos/<name>.mp4"`` or ``GENERATED_ORIGIN``.
     frame_step : int
@@ -397,9 +396,9 @@ def read_sample_clip(name: str, frame_step: int,
 
 def clip_sources(frame_step: int = CLIP_FRAME_STEP,
                  directory: Path = SAMPLE_VIDEOS_DIR) -> list[ClipSource]:
-    """One ``ClipSource`` per video scenario: the bundled file when it exists."""
+    """One ``ClipSource`` per sample scenario: the bundled file when it exists."""
     sources = []
-    for name in VIDEO_SCENARIOS:
+    for name in SAMPLE_SCENARIOS:
         bundled = (directory / f"{name}.mp4").is_file() and (directory / f"{name}.json").is_file()
         origin = f"{directory.name}/{name}.mp4" if bundled else GENERATED_ORIGIN
         sources.append(ClipSource(name, origin, frame_step))
@@ -753,75 +752,26 @@ DEFAULT_FPS = 30.0
 #: detection's jitter and false-reliable frames, and no worse median steering error.
 TARGET_TRACKING_RATIO = 0.5
 
+#: Our own criterion for re-acquisition ("not much slower than per-frame"): the tracked
+#: median frames to re-acquire after a loss at most this many above the per-frame median.
+TARGET_REACQUIRE_SLACK_FRAMES = 2
 
-def _wave(t: float, period_s: float, phase: float = 0.0) -> float:
-    return math.sin(2 * math.pi * t / period_s + phase)
-
-
-def _occlusion_spec(t: float, shape: tuple[int, int]) -> SceneSpec:
-    """A faint swaying cable over a cluttered seafloor; a band of rows hidden by a
-    passing cloud sweeps down the frame, and from 3.0 s to 4.2 s the whole cable
-    is hidden (negative frames with clutter)."""
-    rows, cols = shape
-    band = (t * 0.35) % 1.4 - 0.2
-    low, high = max(0.0, band), min(1.0, band + 0.3)
-    gaps = ((0.0, 1.0),) if 3.0 <= t < 4.2 else (((low, high),) if high - low > 0.01 else ())
-    return SceneSpec(
-        shape=shape, target="cable", lighting="natural",
-        steering_x_px=cols * (0.5 + 0.14 * _wave(t, 5.0) + 0.03 * _wave(t, 1.7, 0.4)),
-        angle_deg=7.0 * _wave(t, 4.0, 0.2), width_px=8.0 * cols / 640, contrast=16.0,
-        brightness=125.0, gradient=30.0, gradient_angle_deg=-80.0, gaps=gaps, seafloor=True,
-        seafloor_top=0.0, dark_patches=3, fish=6, marine_snow=int(300 * cols * rows / 307200),
-        noise_sigma=4.0, backscatter=0.3, blur_px=1.2, vignette=0.3, scroll_px=(18.0 * t, 0.0),
-        time_s=t)
-
-
-def _murky_spec(t: float, shape: tuple[int, int]) -> SceneSpec:
-    """The sway_drift motion at the edge of visibility: low contrast, heavy noise,
-    JPEG, marine snow, fish and dark patches."""
-    rows, cols = shape
-    drift = 12.0 * cols / 640 * t
-    return SceneSpec(
-        shape=shape, target="cable", lighting="natural",
-        steering_x_px=cols * (0.56 + 0.16 * _wave(t, 5.5) + 0.04 * _wave(t, 2.3, 1.0)) - drift,
-        angle_deg=9.0 * _wave(t, 4.5, 0.6) + 3.0 * _wave(t, 1.9), width_px=9.0 * cols / 640,
-        contrast=13.0, brightness=135.0, gradient=35.0, gradient_angle_deg=-70.0, vignette=0.3,
-        backscatter=0.35, blur_px=1.5, marine_snow=int(300 * cols * rows / 307200),
-        noise_sigma=5.0, jpeg_quality=40, dark_patches=2, fish=2, scroll_px=(20.0 * t, drift),
-        time_s=t)
-
-
-#: Harder generated streams for tracking, name -> (description, duration s, spec at t).
-TRACKING_STREAMS: dict[str, tuple[str, float, Any]] = {
-    "occlusion": ("faint cable over a cluttered seafloor, a sweeping occluding band, fully "
-                  "hidden 3.0-4.2 s", 8.0, _occlusion_spec),
-    "murky": ("sway_drift motion at the edge of visibility (contrast 13, noise 5, JPEG 40)",
-              8.0, _murky_spec),
-}
-
-
-def tracking_stream_frames(name: str, n_frames: int | None = None, shape: tuple[int, int] = SCENE_SHAPE,
-                           fps: float = DEFAULT_FPS, seed: int = 0
-                           ) -> Iterator[tuple[np.ndarray, SceneTruth]]:
-    """Frames of one of ``TRACKING_STREAMS``, rendered in memory with ``render_scene``."""
-    _, duration_s, spec_at = TRACKING_STREAMS[name]
-    count = round(duration_s * fps) if n_frames is None else n_frames
-    for i in range(count):
-        spec = dataclasses.replace(spec_at(i / fps, shape), layout_seed=seed,
-                                   seed=(seed * 1_000_003 + i) % 2 ** 31)
-        yield render_scene(spec)
+#: Pairs (tracked, per-frame) that the targets are checked for: with the controller's
+#: polarity, and with polarity "auto".
+TARGET_PAIRS: tuple[tuple[str, str], ...] = (("track+priors", "detect"),
+                                             ("track+priors(auto)", "detect(auto)"))
 
 
 def tracking_sources(include_clips: bool = True, include_generated: bool = True,
                      names: Sequence[str] | None = None, n_frames: int | None = None,
-                     directory: Path = SAMPLE_VIDEOS_DIR
+                     seed: int = 0, directory: Path = SAMPLE_VIDEOS_DIR
                      ) -> list[tuple[str, str, float, Any]]:
     """``(stream, origin, fps, frames factory)`` for every tracking stream.
 
-    Streams: ``clip:<name>`` (every frame of a bundled clip), ``gen:<name>`` (the
-    same scenario rendered by ``video_frames``) and each of ``TRACKING_STREAMS``.
-    ``names`` keeps only streams whose scenario name is listed; ``n_frames``
-    caps each stream.
+    Streams: ``clip:<name>`` (every frame of a bundled clip) and ``gen:<name>``
+    (every ``VIDEO_SCENARIOS`` entry rendered by ``video_frames`` with layout
+    seed ``seed``). ``names`` keeps only streams whose scenario name is listed;
+    ``n_frames`` caps each stream.
     """
     out = []
     keep = (lambda name: True) if names is None else (lambda name: name in names)
@@ -835,12 +785,8 @@ def tracking_sources(include_clips: bool = True, include_generated: bool = True,
     if include_generated:
         for name in VIDEO_SCENARIOS:
             if keep(name):
-                out.append((f"gen:{name}", GENERATED_ORIGIN, DEFAULT_FPS,
-                            lambda n=name: video_frames(n, n_frames)))
-        for name in TRACKING_STREAMS:
-            if keep(name):
-                out.append((name, GENERATED_ORIGIN, DEFAULT_FPS,
-                            lambda n=name: tracking_stream_frames(n, n_frames)))
+                out.append((f"gen:{name}", f"{GENERATED_ORIGIN}, seed {seed}", DEFAULT_FPS,
+                            lambda n=name: video_frames(n, n_frames, seed=seed)))
     return out
 
 
@@ -854,8 +800,8 @@ class TrackingMethod:
     tracker : TrackerParams or None
         None: per-frame detection, reported when reliable.
     controller_polarity : bool
-        Detect with the controller's polarity; otherwise with the tracker's prior
-        polarity when it has one, else "auto".
+        Detect with the controller's polarity; otherwise with "auto" (and the
+        tracker's prior, whose polarity it then prefers when the params offer it).
     """
 
     name: str
@@ -865,12 +811,18 @@ class TrackingMethod:
 
 def tracking_methods() -> list[TrackingMethod]:
     """Per-frame detection and the tracker with each prior added in turn."""
-    plain = TrackerParams(roi=False, adaptive_polarity=False)
+    plain = TrackerParams(roi=False, adaptive_polarity=False, threshold_prior=False,
+                          contrast_gate_ratio=0.0)
+    roi = plain.replace(roi=True)
+    look = roi.replace(contrast_gate_ratio=TrackerParams().contrast_gate_ratio)
+    priors = look.replace(threshold_prior=True)
     return [TrackingMethod("detect", None),
             TrackingMethod("track", plain),
-            TrackingMethod("track+roi", plain.replace(roi=True)),
+            TrackingMethod("track+roi", roi),
+            TrackingMethod("track+roi+look", look),
+            TrackingMethod("track+priors", priors),
             TrackingMethod("detect(auto)", None, controller_polarity=False),
-            TrackingMethod("track+roi+pol", plain.replace(roi=True, adaptive_polarity=True),
+            TrackingMethod("track+priors(auto)", priors.replace(adaptive_polarity=True),
                            controller_polarity=False)]
 
 
@@ -887,18 +839,20 @@ class TrackingScores:
         ``tracking``) over positives.
     median_steering_error_px, p90_steering_error_px : float or None
         ``|steering - truth|`` over reported positives, px.
-    median_jitter_px : float or None
-        Median ``|delta(steering - truth)|`` over consecutive positive frames that
-        are both reported, px: the frame-to-frame wobble with the truth's own
-        motion taken out.
+    rms_jitter_px, median_jitter_px : float or None
+        RMS and median of ``delta(steering - truth)`` over consecutive frames that
+        are both reported positives, px: the frame-to-frame change of the steering
+        that the target's own motion does not explain (a true sway moves the
+        steering and the truth alike and is not counted; a jump to a distractor
+        and back is).
     n_jitter_pairs : int
     n_false_reliable : int
         Reported frames without a target.
     reacquire_frames : list of int
-        For each return of the target after frames without one (and for the
-        first frame of a stream that starts with a target), the frames from its
-        return to the first reported frame; a stream that ends first counts its
-        remaining frames.
+        For each return of the target after frames without one, the frames from
+        its return to the first reported frame (0: reported on the first frame
+        back); a target that leaves again, or a stream that ends, first counts
+        the frames it was there.
     """
 
     n_frames: int
@@ -907,6 +861,7 @@ class TrackingScores:
     reported_rate: float | None
     median_steering_error_px: float | None
     p90_steering_error_px: float | None
+    rms_jitter_px: float | None
     median_jitter_px: float | None
     n_jitter_pairs: int
     n_false_reliable: int
@@ -924,15 +879,12 @@ def _track_stream(method: TrackingMethod, detector: Detector, frames: Any, fps: 
     out = []
     for gray, truth in frames:
         prior = tracker.prior() if tracker is not None else None
-        if method.controller_polarity:
-            polarity = controller_polarity(truth)
-        else:
-            polarity = prior.polarity if prior is not None and prior.polarity else "auto"
+        polarity = controller_polarity(truth) if method.controller_polarity else "auto"
         d = detector.detect(gray, polarity=polarity, with_accumulator=False, prior=prior)
         if tracker is None:
             reported, steering = bool(d.found and d.reliable), d.steering_x_px
         else:
-            state = tracker.update(d, 1.0 / fps)
+            state = tracker.update(d, 1.0 / fps, gray=gray)
             reported, steering = state.reliable, state.steering_x_px
         error = (steering - truth.steering_x_px
                  if reported and truth.has_target and steering is not None else None)
@@ -947,19 +899,19 @@ def summarise_tracking(streams: Sequence[list[tuple[bool, bool, float | None]]]
     n = n_pos = n_neg = n_false = n_reported = 0
     for frames in streams:
         previous = None
-        waiting_since = None  # index where the target (re)appeared, until reported
-        had_target = False
+        waiting_since = None  # index where the target reappeared after a loss, until reported
+        had_target = None     # None before the first frame: the start is no loss
         for i, (has_target, reported, error) in enumerate(frames):
             n += 1
             if has_target:
                 n_pos += 1
-                if not had_target:
+                if had_target is False:
                     waiting_since = i
                 if reported:
                     n_reported += 1
                     errors.append(abs(error))
                     if previous is not None:
-                        jitter.append(abs(error - previous))
+                        jitter.append(error - previous)
                     if waiting_since is not None:
                         reacquire.append(i - waiting_since)
                         waiting_since = None
@@ -974,13 +926,42 @@ def summarise_tracking(streams: Sequence[list[tuple[bool, bool, float | None]]]
             had_target = has_target
         if waiting_since is not None:
             reacquire.append(len(frames) - waiting_since)
+    jitter_px = np.asarray(jitter, float)
     return TrackingScores(
         n_frames=n, n_positives=n_pos, n_negatives=n_neg,
         reported_rate=n_reported / n_pos if n_pos else None,
         median_steering_error_px=_percentile(errors, 50),
         p90_steering_error_px=_percentile(errors, 90),
-        median_jitter_px=_percentile(jitter, 50), n_jitter_pairs=len(jitter),
+        rms_jitter_px=float(np.sqrt(np.mean(jitter_px ** 2))) if jitter else None,
+        median_jitter_px=_percentile(np.abs(jitter_px), 50), n_jitter_pairs=len(jitter),
         n_false_reliable=n_false, reacquire_frames=reacquire)
+
+
+def tracking_targets(tracked: TrackingScores, baseline: TrackingScores) -> dict[str, bool | None]:
+    """The issue's targets for ``tracked`` against ``baseline`` (None: nothing to compare).
+
+    ``jitter_halved``: RMS jitter at most ``TARGET_TRACKING_RATIO`` of the baseline's;
+    ``false_reliable_halved``: false-reliable frames at most that fraction of the
+    baseline's (so none when it has none); ``median_error_not_worse``;
+    ``reacquire_not_much_slower`` (our own criterion): median frames to re-acquire at
+    most ``TARGET_REACQUIRE_SLACK_FRAMES`` above the baseline's.
+    """
+    def at_most(a: float | None, b: float | None, factor: float = 1.0, slack: float = 0.0
+                ) -> bool | None:
+        return None if a is None or b is None else a <= factor * b + slack
+
+    return {
+        "jitter_halved": at_most(tracked.rms_jitter_px, baseline.rms_jitter_px,
+                                 TARGET_TRACKING_RATIO),
+        "false_reliable_halved": (None if not baseline.n_negatives else
+                                  tracked.n_false_reliable
+                                  <= TARGET_TRACKING_RATIO * baseline.n_false_reliable),
+        "median_error_not_worse": at_most(tracked.median_steering_error_px,
+                                          baseline.median_steering_error_px),
+        "reacquire_not_much_slower": at_most(tracked.median_reacquire_frames,
+                                             baseline.median_reacquire_frames,
+                                             slack=TARGET_REACQUIRE_SLACK_FRAMES),
+    }
 
 
 @dataclass(frozen=True)
@@ -996,40 +977,42 @@ class TrackingReport:
         Method name -> TrackingScores over every stream.
     by_stream : dict
         Stream name -> method name -> TrackingScores.
+    seed : int
+        Layout seed of the generated streams.
     """
 
     streams: list[dict[str, Any]]
     methods: list[str]
     overall: dict[str, TrackingScores]
     by_stream: dict[str, dict[str, TrackingScores]]
+    seed: int = 0
 
-    def targets(self, baseline: str = "detect", tracked: str = "track+roi") -> dict[str, Any]:
-        """The issue's targets for ``tracked`` against ``baseline``, overall."""
-        b, t = self.overall[baseline], self.overall[tracked]
-        jitter_ok = (b.median_jitter_px is not None and t.median_jitter_px is not None
-                     and t.median_jitter_px <= TARGET_TRACKING_RATIO * b.median_jitter_px)
-        false_ok = t.n_false_reliable <= TARGET_TRACKING_RATIO * b.n_false_reliable
-        error_ok = (b.median_steering_error_px is not None
-                    and t.median_steering_error_px is not None
-                    and t.median_steering_error_px <= b.median_steering_error_px)
-        return {"baseline": baseline, "tracked": tracked, "jitter_halved": jitter_ok,
-                "false_reliable_halved": false_ok, "median_error_not_worse": error_ok}
+    def target_pairs(self) -> list[tuple[str, str]]:
+        """The ``TARGET_PAIRS`` whose two methods were both run."""
+        return [pair for pair in TARGET_PAIRS if set(pair) <= set(self.methods)]
+
+    def targets(self) -> dict[str, Any]:
+        """``"tracked vs baseline"`` -> ``{"overall": targets, "by_stream": {stream: targets}}``."""
+        return {f"{t} vs {b}": {
+                    "overall": tracking_targets(self.overall[t], self.overall[b]),
+                    "by_stream": {k: tracking_targets(v[t], v[b]) for k, v in self.by_stream.items()}}
+                for t, b in self.target_pairs()}
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe dict."""
         def scores(s: TrackingScores) -> dict[str, Any]:
             return {**asdict(s), "median_reacquire_frames": s.median_reacquire_frames}
-        return {"streams": self.streams, "methods": self.methods,
+        return {"streams": self.streams, "methods": self.methods, "seed": self.seed,
                 "overall": {m: scores(s) for m, s in self.overall.items()},
                 "by_stream": {k: {m: scores(s) for m, s in v.items()}
                               for k, v in self.by_stream.items()},
-                "targets": self.targets() if {"detect", "track+roi"} <= set(self.methods)
-                else None}
+                "targets": self.targets()}
 
 
 def run_tracking(include_clips: bool = True, include_generated: bool = True,
                  names: Sequence[str] | None = None, n_frames: int | None = None,
-                 methods: Sequence[TrackingMethod] | None = None) -> TrackingReport:
+                 methods: Sequence[TrackingMethod] | None = None, seed: int = 0
+                 ) -> TrackingReport:
     """Run every tracking method over every stream (each frame once per method)."""
     methods = tracking_methods() if methods is None else list(methods)
     detector = Detector(DetectorParams.default())
@@ -1037,7 +1020,7 @@ def run_tracking(include_clips: bool = True, include_generated: bool = True,
     streams, by_stream = [], {}
     per_method: dict[str, list] = {m.name: [] for m in methods}
     for stream, origin, fps, make_frames in tracking_sources(include_clips, include_generated,
-                                                             names, n_frames):
+                                                             names, n_frames, seed):
         frames = list(make_frames())  # rendered once, shared by every method
         streams.append({"name": stream, "origin": origin, "fps": fps, "frames": len(frames)})
         by_stream[stream] = {}
@@ -1047,14 +1030,23 @@ def run_tracking(include_clips: bool = True, include_generated: bool = True,
             by_stream[stream][m.name] = summarise_tracking([result])
     overall = {m.name: summarise_tracking(per_method[m.name]) for m in methods}
     return TrackingReport(streams=streams, methods=[m.name for m in methods],
-                          overall=overall, by_stream=by_stream)
+                          overall=overall, by_stream=by_stream, seed=seed)
+
+
+def _verdicts(targets: dict[str, bool | None]) -> str:
+    """``jit PASS  frel PASS  err MISS  reacq -`` for one targets dict."""
+    labels = {"jitter_halved": "jit", "false_reliable_halved": "frel",
+              "median_error_not_worse": "err", "reacquire_not_much_slower": "reacq"}
+    return "  ".join(f"{labels[k]} {'-' if v is None else 'PASS' if v else 'MISS'}"
+                     for k, v in targets.items())
 
 
 def format_tracking(report: TrackingReport) -> str:
     """The tracking report as a plain-text table, per stream and overall, plus the targets."""
     width = max(12, *(len(m) for m in report.methods))
     head = (f"{'stream':<22} {'method':<{width}} {'frames':>6} {'pos':>5} {'reported':>8} "
-            f"{'med err':>8} {'p90 err':>8} {'jitter':>8} {'false rel':>9} {'reacq':>10}")
+            f"{'med err':>8} {'p90 err':>8} {'jit rms':>8} {'jit p50':>8} {'false rel':>9} "
+            f"{'reacq':>8}")
     lines = [head]
 
     def row(label: str, name: str, s: TrackingScores) -> str:
@@ -1064,34 +1056,37 @@ def format_tracking(report: TrackingReport) -> str:
                 f"{_fmt(s.reported_rate, '.3f'):>8} "
                 f"{_fmt(s.median_steering_error_px, '.2f'):>6}px "
                 f"{_fmt(s.p90_steering_error_px, '.2f'):>6}px "
+                f"{_fmt(s.rms_jitter_px, '.3f'):>6}px "
                 f"{_fmt(s.median_jitter_px, '.3f'):>6}px "
-                f"{s.n_false_reliable:>4}/{s.n_negatives:<4} {reacq:>10}")
+                f"{s.n_false_reliable:>4}/{s.n_negatives:<4} {reacq:>8}")
 
+    targets = report.targets()
     for stream in report.streams:
         for k, name in enumerate(report.methods):
             lines.append(row(stream["name"] if k == 0 else "", name,
                              report.by_stream[stream["name"]][name]))
+        for pair, t in targets.items():
+            lines.append(f"{'':<22} targets, {pair}: {_verdicts(t['by_stream'][stream['name']])}")
     for k, name in enumerate(report.methods):
         lines.append(row("overall" if k == 0 else "", name, report.overall[name]))
-    lines.append("reported = positives with a steering reported (detect: reliable; track: state "
-                 "tracking); errors over reported positives; jitter = median |delta(steering - "
-                 "truth)| over consecutive reported positives; false rel = reported frames / "
-                 "frames without a target; reacq = frames from the target's (re)appearance to "
-                 "the first reported frame, median/max. detect(auto) and track+roi+pol get no "
-                 "controller polarity (auto, or the track's polarity).")
-    if {"detect", "track+roi"} <= set(report.methods):
-        t = report.targets()
-        b, s = report.overall["detect"], report.overall["track+roi"]
+    lines.append(
+        f"generated streams: layout seed {report.seed}. reported = positives with a steering "
+        "reported (detect: reliable; track: state tracking); errors over reported positives; "
+        "jitter = RMS and median of delta(steering - truth) over consecutive reported "
+        "positives (the truth's own motion taken out); false rel = reported frames / frames "
+        "without a target; reacq = frames from the target's return after a loss to the first "
+        "reported frame, median/max. (auto) rows get no controller polarity.")
+    for pair, t in targets.items():
+        tracked, baseline = pair.split(" vs ")
+        s, b = report.overall[tracked], report.overall[baseline]
         lines.append(
-            f"targets, track+roi vs detect: jitter {_fmt(s.median_jitter_px, '.3f')} vs "
-            f"{_fmt(b.median_jitter_px, '.3f')} px (halved: "
-            f"{'met' if t['jitter_halved'] else 'MISSED'}); false reliable "
-            f"{s.n_false_reliable} vs {b.n_false_reliable} ("
-            f"{'not worse; nothing to halve' if b.n_false_reliable == 0 and t['false_reliable_halved'] else 'halved: met' if t['false_reliable_halved'] else 'halved: MISSED'}"
-            f"); median error "
+            f"targets overall, {pair}: {_verdicts(t['overall'])}  (jitter rms "
+            f"{_fmt(s.rms_jitter_px, '.3f')} vs {_fmt(b.rms_jitter_px, '.3f')} px; false "
+            f"reliable {s.n_false_reliable} vs {b.n_false_reliable}; median error "
             f"{_fmt(s.median_steering_error_px, '.2f')} vs "
-            f"{_fmt(b.median_steering_error_px, '.2f')} px (not worse: "
-            f"{'met' if t['median_error_not_worse'] else 'MISSED'})")
+            f"{_fmt(b.median_steering_error_px, '.2f')} px; reacq median "
+            f"{_fmt(s.median_reacquire_frames, 'g')} vs {_fmt(b.median_reacquire_frames, 'g')}"
+            f" frames, at most +{TARGET_REACQUIRE_SLACK_FRAMES} is our own criterion)")
     return "\n".join(lines)
 
 
@@ -1190,8 +1185,8 @@ def format_table(report: EvaluationReport) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m detector evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--ablation]
-    [--json]``, or ``evaluate --tracking [--streams NAME...] [--frames N] [--no-clips]
-    [--no-generated] [--json]``."""
+    [--json]``, or ``evaluate --tracking [--streams NAME...] [--frames N] [--seed S]
+    [--no-clips] [--no-generated] [--json]``."""
     parser = argparse.ArgumentParser(prog="python -m detector evaluate",
                                      description="Accuracy on generated scenes and the bundled clips.")
     parser.add_argument("--n", type=int, default=400, help="number of generated scenes (400)")
@@ -1199,7 +1194,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="number of extra negative scenes, from their own seed stream "
                              "(default: the same as --n; 0 for none)")
     parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the scene set and the extra negatives (0)")
+                        help="seed of the scene set and the extra negatives; with --tracking "
+                             "the layout seed of the generated streams (0)")
     parser.add_argument("--no-clips", action="store_true", help="score the generated scenes only")
     parser.add_argument("--ablation", action="store_true",
                         help="rows: the default preset with each of its changes undone in turn")
@@ -1217,14 +1213,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.tracking:
         if args.frames is not None and args.frames < 1:
             parser.error("--frames must be at least 1")
-        known = set(VIDEO_SCENARIOS) | set(TRACKING_STREAMS)
+        known = set(VIDEO_SCENARIOS)
         unknown = sorted(set(args.streams or ()) - known)
         if unknown:
             parser.error(f"unknown stream(s) {', '.join(unknown)}; expected any of "
                          f"{', '.join(sorted(known))}")
         tracking = run_tracking(include_clips=not args.no_clips,
                                 include_generated=not args.no_generated,
-                                names=args.streams, n_frames=args.frames)
+                                names=args.streams, n_frames=args.frames, seed=args.seed)
         print(json.dumps(tracking.to_dict(), indent=2) if args.json
               else format_tracking(tracking))
         return 0

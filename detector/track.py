@@ -22,10 +22,26 @@ hysteresis:
     ``coast_frames`` frames in a row without an accepted detection. The next
     reliable detection starts a candidate (``searching``).
 
-:meth:`Tracker.prior` hands the caller what the next detection can use: the
-predicted line with a band around it (for ``Detector.detect(..., prior=...)``,
-which then only links feature points inside the band) and the polarity the
-track has been found with.
+Brightness and location of past detections (the paper's short-term invariant
+features): when ``update`` is given the frame, the tracker measures each
+reliable line's look, its contrast against the water and its width
+(:func:`line_look`), and keeps the track's recent look. A line looks unlike
+another when its contrast or width differs by more than ``contrast_gate_ratio``
+or ``width_gate_ratio``. A candidate unlike the track
+(or, for ``memory_frames`` after a loss, unlike the lost track, or farther
+than ``reacquire_radius_cols`` from where it was last seen) needs
+``unlike_confirm_frames`` to be confirmed, so another rope or the edge of a
+fish school does not take over within a few frames. A candidate like the lost
+track whose detection is strong is confirmed at once (fast re-acquisition).
+
+:meth:`Tracker.prior` hands the caller what the next detection can use
+(``Detector.detect(..., prior=...)``): while tracking or coasting, the
+predicted line with a band around it (only feature points inside it vote; the
+band widens with the prediction's uncertainty while coasting) and the polarity
+the track has been found with (with ``polarity="auto"`` the detector keeps it
+unless only the other one gives a reliable line); while tracking, the track's
+contrast too (a threshold prior: the detector then asks feature points for a
+share of it).
 
 Pure: no I/O, no logging.
 """
@@ -72,6 +88,10 @@ class TrackerParams:
         px/s^2 and deg/s^2) or jerk ("ca", px/s^3 and deg/s^3).
     noise_px, noise_deg : float
         Measurement noise of a reliable detection, px and degrees.
+    start_rate_px_s, start_rate_deg_s : float
+        Standard deviation of a new line's unknown rates, px/s and deg/s: a
+        candidate's second detection is gated against them, so they must cover a
+        line sweeping across the frame while the vehicle turns.
     noise_votes_ref : float
         When > 0 the measurement variance is scaled by ``noise_votes_ref / votes``
         (a line fitted to fewer points scatters more). Off by default: it did not
@@ -82,6 +102,26 @@ class TrackerParams:
         Least half-width of that band around the predicted line, px.
     adaptive_polarity : bool
         Offer the track's polarity in :meth:`Tracker.prior`.
+    threshold_prior : bool
+        Offer the track's contrast in :meth:`Tracker.prior`.
+    contrast_gate_ratio, width_gate_ratio : float
+        A line whose measured contrast (width) is more than this factor above or
+        below the reference's is unlike it: as a candidate it needs
+        ``unlike_confirm_frames``. 0 switches the look off (position only).
+    look_smoothing : float
+        Weight of a new measurement in the track's running look, 0..1.
+    memory_frames : int
+        Frames the lost track's look and last position stay the reference for new
+        candidates.
+    reacquire_radius_cols : float
+        A candidate within this fraction of the frame width of where the lost
+        track was last seen is near it.
+    unlike_confirm_frames : int
+        Consecutive consistent reliable detections that confirm a candidate unlike
+        the reference (the track, or the remembered lost track).
+    fast_confirm_margin : float
+        A candidate like the lost track whose detection has at least this peak
+        margin is confirmed at once (values above 1 switch this off).
     """
 
     confirm_frames: int = field(default=3, metadata=_doc("frames to confirm", min=1, max=100))
@@ -96,6 +136,10 @@ class TrackerParams:
         "process noise of the angle: acceleration (cv, deg/s^2) or jerk (ca, deg/s^3)", min=0.0, max=1e6))
     noise_px: float = field(default=0.3, metadata=_doc("measurement noise, px", min=1e-3, max=1e4))
     noise_deg: float = field(default=0.15, metadata=_doc("measurement noise, deg", min=1e-3, max=90.0))
+    start_rate_px_s: float = field(default=600.0, metadata=_doc(
+        "a new line's rate, one sigma, px/s", min=0.0, max=1e6))
+    start_rate_deg_s: float = field(default=30.0, metadata=_doc(
+        "a new line's angle rate, one sigma, deg/s", min=0.0, max=1e5))
     noise_votes_ref: float = field(default=0.0, metadata=_doc(
         "votes at which the measurement noise is noise_px / noise_deg; it scales as "
         "1/sqrt(votes) (0 = fixed noise)", min=0.0, max=1e6))
@@ -103,6 +147,21 @@ class TrackerParams:
     roi_min_half_width_px: float = field(default=24.0, metadata=_doc(
         "least ROI half-width, px", min=1.0, max=10000.0))
     adaptive_polarity: bool = field(default=True, metadata=_doc("offer the track's polarity"))
+    threshold_prior: bool = field(default=True, metadata=_doc("offer the track's contrast"))
+    contrast_gate_ratio: float = field(default=2.0, metadata=_doc(
+        "contrast gate, ratio to the track's (0 = no look)", min=0.0, max=100.0))
+    width_gate_ratio: float = field(default=1.6, metadata=_doc(
+        "width gate, ratio to the track's", min=1.0, max=100.0))
+    look_smoothing: float = field(default=0.2, metadata=_doc(
+        "weight of a new contrast / width measurement", min=0.0, max=1.0))
+    memory_frames: int = field(default=150, metadata=_doc(
+        "frames the lost track's look and position are remembered", min=0, max=100000))
+    reacquire_radius_cols: float = field(default=0.2, metadata=_doc(
+        "near the lost track, fraction of the frame width", min=0.0, max=2.0))
+    unlike_confirm_frames: int = field(default=90, metadata=_doc(
+        "frames to confirm a candidate unlike the reference", min=1, max=1000))
+    fast_confirm_margin: float = field(default=0.4, metadata=_doc(
+        "peak margin that re-acquires a like candidate at once (> 1 = off)", min=0.0, max=1.01))
 
     def __post_init__(self) -> None:
         problems = []
@@ -150,6 +209,9 @@ class TrackPrior:
         The polarity the track has been found with; None for no preference.
     steering_x_px, angle_deg : float
         The same prediction as steering column and angle.
+    contrast_gray : float or None
+        The track's recent contrast against the water, gray levels (positive:
+        on the polarity's side); None for no threshold prior.
     """
 
     slope: float
@@ -158,6 +220,7 @@ class TrackPrior:
     polarity: str | None
     steering_x_px: float
     angle_deg: float
+    contrast_gray: float | None = None
 
 
 @dataclass(frozen=True)
@@ -188,6 +251,9 @@ class TrackState:
         This frame's reliable detection was rejected by the gate.
     polarity : str or None
         The track's polarity.
+    contrast_gray, width_px : float or None
+        The track's (or candidate's) running contrast, gray levels, and width,
+        px; None when not measured.
     """
 
     state: str
@@ -202,6 +268,8 @@ class TrackState:
     raw_reliable: bool
     gated_out: bool
     polarity: str | None
+    contrast_gray: float | None = None
+    width_px: float | None = None
 
     @property
     def reliable(self) -> bool:
@@ -223,13 +291,14 @@ class _Axis:
     white jerk of standard deviation ``drive``), which follows a sway without lag.
     """
 
-    def __init__(self, value: float, noise: float, drive: float, order: int):
+    def __init__(self, value: float, noise: float, drive: float, order: int, start_rate: float):
         self.x = np.zeros(order)
         self.x[0] = value
         self.noise2 = noise * noise
         self.drive2 = drive * drive
-        # The derivatives are unknown at the start: wide priors.
-        self.p = np.diag([self.noise2] + [(50.0 * noise * 10.0 ** k) ** 2
+        # The derivatives are unknown at the start: the rate within +-start_rate (one
+        # sigma), the acceleration within ten times that per second.
+        self.p = np.diag([self.noise2] + [(start_rate * 10.0 ** k) ** 2
                                           for k in range(order - 1)])
 
     def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -272,32 +341,144 @@ def _noise_scale(d: Detection, params: TrackerParams) -> float:
     return params.noise_votes_ref / d.votes
 
 
-class _Line:
-    """Steering column and angle filters, plus the counters of one hypothesis."""
+#: Width of the row window whose median is the water's level beside a voter, px: wide
+#: enough that a target up to the detector's 40-px run limit stays under half of it.
+LOOK_WINDOW_PX = 121
 
-    def __init__(self, d: Detection, params: TrackerParams):
+#: Voters sampled (evenly in scan order) to measure a line's look.
+LOOK_SAMPLES = 24
+
+
+@dataclass(frozen=True)
+class Look:
+    """How a line looks: a short-term invariant of the target.
+
+    Attributes
+    ----------
+    contrast_gray : float
+        Median over the sampled voters of the water's level minus the line's,
+        gray levels, signed so that a line on its polarity's side is positive.
+    width_px : float
+        Median over the sampled voters of the run of pixels around the voter that
+        stand out from the water by more than half of ``contrast_gray``, px.
+    """
+
+    contrast_gray: float
+    width_px: float
+
+    def like(self, other: "Look", params: TrackerParams) -> bool:
+        """Contrast and width both within the params' gate ratios of ``other``'s."""
+        if self.contrast_gray <= 0 or other.contrast_gray <= 0:
+            return self.contrast_gray > 0 and other.contrast_gray > 0
+        return (_within(self.contrast_gray / other.contrast_gray, params.contrast_gate_ratio)
+                and _within(max(self.width_px, 1.0) / max(other.width_px, 1.0),
+                            params.width_gate_ratio))
+
+    def blend(self, new: "Look", weight: float) -> "Look":
+        """The running look after ``new``, which gets ``weight`` (0..1)."""
+        return Look(self.contrast_gray + weight * (new.contrast_gray - self.contrast_gray),
+                    self.width_px + weight * (new.width_px - self.width_px))
+
+
+def _within(ratio: float, limit: float) -> bool:
+    """``ratio`` lies in ``[1 / limit, limit]``; any ratio does when ``limit`` is 0 (off)."""
+    return limit <= 0 or 1.0 / limit <= ratio <= limit
+
+
+def line_look(gray: np.ndarray, detection: Detection) -> Look | None:
+    """Measure a detected line's contrast and width on its frame (see :class:`Look`).
+
+    For up to ``LOOK_SAMPLES`` voters, the water's level is the median of a
+    ``LOOK_WINDOW_PX``-wide window of the voter's row (the target covers less
+    than half of it) and the line's level the mean of the 3 px at the voter.
+
+    Parameters
+    ----------
+    gray : (rows, cols) uint8 array
+        The frame the detection was made on.
+    detection : Detection
+        With ``features``, ``voter_mask`` and ``polarity_used``.
+
+    Returns
+    -------
+    Look or None
+        None without voters.
+    """
+    voters = detection.features[detection.voter_mask]
+    if len(voters) == 0:
+        return None
+    pick = voters[np.linspace(0, len(voters) - 1, min(LOOK_SAMPLES, len(voters))).astype(int)]
+    rows = pick[:, 0].astype(np.intp)
+    centre = np.rint(pick[:, 1]).astype(np.intp)
+    cols = gray.shape[1]
+    span = np.arange(min(LOOK_WINDOW_PX, cols))
+    # Windows are shifted inside the frame rather than cut, so each holds the same count.
+    start = np.clip(centre - LOOK_WINDOW_PX // 2, 0, cols - span.size)
+    window = gray[rows[:, None], start[:, None] + span[None, :]].astype(np.float32)
+    water = np.median(window, axis=1)
+    at = (centre - start)[:, None]
+    line = window[np.arange(len(rows))[:, None], np.clip(at + np.arange(-1, 2), 0, span.size - 1)]
+    sign = 1.0 if detection.polarity_used == "dark" else -1.0
+    stand_out = sign * (water[:, None] - window)          # (samples, window) gray levels
+    contrast = float(np.median(sign * (water - line.mean(axis=1))))
+    # The run around the voter that stands out by more than half the contrast.
+    off = stand_out <= 0.5 * max(contrast, 0.0)
+    left = np.where(off & (span < at), span, -1).max(axis=1)
+    right = np.where(off & (span > at), span, span.size).min(axis=1)
+    return Look(contrast_gray=contrast, width_px=float(np.median(right - left - 1)))
+
+
+class _Line:
+    """Steering column and angle filters, the look, and the counters of one hypothesis."""
+
+    def __init__(self, d: Detection, look: Look | None, params: TrackerParams):
         order = 3 if params.model == "ca" else 2
-        self.x = _Axis(float(d.steering_x_px), params.noise_px, params.drive_px, order)
-        self.a = _Axis(float(d.angle_deg), params.noise_deg, params.drive_deg, order)
+        self.x = _Axis(float(d.steering_x_px), params.noise_px, params.drive_px, order,
+                       params.start_rate_px_s)
+        self.a = _Axis(float(d.angle_deg), params.noise_deg, params.drive_deg, order,
+                       params.start_rate_deg_s)
         self.streak = 1
         self.polarity = d.polarity_used
+        self.look = look
+        self.last_margin = d.peak_margin
 
     def predict(self, dt: float) -> None:
         self.x.predict(dt)
         self.a.predict(dt)
 
     def accepts(self, d: Detection, params: TrackerParams) -> bool:
+        """``d`` lies inside the position and angle gates. The look is no gate here: a
+        target fading into a silt cloud and out again changes its look fast."""
         scale = _noise_scale(d, params)
         dx, sx = self.x.innovation(float(d.steering_x_px), scale)
         da, sa = self.a.innovation(float(d.angle_deg), scale)
         return (abs(dx) <= max(params.gate_min_px, params.gate_sigma * sx)
                 and abs(da) <= max(params.gate_min_deg, params.gate_sigma * sa))
 
-    def correct(self, d: Detection, params: TrackerParams) -> None:
+    def correct(self, d: Detection, look: Look | None, params: TrackerParams) -> None:
         scale = _noise_scale(d, params)
         self.x.correct(float(d.steering_x_px), scale)
         self.a.correct(float(d.angle_deg), scale)
         self.polarity = d.polarity_used
+        self.last_margin = d.peak_margin
+        if look is not None:
+            self.look = look if self.look is None else self.look.blend(look, params.look_smoothing)
+
+
+def _alike(look: Look | None, reference: Look | None, params: TrackerParams) -> bool | None:
+    """``look.like(reference)``, or None when either is unknown or the look is off."""
+    if look is None or reference is None or params.contrast_gate_ratio <= 0:
+        return None
+    return look.like(reference, params)
+
+
+@dataclass
+class _Memory:
+    """The lost track: its look and where it was last seen, for ``age`` frames now."""
+
+    look: Look | None
+    x_px: float
+    age: int = 0
 
 
 class Tracker:
@@ -312,9 +493,8 @@ class Tracker:
     --------
     >>> tracker = Tracker()
     >>> for gray in frames:
-    ...     prior = tracker.prior()
-    ...     d = detector.detect(gray, polarity=prior.polarity if prior else None, prior=prior)
-    ...     s = tracker.update(d, dt_s=1 / 30)
+    ...     d = detector.detect(gray, polarity="auto", prior=tracker.prior())
+    ...     s = tracker.update(d, dt_s=1 / 30, gray=gray)
     ...     if s.reliable:
     ...         steer(s.steering_offset)
     """
@@ -331,13 +511,25 @@ class Tracker:
         self._misses = 0
         self._frame_shape: tuple[int, int] | None = None
         self._last_dt_s = 1.0 / 30.0
+        self._last_seen_x_px = 0.0  # the track's column at its last accepted detection
+        self._memory: _Memory | None = None
 
     @property
     def state(self) -> str:
         return self._state
 
-    def update(self, detection: Detection, dt_s: float) -> TrackState:
+    def update(self, detection: Detection, dt_s: float, gray: np.ndarray | None = None
+               ) -> TrackState:
         """Take one frame's detection, ``dt_s`` seconds after the previous one.
+
+        Parameters
+        ----------
+        detection : Detection
+        dt_s : float
+            Seconds since the previous frame.
+        gray : (rows, cols) uint8 array or None
+            The frame ``detection`` was made on; with it each reliable line's look
+            is measured and used (see the module docstring). None: position only.
 
         Raises
         ------
@@ -346,74 +538,43 @@ class Tracker:
         """
         if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s >= 0):
             raise ValueError(f"dt_s must be a finite number >= 0, got {dt_s!r}")
-        p = self.params
         self._frame_shape = tuple(detection.frame_shape)
         self._last_dt_s = dt_s if dt_s > 0 else self._last_dt_s
         usable = bool(detection.found and detection.reliable
                       and detection.steering_x_px is not None)
-        gated_out = False
+        look = line_look(gray, detection) if usable and gray is not None else None
+        self._age_memory()
+        for line in (self._track, self._candidate):
+            if line is not None:
+                line.predict(dt_s)
         if self._track is not None:
-            self._track.predict(dt_s)
-        if self._candidate is not None:
-            self._candidate.predict(dt_s)
-
-        if self._track is not None:  # tracking or coasting
-            if usable and self._track.accepts(detection, p):
-                self._track.correct(detection, p)
-                self._track.streak += 1
-                self._misses = 0
-                self._candidate = None
-                self._state = "tracking"
-            else:
-                gated_out = usable
-                self._misses += 1
-                self._track.streak = 0
-                if usable:
-                    self._grow_candidate(detection)
-                    if self._candidate.streak >= p.confirm_frames:  # the line really moved
-                        self._track, self._candidate = self._candidate, None
-                        self._misses = 0
-                        self._state = "tracking"
-                else:
-                    self._candidate = None
-                if self._state != "tracking" or self._misses:
-                    if self._misses > p.coast_frames:
-                        self._track = None
-                        self._state = "lost"
-                    else:
-                        self._state = "coasting"
-        else:  # searching or lost
-            self._misses += 1
-            if usable:
-                self._grow_candidate(detection)
-                if self._candidate.streak >= p.confirm_frames:
-                    self._track, self._candidate = self._candidate, None
-                    self._misses = 0
-                    self._state = "tracking"
-                else:
-                    self._state = "searching"
-            else:
-                self._candidate = None
+            gated_out = self._update_track(detection, look, usable)
+        else:
+            gated_out = False
+            self._update_search(detection, look, usable)
+        if self._state == "tracking":
+            self._last_seen_x_px = float(self._track.x.x[0])
         return self._output(detection, gated_out)
 
     def prior(self) -> TrackPrior | None:
-        """The predicted line for the next frame, or None without a confirmed track.
+        """The predicted line for the next frame, or None without a track.
 
-        Only while ``tracking`` (a coasting track may have left its band, so the
-        next detection searches the whole frame). The prediction runs one
-        ``dt_s`` (the last one seen) ahead; the band's half-width covers
-        ``gate_sigma`` standard deviations of the column and of the angle over
-        half the frame height, at least ``roi_min_half_width_px``.
+        The line, its band (the prediction runs one ``dt_s``, the last one seen,
+        ahead; the band's half-width covers ``gate_sigma`` standard deviations of
+        the column and of the angle over half the frame height, at least
+        ``roi_min_half_width_px``: it widens by itself while coasting) and the
+        polarity, as the params allow; the contrast only while ``tracking``,
+        since a coasting track may have faded below it.
         """
-        if self._state != "tracking" or self._track is None or self._frame_shape is None:
+        if self._track is None or self._frame_shape is None:
             return None
         p = self.params
+        tracking = self._state == "tracking"
         rows = self._frame_shape[0]
         dt = self._last_dt_s
         x_axis, a_axis = self._track.x, self._track.a
         steering = x_axis.predicted(dt)[0]
-        angle = a_axis.predicted(dt)[0]
-        angle = max(-89.0, min(89.0, angle))
+        angle = max(-89.0, min(89.0, a_axis.predicted(dt)[0]))
         slope = math.tan(math.radians(angle))
         half_width = None
         if p.roi:
@@ -421,19 +582,96 @@ class Tracker:
             sa = math.sqrt(a_axis.predicted(dt)[1] + a_axis.noise2)
             half_width = max(p.roi_min_half_width_px,
                              p.gate_sigma * (sx + rows / 2 * math.radians(sa)))
+        look = self._track.look
         return TrackPrior(slope=slope, intercept_px=steering - slope * rows / 2,
                           half_width_px=half_width,
                           polarity=self._track.polarity if p.adaptive_polarity else None,
-                          steering_x_px=steering, angle_deg=angle)
+                          steering_x_px=steering, angle_deg=angle,
+                          contrast_gray=look.contrast_gray
+                          if p.threshold_prior and tracking and look is not None else None)
 
     # --- internals ------------------------------------------------------------------
-    def _grow_candidate(self, d: Detection) -> None:
+    def _update_track(self, d: Detection, look: Look | None, usable: bool) -> bool:
+        """Tracking or coasting: correct the track, or coast and grow a challenger.
+        Returns whether a reliable detection was gated out."""
+        p = self.params
+        if usable and self._track.accepts(d, p):
+            self._track.correct(d, look, p)
+            self._track.streak += 1
+            self._misses = 0
+            self._candidate = None
+            self._state = "tracking"
+            return False
+        self._misses += 1
+        self._track.streak = 0
+        if not usable:
+            self._candidate = None
+        elif self._grow_candidate(d, look, _alike(look, self._track.look, p), fast=False):
+            self._track, self._candidate = self._candidate, None  # the line really moved
+            self._misses = 0
+            self._state = "tracking"
+            return True
+        if self._misses > p.coast_frames:
+            self._memory = _Memory(self._track.look, self._last_seen_x_px)
+            self._track = None
+            self._state = "lost"
+        else:
+            self._state = "coasting"
+        return usable
+
+    def _update_search(self, d: Detection, look: Look | None, usable: bool) -> None:
+        """Searching or lost: grow a candidate and confirm it."""
+        self._misses += 1
+        if not usable:
+            self._candidate = None
+        elif self._grow_candidate(d, look, self._like_memory(d, look), fast=True):
+            self._track, self._candidate = self._candidate, None
+            self._misses = 0
+            self._memory = None
+            self._state = "tracking"
+        else:
+            self._state = "searching"
+
+    def _like_memory(self, d: Detection, look: Look | None) -> bool | None:
+        """Whether ``d`` looks like the remembered lost track and lies near where it was
+        last seen; None without a memory or without looks (``update`` without frames)."""
+        m = self._memory
+        alike = None if m is None else _alike(look, m.look, self.params)
+        if alike is None:
+            return None
+        cols = self._frame_shape[1]
+        seen = min(max(m.x_px, 0.0), cols - 1.0)  # it may have left over an edge
+        near = abs(float(d.steering_x_px) - seen) <= self.params.reacquire_radius_cols * cols
+        return near and alike
+
+    def _grow_candidate(self, d: Detection, look: Look | None, like: bool | None,
+                        fast: bool) -> bool:
+        """Add ``d`` to the candidate (or start a new one) and tell whether it is confirmed.
+
+        ``like``: whether ``d`` is like the reference (the track, or the lost
+        track); None without one. A candidate unlike it needs
+        ``unlike_confirm_frames``; with ``fast``, one like it whose detection is
+        strong a single frame; otherwise ``confirm_frames``.
+        """
+        p = self.params
         c = self._candidate
-        if c is not None and c.accepts(d, self.params):
-            c.correct(d, self.params)
+        if c is not None and c.accepts(d, p):
+            c.correct(d, look, p)
             c.streak += 1
         else:
-            self._candidate = _Line(d, self.params)
+            c = self._candidate = _Line(d, look, p)
+        if like is False:
+            return c.streak >= p.unlike_confirm_frames
+        if fast and like and c.last_margin >= p.fast_confirm_margin:
+            return True
+        return c.streak >= p.confirm_frames
+
+    def _age_memory(self) -> None:
+        """Forget the lost track after ``memory_frames``."""
+        if self._memory is not None:
+            self._memory.age += 1
+            if self._memory.age > self.params.memory_frames:
+                self._memory = None
 
     def _output(self, d: Detection, gated_out: bool) -> TrackState:
         p = self.params
@@ -449,16 +687,19 @@ class Tracker:
         elif self._state == "coasting":
             confidence = 0.5 * (1.0 - self._misses / (p.coast_frames + 1))
         elif self._state == "searching" and self._candidate is not None:
-            confidence = 0.3 * self._candidate.streak / p.confirm_frames
+            confidence = 0.3 * min(1.0, self._candidate.streak / p.confirm_frames)
         else:
             confidence = 0.0
         offset = None
         if steering is not None:
             offset = min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2)))
+        look = line.look if line is not None else None
         return TrackState(
             state=self._state, steering_x_px=steering, steering_offset=offset, angle_deg=angle,
             steering_rate_px_s=rate_x, angle_rate_deg_s=rate_a,
             confidence=float(max(0.0, min(1.0, confidence))),
             frames_since_reliable=0 if self._state == "tracking" else self._misses,
             raw_steering_x_px=d.steering_x_px, raw_reliable=bool(d.found and d.reliable),
-            gated_out=gated_out, polarity=line.polarity if line is not None else None)
+            gated_out=gated_out, polarity=line.polarity if line is not None else None,
+            contrast_gray=look.contrast_gray if look is not None else None,
+            width_px=look.width_px if look is not None else None)

@@ -20,7 +20,7 @@ from detector.evaluate import (GENERATED_ORIGIN, HIT_TOLERANCE_FRACTION, NEGATIV
                                extra_negative_specs, frame_kind, read_sample_clip,
                                rho_theta_to_line, score_frame, summarise, truth_from_dict)
 from detector.params import DetectorParams
-from detector.synthetic import VIDEO_SCENARIOS, SceneSpec, render_scene, scene_set
+from detector.synthetic import SAMPLE_SCENARIOS, SceneSpec, render_scene, scene_set
 
 
 @pytest.mark.parametrize("theta_deg", [0.0, 7.0, 25.0, 155.0, 172.0, 179.0])
@@ -296,10 +296,10 @@ def test_read_sample_clip_pairs_every_nth_frame_with_its_truth(tmp_path):
 
 
 def test_clips_come_from_files_when_bundled_and_are_regenerated_otherwise(tmp_path):
-    bundled, missing = list(VIDEO_SCENARIOS)[:2]
+    bundled, missing = list(SAMPLE_SCENARIOS)[:2]
     _write_clip(tmp_path, bundled)
     sources = {c.name: c for c in clip_sources(3, tmp_path)}
-    assert set(sources) == set(VIDEO_SCENARIOS)
+    assert set(sources) == set(SAMPLE_SCENARIOS)
     assert sources[bundled].origin == f"{tmp_path.name}/{bundled}.mp4"
     assert sources[missing].origin == GENERATED_ORIGIN
     assert len(list(clip_frames(sources[bundled], tmp_path))) == 3

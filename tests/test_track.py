@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from detector import evaluate
-from detector.detect import Detection, Detector
+from detector.detect import PRIOR_CONTRAST_SHARE, Detection, Detector
 from detector.params import DetectorParams
 from detector.synthetic import SceneSpec, render_scene
-from detector.track import STATES, Tracker, TrackerParams, TrackPrior
+from detector.track import STATES, Tracker, TrackerParams, TrackPrior, line_look
 
 ROWS, COLS = 480, 640
 DT_S = 1 / 30
@@ -188,27 +188,191 @@ def test_detect_without_a_prior_is_unchanged():
 
 def test_summarise_tracking_counts_jitter_false_reliable_and_reacquisition():
     stream = [(True, True, 1.0), (True, True, 1.5), (True, False, None), (False, True, None),
-              (False, False, None), (True, False, None), (True, False, None), (True, True, 0.5)]
+              (False, False, None), (True, False, None), (True, False, None), (True, True, 0.5),
+              (True, True, -0.5)]
     s = evaluate.summarise_tracking([stream])
-    assert (s.n_frames, s.n_positives, s.n_negatives, s.n_false_reliable) == (8, 6, 2, 1)
-    assert s.median_jitter_px == pytest.approx(0.5) and s.n_jitter_pairs == 1
-    assert s.reacquire_frames == [0, 2]
-    assert s.median_steering_error_px == pytest.approx(1.0)
+    assert (s.n_frames, s.n_positives, s.n_negatives, s.n_false_reliable) == (9, 7, 2, 1)
+    # Jitter pairs: (1.0, 1.5) and (0.5, -0.5): changes of the error +0.5 and -1.0.
+    assert s.n_jitter_pairs == 2
+    assert s.rms_jitter_px == pytest.approx(math.sqrt((0.25 + 1.0) / 2))
+    assert s.median_jitter_px == pytest.approx(0.75)
+    # The stream's start is no loss; the return at index 5 is reported at index 7.
+    assert s.reacquire_frames == [2]
+    assert s.median_steering_error_px == pytest.approx(0.75)
+    # A target that leaves again before it is reported counts the frames it was there.
+    gone = evaluate.summarise_tracking([[(True, True, 0.0), (False, False, None),
+                                         (True, False, None), (False, False, None)]])
+    assert gone.reacquire_frames == [1]
+
+
+def test_tracking_targets_pass_and_miss():
+    def scores(rms, false, median, reacq):
+        return evaluate.TrackingScores(10, 8, 2, 1.0, median, median, rms, rms, 5, false, reacq)
+
+    base = scores(1.0, 4, 0.10, [0, 1])
+    good = evaluate.tracking_targets(scores(0.5, 2, 0.10, [2, 3]), base)
+    assert good == {"jitter_halved": True, "false_reliable_halved": True,
+                    "median_error_not_worse": True, "reacquire_not_much_slower": True}
+    bad = evaluate.tracking_targets(scores(0.51, 3, 0.11, [4, 4]), base)
+    assert not any(bad.values())
+    none = evaluate.tracking_targets(scores(0.1, 0, 0.1, []), scores(0.2, 0, 0.1, []))
+    assert none["false_reliable_halved"] and none["reacquire_not_much_slower"] is None
 
 
 def test_evaluate_tracking_main_runs_on_a_tiny_subset(capsys):
     assert evaluate.main(["--tracking", "--json", "--no-clips", "--streams", "lost_found",
-                          "--frames", "12"]) == 0
+                          "--frames", "12", "--seed", "3"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert [s["name"] for s in report["streams"]] == ["gen:lost_found"]
-    assert report["streams"][0]["frames"] == 12
-    assert set(report["methods"]) >= {"detect", "track", "track+roi"}
+    assert report["streams"][0]["frames"] == 12 and report["seed"] == 3
+    assert set(report["methods"]) >= {"detect", "track", "track+roi", "track+priors",
+                                      "detect(auto)", "track+priors(auto)"}
     assert report["overall"]["detect"]["n_frames"] == 12
-    assert set(report["targets"]) >= {"jitter_halved", "false_reliable_halved",
-                                      "median_error_not_worse"}
+    targets = report["targets"]["track+priors vs detect"]
+    assert set(targets["overall"]) == {"jitter_halved", "false_reliable_halved",
+                                       "median_error_not_worse", "reacquire_not_much_slower"}
+    assert set(targets["by_stream"]) == {"gen:lost_found"}
     assert evaluate.main(["--tracking", "--no-clips", "--streams", "occlusion",
                           "--frames", "6"]) == 0
     table = capsys.readouterr().out
-    assert "occlusion" in table and "targets, track+roi vs detect" in table
+    assert "gen:occlusion" in table and "targets overall, track+priors vs detect" in table
     with pytest.raises(SystemExit):
         evaluate.main(["--tracking", "--streams", "nope"])
+
+
+# --- behaviour on rendered frames -------------------------------------------------------------
+
+def frame(cable_x_px: float | None = 300.0, gaps=(), rope_x_px: float | None = None,
+          rope_contrast: float = -45.0, rope_width_px: float = 20.0, seed: int = 0,
+          noise_sigma: float = 2.0, **spec) -> np.ndarray:
+    """A natural-light frame: a cable (8 px, contrast 40) unless ``cable_x_px`` is None,
+    and optionally a second, straight line that is not the target (a rope)."""
+    gray, _ = render_scene(SceneSpec(
+        target="cable" if cable_x_px is not None else "none",
+        steering_x_px=cable_x_px if cable_x_px is not None else 320.0, width_px=8.0,
+        contrast=40.0, noise_sigma=noise_sigma, gaps=gaps, line_distractor_x_px=rope_x_px,
+        line_distractor_contrast=rope_contrast, line_distractor_width_px=rope_width_px,
+        seed=seed, layout_seed=0, **spec))
+    return gray
+
+
+def run(tracker: Tracker, frames, with_look: bool = True, use_prior: bool = False,
+        polarity: str = "dark"):
+    """``(detection, state)`` per frame, detected without a prior unless ``use_prior``."""
+    det = Detector(DetectorParams.default())
+    out = []
+    for gray in frames:
+        d = det.detect(gray, polarity=polarity, prior=tracker.prior() if use_prior else None)
+        out.append((d, tracker.update(d, DT_S, gray=gray if with_look else None)))
+    return out
+
+
+def test_line_look_measures_contrast_and_width():
+    det = Detector(DetectorParams.default())
+    cable = frame(300.0)
+    look = line_look(cable, det.detect(cable))
+    assert 28.0 <= look.contrast_gray <= 42.0 and 6.0 <= look.width_px <= 10.0
+    rope = frame(None, rope_x_px=300.0)
+    look = line_look(rope, det.detect(rope))
+    assert 17.0 <= look.width_px <= 23.0 and look.contrast_gray > 30.0
+    pale = frame(None, rope_x_px=300.0, rope_contrast=35.0)
+    d = det.detect(pale, polarity="bright")
+    assert d.polarity_used == "bright" and line_look(pale, d).contrast_gray > 20.0
+    assert not look.like(line_look(cable, det.detect(cable)), TrackerParams())
+
+
+def test_a_distractor_that_outvotes_the_cable_for_some_frames_does_not_steal_the_track():
+    k = 8  # frames the rope outvotes the mostly hidden cable: more than confirm_frames
+    frames = ([frame(300.0, seed=i) for i in range(8)]
+              + [frame(300.0, gaps=((0.0, 0.75),), rope_x_px=420.0, seed=10 + i) for i in range(k)]
+              + [frame(300.0, seed=20 + i) for i in range(5)])
+    params = TrackerParams(roi=False, confirm_frames=3)
+    looked = run(Tracker(params), frames)
+    outvoted = [d for d, _ in looked[8:8 + k]]
+    assert sum(d.reliable and abs(d.steering_x_px - 420.0) < 5 for d in outvoted) >= k - 1
+    reported = [s.steering_x_px for _, s in looked if s.reliable]
+    assert all(abs(x - 300.0) < 3.0 for x in reported)
+    assert [s.state for _, s in looked[8:8 + k]] == ["coasting"] * k
+    assert looked[-1][1].state == "tracking"
+    # Position alone (no frames, so no look): the persistent rope takes over.
+    blind = run(Tracker(params), frames, with_look=False)
+    assert any(s.reliable and abs(s.steering_x_px - 420.0) < 5 for _, s in blind)
+
+
+def test_the_roi_prior_keeps_the_cable_while_a_rope_crosses_the_frame():
+    frames = ([frame(300.0, seed=i) for i in range(6)]
+              + [frame(300.0, gaps=((0.0, 0.6),), rope_x_px=420.0, seed=10 + i) for i in range(6)])
+    with_roi = run(Tracker(), frames, use_prior=True)
+    without = run(Tracker(TrackerParams(roi=False)), frames)
+    assert all(s.reliable and abs(s.steering_x_px - 300.0) < 3.0 for _, s in with_roi[3:])
+    assert not any(s.reliable for _, s in without[6:])
+
+
+def test_fast_reacquisition_when_the_target_comes_back_like_it_left():
+    params = TrackerParams(coast_frames=5, confirm_frames=3, unlike_confirm_frames=6)
+    before = [frame(300.0, seed=i) for i in range(6)]
+    gone = [frame(300.0, gaps=((0.0, 1.0),), seed=10 + i) for i in range(10)]
+    for with_look, x_px, first in ((True, 310.0, 0), (False, 310.0, 2), (True, 560.0, 5)):
+        back = [frame(x_px, seed=30 + i) for i in range(7)]
+        got = run(Tracker(params), before + gone + back, with_look=with_look)
+        assert got[len(before) + len(gone) - 1][1].state == "lost"
+        assert [s.state for _, s in got[-7:]].index("tracking") == first, (with_look, x_px)
+
+
+def test_no_reliable_output_on_target_free_frames_with_a_rope_after_a_loss():
+    cable = [frame(300.0, seed=i) for i in range(6)]
+    rope_only = [frame(None, rope_x_px=400.0, seed=10 + i) for i in range(20)]
+    params = TrackerParams(coast_frames=4)
+    got = run(Tracker(params), cable + rope_only)
+    assert sum(d.reliable for d, _ in got[6:]) >= 18  # per frame: false reliables
+    assert not any(s.reliable for _, s in got[6:])
+    assert [s.state for _, s in got[6:11]] == ["coasting"] * 4 + ["lost"]
+    # Once the lost cable is forgotten, a persistent line is a target again.
+    forgetful = run(Tracker(params.replace(memory_frames=3)), cable + rope_only)
+    assert forgetful[-1][1].reliable
+
+
+def test_polarity_prior_keeps_auto_from_flipping_to_a_bright_distractor():
+    det = Detector(DetectorParams.default())
+    gray = frame(250.0, gaps=((0.3, 0.6),), rope_x_px=450.0, rope_contrast=30.0, rope_width_px=14.0)
+    free = det.detect(gray, polarity="auto")
+    assert free.polarity_used == "bright" and free.steering_x_px == pytest.approx(450.0, abs=3.0)
+    dark = TrackPrior(slope=0.0, intercept_px=250.0, half_width_px=None, polarity="dark",
+                      steering_x_px=250.0, angle_deg=0.0)
+    kept = det.detect(gray, polarity="auto", prior=dark)
+    assert kept.polarity_used == "dark" and kept.reliable
+    assert kept.steering_x_px == pytest.approx(250.0, abs=3.0)
+    # Without a reliable line of the preferred polarity, the other one is taken.
+    no_cable = frame(None, rope_x_px=450.0, rope_contrast=30.0, rope_width_px=14.0)
+    assert det.detect(no_cable, polarity="auto", prior=dark).polarity_used == "bright"
+    # The tracker offers the polarity it has been tracking with, and auto then stays on it.
+    tracker = Tracker(TrackerParams(roi=False))
+    got = run(tracker, [frame(250.0, seed=i) for i in range(4)] + [gray] * 4,
+              use_prior=True, polarity="auto")
+    assert tracker.prior().polarity == "dark"
+    assert all(s.reliable and abs(s.steering_x_px - 250.0) < 3.0 for _, s in got[3:])
+
+
+def test_threshold_prior_raises_the_contrast_offset_to_a_share_of_the_track_contrast():
+    det = Detector(DetectorParams.default())
+    gray = frame(300.0, marine_snow=600, noise_sigma=3.0)
+    free = det.detect(gray)
+    prior = TrackPrior(slope=0.0, intercept_px=300.0, half_width_px=None, polarity=None,
+                       steering_x_px=300.0, angle_deg=0.0, contrast_gray=40.0)
+    informed = det.detect(gray, prior=prior)
+    assert informed.contrast_offset == pytest.approx(max(free.contrast_offset,
+                                                         PRIOR_CONTRAST_SHARE * 40.0))
+    assert informed.contrast_offset > free.contrast_offset
+    assert informed.total_points < free.total_points
+    assert informed.reliable and informed.steering_x_px == pytest.approx(300.0, abs=2.0)
+    # The tracker offers its measured contrast while tracking, not while coasting.
+    tracker = Tracker()
+    states_ = [s for _, s in run(tracker, [frame(300.0, seed=i) for i in range(4)])]
+    assert tracker.prior().contrast_gray == pytest.approx(states_[-1].contrast_gray)
+    assert 28.0 <= tracker.prior().contrast_gray <= 42.0
+    tracker.update(fake(None), DT_S)
+    assert tracker.state == "coasting" and tracker.prior().contrast_gray is None
+    assert tracker.prior().half_width_px is not None  # the band stays, wider
+    off = Tracker(TrackerParams(threshold_prior=False))
+    run(off, [frame(300.0, seed=i) for i in range(4)])
+    assert off.prior().contrast_gray is None
