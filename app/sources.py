@@ -13,9 +13,9 @@ matches); ``open_source`` opens it, which may be slow for cameras and streams, s
 worker does that in its own thread.
 
 Faults. ``read`` raises :class:`FrameUnreadable` for one frame that does not decode (the
-source has already moved past it), :class:`SourceDropped` when a camera or stream stops, or
-when a video file or image folder vanishes, is replaced or shrinks under us (reopening it is
-worth trying), and :class:`SourceError` when retrying will not help.
+source has already moved past it), :class:`SourceDropped` when a camera or stream stops, when
+a video file vanishes, is replaced or shrinks under us, or when an image folder vanishes
+(reopening is worth trying), and :class:`SourceError` when retrying at once will not help.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ SourceKind = Literal["sample", "file", "camera", "stream", "folder", "synthetic"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 DEFAULT_SAMPLES = ("sway_drift", "lighting_switch", "lost_found", "turbid", "chain_seafloor")
 _URL = re.compile(r"^[a-z][a-z0-9+.-]*://", re.IGNORECASE)
-FILE_CHECK_INTERVAL_S = 1.0  # how often a playing file or folder is checked for still being there
+FILE_CHECK_INTERVAL_S = 1.0  # how often a playing video file's path is checked for still holding it
 # A stream that stops sending would otherwise hold the worker in FFmpeg for OpenCV's 30 s default.
 STREAM_OPEN_TIMEOUT_MS = 5000
 STREAM_READ_TIMEOUT_MS = 3000
