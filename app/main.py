@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import secrets
+import socket
 from contextlib import asynccontextmanager
 
 import uvicorn
@@ -20,6 +21,7 @@ from app.settings import WEB_DIR, Settings
 
 log = logging.getLogger("cabletrack")
 GRACEFUL_SHUTDOWN_S = 3
+SEND_BUFFER_BYTES = 128 * 1024  # per connection; Linux doubles it for its bookkeeping
 
 FALLBACK_PAGE = """<!doctype html><meta charset="utf-8"><title>cabletrack</title>
 <h1>cabletrack</h1><p>The web page is not installed (no web/index.html). Meanwhile:</p>
@@ -123,6 +125,13 @@ class Server(uvicorn.Server):
 
     async def startup(self, sockets=None):
         await super().startup(sockets)
+        # Accepted connections inherit the listening socket's send buffer. Left to autotuning,
+        # it grows to megabytes for a client that reads slowly or not at all: seconds of stale
+        # MJPEG and WebSocket frames queued in the kernel. A fixed one fills within a few
+        # frames, after which the stream skips to the newest frame for that client.
+        for server in self.servers:
+            for sock in server.sockets:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
         if self.started and self.on_started is not None:
             self.on_started(self.service)
 
