@@ -69,6 +69,34 @@ class HoughTables:
 MAX_ACCUMULATOR_CELLS = 2**24
 
 
+def _reach_px(rows: int, slopes: np.ndarray) -> float:
+    """Largest ``|m * r|`` over the frame: how far intercepts reach beyond the columns, px."""
+    return float(np.abs(slopes).max()) * (rows - 1)
+
+
+def accumulator_cells(rows: int, cols: int, angles_deg: tuple[float, ...],
+                      intercept_bin_px: int) -> int:
+    """Cells (n_slopes x n_intercepts) of the accumulator ``build_tables`` makes.
+
+    Parameters
+    ----------
+    rows, cols : int
+        Frame shape, px.
+    angles_deg : tuple of float
+        Slope axis, degrees from vertical (``DetectorParams.angles_deg``).
+    intercept_bin_px : int
+        Width of one intercept bin, px.
+
+    Returns
+    -------
+    int
+        The count to compare with ``MAX_ACCUMULATOR_CELLS`` before anything is allocated.
+    """
+    slopes = np.tan(np.radians(np.asarray(angles_deg, dtype=np.float64)))
+    n_intercepts = int(math.floor((cols - 1 + 2 * _reach_px(rows, slopes)) / intercept_bin_px)) + 1
+    return len(slopes) * n_intercepts
+
+
 def build_tables(rows: int, cols: int, angles_deg: tuple[float, ...],
                  intercept_bin_px: int) -> HoughTables:
     """Tables covering every line through a ``rows`` x ``cols`` frame at ``angles_deg``.
@@ -76,16 +104,16 @@ def build_tables(rows: int, cols: int, angles_deg: tuple[float, ...],
     The intercept range is that of ``c - m * r`` over the frame's corners, so
     every point's vote lands inside the accumulator.
     """
+    cells = accumulator_cells(rows, cols, angles_deg, intercept_bin_px)
     slopes_deg = np.asarray(angles_deg, dtype=np.float64)
     slopes = np.tan(np.radians(slopes_deg))
-    reach = float(np.abs(slopes).max()) * (rows - 1)
-    intercept_min = -reach
-    n_intercepts = int(math.floor((cols - 1 + 2 * reach) / intercept_bin_px)) + 1
-    if len(slopes) * n_intercepts > MAX_ACCUMULATOR_CELLS:
+    n_intercepts = cells // len(slopes)
+    if cells > MAX_ACCUMULATOR_CELLS:
         raise ValueError(
             f"the Hough accumulator for a {rows}x{cols} frame would have {len(slopes)} slopes x "
             f"{n_intercepts} intercept bins, over the {MAX_ACCUMULATOR_CELLS} cell limit: raise "
             "angle_step_deg or intercept_bin_px, lower angle_max_deg, or use a smaller frame")
+    intercept_min = -_reach_px(rows, slopes)
     row_bins = np.rint((np.arange(rows)[:, None] * slopes[None, :] + intercept_min)
                        * (FIXED_ONE / intercept_bin_px)).astype(np.int32)
     intercepts = intercept_min + (np.arange(n_intercepts) + 0.5) * intercept_bin_px
