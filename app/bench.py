@@ -12,11 +12,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
-import signal
 import socket
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -25,40 +21,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 import psutil
-import websockets
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-async def ws_reader(url: str, counts: dict, key: str, stop: asyncio.Event) -> None:
-    async with websockets.connect(url, max_size=2**24) as ws:
-        while not stop.is_set():
-            try:
-                await asyncio.wait_for(ws.recv(), 1.0)
-                counts[key] = counts.get(key, 0) + 1
-            except TimeoutError:
-                pass
-
-
-async def ws_never_reads(url: str, stop: asyncio.Event) -> None:
-    # A small receive buffer so the server side fills up quickly and must skip frames.
-    async with websockets.connect(url, max_queue=1, read_limit=2**10) as ws:
-        ws.transport.pause_reading()
-        await stop.wait()
-
-
-async def mjpeg_reader(url: str, counts: dict, stop: asyncio.Event) -> None:
-    async with httpx.AsyncClient(timeout=None) as client, client.stream("GET", url) as response:
-        async for chunk in response.aiter_bytes():
-            counts["mjpeg_bytes"] = counts.get("mjpeg_bytes", 0) + len(chunk)
-            if stop.is_set():
-                break
+from app.loadgen import ClientStats, mjpeg_reader, sample_rss, serve, ws_never_reads, ws_reader
 
 
 def steering_poller(port: int, latencies_ms: list, stop: threading.Event, rate_hz: float = 100.0) -> None:
@@ -86,21 +50,15 @@ def steering_poller(port: int, latencies_ms: list, stop: threading.Event, rate_h
             time.sleep(max(0.0, next_at - time.perf_counter()))
 
 
-async def sample_rss(process: psutil.Process, samples: list, stop: asyncio.Event) -> None:
-    while not stop.is_set():
-        samples.append((time.monotonic(), process.memory_info().rss / 1e6))
-        await asyncio.sleep(0.5)
-
-
 async def run_load(base: str, port: int, duration_s: float, warmup_s: float, process: psutil.Process) -> dict:
-    ws_url = base.replace("http", "ws") + "/api/ws"
+    ws_url = base.replace("http", "ws", 1) + "/api/ws"
     stop, stop_poller = asyncio.Event(), threading.Event()
-    counts: dict = {}
+    ws = [ClientStats(f"ws{i}") for i in range(3)]
     latencies: list[float] = []
     rss: list[tuple[float, float]] = []
-    tasks = [asyncio.create_task(ws_reader(ws_url, counts, f"ws{i}", stop)) for i in range(3)]
-    tasks += [asyncio.create_task(ws_never_reads(ws_url, stop)),
-              asyncio.create_task(mjpeg_reader(base + "/api/stream.mjpg", counts, stop)),
+    tasks = [asyncio.create_task(ws_reader(ws_url, stats, stop)) for stats in ws]
+    tasks += [asyncio.create_task(ws_never_reads(ws_url, port, stop)),
+              asyncio.create_task(mjpeg_reader(port, ClientStats("mjpeg"), stop)),
               asyncio.create_task(sample_rss(process, rss, stop))]
     poller = threading.Thread(target=steering_poller, args=(port, latencies, stop_poller), daemon=True)
     poller.start()
@@ -108,6 +66,8 @@ async def run_load(base: str, port: int, duration_s: float, warmup_s: float, pro
         await asyncio.sleep(warmup_s)
         start = (await client.get("/api/metrics")).json()
         del latencies[:]
+        for stats in ws:
+            stats.reset()
         t0 = time.monotonic()
         await asyncio.sleep(duration_s)
         end = (await client.get("/api/metrics")).json()
@@ -116,7 +76,7 @@ async def run_load(base: str, port: int, duration_s: float, warmup_s: float, pro
     stop_poller.set()
     poller.join(5)
     await asyncio.gather(*tasks, return_exceptions=True)
-    return {"start": start, "end": end, "elapsed_s": elapsed, "counts": counts,
+    return {"start": start, "end": end, "elapsed_s": elapsed, "counts": {s.name: s.messages for s in ws},
             "steering_ms": latencies, "rss": rss}
 
 
@@ -160,35 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     args = parser.parse_args(argv)
 
-    port, grpc_port = free_port(), free_port()
-    base = f"http://127.0.0.1:{port}"
-    with tempfile.TemporaryDirectory(prefix="cabletrack-bench-") as data_dir:
-        env = {**os.environ, "CABLETRACK_RERUN_MEMORY_LIMIT": args.rerun_memory_limit}
-        server = subprocess.Popen(
-            [sys.executable, "-m", "app", "serve", "--source", args.source, "--port", str(port),
-             "--rerun-grpc-port", str(grpc_port), "--data-dir", data_dir, "--no-rerun-web-viewer",
-             "--record", str(Path(data_dir) / "bench.rrd"), "--log-level", "warning"],
-            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        try:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    source = httpx.get(base + "/api/source").json()
-                    if source["state"] == "playing":
-                        break
-                except httpx.TransportError:
-                    pass
-                if server.poll() is not None or time.monotonic() > deadline:
-                    raise SystemExit(f"server did not start: {server.stderr.read().decode()[-2000:]}")
-                time.sleep(0.2)
-            result = asyncio.run(run_load(base, port, args.duration_s, args.warmup_s, psutil.Process(server.pid)))
-        finally:
-            server.send_signal(signal.SIGTERM)
-            try:
-                server.wait(15)
-            except subprocess.TimeoutExpired:
-                server.kill()
-                server.wait()
+    with tempfile.TemporaryDirectory(prefix="cabletrack-bench-") as recordings, \
+            serve(args.source, "--record", str(Path(recordings) / "bench.rrd"),
+                  "--rerun-memory-limit", args.rerun_memory_limit) as served:
+        source = served.source
+        result = asyncio.run(run_load(served.base_url, served.port, args.duration_s, args.warmup_s, served.process))
     figures = report(result, source["fps"])
     if args.json:
         print(json.dumps(figures))
