@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--max-upload-mb", type=float, help="largest image for POST /api/detect (default 25)")
     serve.add_argument("--max-video-upload-mb", type=float,
                        help="largest video for POST /api/source/upload (default 500)")
+    serve.add_argument("--max-image-pixels", type=int,
+                       help="largest frame (width x height) for uploads and file sources (default 40000000)")
     serve.add_argument("--rerun-memory-limit", help="live gRPC buffer for late viewers, e.g. 256MB or 10%%")
     serve.add_argument("--no-rerun-web-viewer", dest="rerun_web_viewer", action="store_false", default=None,
                        help="do not serve the Rerun web viewer at /rerun/")

@@ -1,8 +1,9 @@
 """The one source of truth for detector parameters, and the presets kept on disk.
 
 Every writer (REST, the web page, viser, the vehicle's lighting call, a preset load)
-goes through :class:`ParamsStore`, which validates with ``DetectorParams``, bumps a
-version and tells every subscriber. The worker picks the new version up between frames.
+goes through :class:`ParamsStore`, which validates with ``DetectorParams`` (and the
+service's check of the accumulator against the frame size), bumps a version and tells
+every subscriber. The worker picks the new version up between frames.
 """
 
 from __future__ import annotations
@@ -85,8 +86,12 @@ class ParamsState:
 class ParamsStore:
     """Versioned, thread-safe params. Reading the current state takes no lock."""
 
-    def __init__(self, initial: DetectorParams, source: str = "startup"):
+    def __init__(self, initial: DetectorParams, source: str = "startup",
+                 check: Callable[[DetectorParams, DetectorParams], list[tuple[str, str]]] | None = None):
+        """``check(current, proposed)``, when given, returns ``(field, problem)`` pairs that refuse a
+        change for reasons ``DetectorParams`` cannot see (the accumulator for the frame size)."""
         self._lock = threading.Lock()
+        self._check = check
         self._state = ParamsState(1, initial, source, initial.to_dict(), time.time())
         self._subscribers: list[Callable[[ParamsState], None]] = []
 
@@ -95,12 +100,13 @@ class ParamsStore:
         return self._state
 
     def update(self, changes: dict[str, Any], source: str) -> ParamsState:
-        """Apply a partial update; the store is unchanged when any field is bad."""
+        """Apply a partial update; the store is unchanged when any field is bad or the check refuses."""
         with self._lock:
             params = build_params(self._state.params, changes)
             return self._commit(params, source)
 
     def replace(self, params: DetectorParams, source: str) -> ParamsState:
+        """Make ``params`` live; raises :class:`ParamsError` (and keeps the state) when the check refuses them."""
         with self._lock:
             return self._commit(params, source)
 
@@ -117,6 +123,9 @@ class ParamsStore:
         return unsubscribe
 
     def _commit(self, params: DetectorParams, source: str) -> ParamsState:
+        errors = self._check(self._state.params, params) if self._check is not None else []
+        if errors:
+            raise ParamsError(errors)
         old = self._state.params.to_dict()
         changed = {k: v for k, v in params.to_dict().items() if old[k] != v}
         state = ParamsState(self._state.version + 1, params, source, changed, time.time())

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import functools
+import json
 import logging
 import os
 import sys
@@ -13,6 +15,7 @@ from urllib.parse import quote
 
 import psutil
 
+from app.limits import FALLBACK_FRAME_SHAPE, accumulator_errors, open_bounded
 from app.params_store import ParamsStore, PresetStore
 from app.pipeline import Pipeline
 from app.rerun_web import WebViewerAssets
@@ -23,6 +26,7 @@ from app.sinks.stream import StreamHub
 from app.sinks.udp import UdpSink
 from app.sinks.viser_panel import start_panel
 from app.sources import SourceNotFound, default_spec, resolve
+from detector import DetectorParams
 
 log = logging.getLogger("cabletrack")
 GIL_SWITCH_INTERVAL_S = 0.0005
@@ -36,10 +40,12 @@ class Service:
             initial = self.presets.load(settings.preset)
         except KeyError:
             raise ValueError(f"unknown preset {settings.preset!r}; known: {', '.join(self.presets.names())}") from None
-        self.store = ParamsStore(initial)
+        self.store = ParamsStore(initial, check=self._check_params)
         self.pipeline = Pipeline(self.store, stale_after_ms=settings.stale_after_ms,
                                  as_fast_as_possible=settings.as_fast_as_possible,
-                                 loop=settings.loop, folder_fps=settings.folder_fps)
+                                 loop=settings.loop, folder_fps=settings.folder_fps,
+                                 open_source_fn=functools.partial(open_bounded,
+                                                                  max_pixels=settings.max_image_pixels))
         self.stream = StreamHub(settings.jpeg_quality)
         self.rerun: RerunSink | None = None
         self.web_assets = WebViewerAssets(settings.data_dir / "cache")
@@ -95,6 +101,27 @@ class Service:
         self.pipeline.stop()
         for sink in self.pipeline.sinks:
             sink.close()
+
+    # --- params against the frames they will see ---------------------------------------------------
+    def frame_shape(self) -> tuple[tuple[int, int], str]:
+        """``((rows, cols), whose)``: the newest frame's shape, as /api/steering reports it, or
+        ``FALLBACK_FRAME_SHAPE`` before the first frame; ``whose`` words it for messages."""
+        shape = json.loads(self.pipeline.steering.json())["frame_shape"]
+        if shape is None:
+            return FALLBACK_FRAME_SHAPE, "the largest expected (no frame seen yet)"
+        return (shape[0], shape[1]), "the current source's"
+
+    def params_errors(self, params: DetectorParams) -> list[tuple[str, str]]:
+        """Why ``params`` cannot run on the current source's frames, one ``(field, problem)`` each."""
+        (rows, cols), whose = self.frame_shape()
+        return accumulator_errors(params, rows, cols, whose)
+
+    def _check_params(self, current: DetectorParams, proposed: DetectorParams) -> list[tuple[str, str]]:
+        # A change that leaves the accumulator as it is (a lighting call, say) must go through
+        # even if the live params are already too large for a bigger new source.
+        if (proposed.angles_deg, proposed.intercept_bin_px) == (current.angles_deg, current.intercept_bin_px):
+            return []
+        return self.params_errors(proposed)
 
     # --- what clients need to know -------------------------------------------------------------
     def _cors_origins(self) -> list[str]:

@@ -35,6 +35,11 @@ class Settings(BaseSettings):
     max_upload_mb: float = Field(25.0, gt=0, description="Largest image accepted by POST /api/detect")
     max_video_upload_mb: float = Field(500.0, gt=0,
                                        description="Largest video accepted by POST /api/source/upload")
+    max_image_pixels: int = Field(40_000_000, ge=4, description=(
+        "Largest frame, width x height px (default 40 MP), accepted by POST /api/detect and "
+        "POST /api/source/upload and opened by the worker from a file or folder. It is read from "
+        "the image header, or from what OpenCV reports for a video, before decoding, so a "
+        "decompression bomb is refused (413, or the source's error state) without being decoded"))
     token: SecretStr | None = Field(None, description="Bearer token required by every state-changing call")
     sink_queue_frames: int = Field(4, ge=1, le=1000, description="Pending frames per sink before the oldest is dropped")
     jpeg_quality: int = Field(80, ge=10, le=100, description="JPEG quality of Rerun images and MJPEG frames")
@@ -74,6 +79,12 @@ class Settings(BaseSettings):
     @property
     def base_url(self) -> str:
         return f"http://{self.url_host}:{self.port}"
+
+    @property
+    def source_dirs(self) -> tuple[Path, ...]:
+        """Folders a network client (PUT /api/source) may play files and folders from; the
+        command line's --source may name any path."""
+        return (self.data_dir, SAMPLE_VIDEOS_DIR)
 
     @property
     def presets_dir(self) -> Path:

@@ -9,8 +9,9 @@ A source spec is one string:
 - a folder: its images in name order; any other path: a video file.
 
 ``resolve`` turns a spec into a :class:`SourceSpec` (``SourceNotFound`` when nothing
-matches); ``open_source`` opens it, which may be slow for cameras and streams, so the
-worker does that in its own thread.
+matches; for a spec from the network, ``SourceForbidden`` for a host path outside the
+allowed folders or a URL that is no network stream); ``open_source`` opens it, which may
+be slow for cameras and streams, so the worker does that in its own thread.
 
 Faults. ``read`` raises :class:`FrameUnreadable` for one frame that does not decode (the
 source has already moved past it), :class:`SourceDropped` when a camera or stream stops, when
@@ -25,9 +26,11 @@ import json
 import os
 import re
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
+from urllib.parse import parse_qs
 
 import cv2
 import numpy as np
@@ -38,6 +41,9 @@ SourceKind = Literal["sample", "file", "camera", "stream", "folder", "synthetic"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 DEFAULT_SAMPLES = ("sway_drift", "lighting_switch", "lost_found", "turbid", "chain_seafloor")
 _URL = re.compile(r"^[a-z][a-z0-9+.-]*://", re.IGNORECASE)
+#: URL schemes a network client may open: network streams only. FFmpeg also reads local data
+#: (file:, pipe:, fd:, unix:, concat:, subfile:, cache: and more), so this lists what is allowed.
+NETWORK_SCHEMES = frozenset({"rtsp", "rtsps", "rtmp", "rtmps", "http", "https", "udp", "tcp", "rtp", "srt"})
 FILE_CHECK_INTERVAL_S = 1.0  # how often a playing video file's path is checked for still holding it
 # A stream that stops sending would otherwise hold the worker in FFmpeg for OpenCV's 30 s default.
 STREAM_OPEN_TIMEOUT_MS = 5000
@@ -46,6 +52,10 @@ STREAM_READ_TIMEOUT_MS = 3000
 
 class SourceNotFound(LookupError):
     """The spec names nothing that exists."""
+
+
+class SourceForbidden(PermissionError):
+    """A network client named a host path outside the allowed folders, or a URL that is no network stream."""
 
 
 class SourceError(RuntimeError):
@@ -83,7 +93,19 @@ def default_spec() -> str:
     return "synthetic:sway_drift"
 
 
-def resolve(spec: str) -> SourceSpec:
+def resolve(spec: str, allowed_dirs: Sequence[Path] | None = None) -> SourceSpec:
+    """The :class:`SourceSpec` of ``spec``; ``SourceNotFound`` when nothing matches.
+
+    Parameters
+    ----------
+    spec : str
+        As described in the module docstring.
+    allowed_dirs : sequence of Path, optional
+        For a spec from the network: a file or folder must lie inside one of these once ``..``
+        and symlinks are resolved, and a URL must be a network stream; ``SourceForbidden``
+        otherwise, raised before the path is looked up so the answer does not tell which host
+        paths exist. None (the command line's ``--source``): any path or URL.
+    """
     spec = spec.strip()
     if not spec:
         raise SourceNotFound("empty source: give a file, folder, camera index, URL, "
@@ -104,16 +126,48 @@ def resolve(spec: str) -> SourceSpec:
     if spec.isdigit():
         return SourceSpec("camera", spec, spec)
     if _URL.match(spec):
+        if allowed_dirs is not None:
+            _check_network_url(spec)
         return SourceSpec("stream", spec, spec)
     try:
         path = Path(spec).expanduser()
     except RuntimeError:  # "~someone" with no such user
         path = Path(spec)
+    if allowed_dirs is not None:
+        path = _inside(path, spec, allowed_dirs)
     if path.is_dir():
         return SourceSpec("folder", str(path), spec)
     if path.is_file():
         return SourceSpec("file", str(path), spec)
-    raise SourceNotFound(f"no such file, folder, camera, URL, sample clip or scenario: {spec!r}")
+    raise SourceNotFound(_NOT_FOUND.format(spec))
+
+
+_NOT_FOUND = "no such file, folder, camera, URL, sample clip or scenario: {!r}"
+
+
+def _check_network_url(spec: str) -> None:
+    scheme = spec.partition(":")[0].lower()
+    if scheme not in NETWORK_SCHEMES:
+        raise SourceForbidden(f"{scheme}: URLs are not network streams (FFmpeg would read data on the server): "
+                              f"use {', '.join(sorted(NETWORK_SCHEMES))}, or start the server with --source")
+    # FFmpeg's tcp: reads 'listen' from the query: it would bind a port and wait for a caller.
+    if "listen" in parse_qs(spec.partition("?")[2], keep_blank_values=True):
+        raise SourceForbidden("a URL with a 'listen' option makes the server accept connections instead of "
+                              "opening a stream: give the stream's own address, or start the server with --source")
+
+
+def _inside(path: Path, spec: str, allowed_dirs: Sequence[Path]) -> Path:
+    """``path`` with ``..`` and symlinks resolved, when it lies in one of ``allowed_dirs``."""
+    try:
+        real = path.resolve()
+    except (OSError, ValueError, RuntimeError):  # a NUL byte; a symlink loop (RuntimeError before 3.13)
+        raise SourceNotFound(_NOT_FOUND.format(spec)) from None
+    roots = [Path(d).expanduser().resolve() for d in allowed_dirs]
+    if not any(real.is_relative_to(root) for root in roots):
+        raise SourceForbidden(f"{spec!r} is outside the folders a network client may play from "
+                              f"({', '.join(map(str, roots))}): copy it there, upload it with "
+                              "POST /api/source/upload, or start the server with --source")
+    return real
 
 
 class FrameSource:

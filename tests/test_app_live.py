@@ -193,13 +193,14 @@ def test_ui_and_rerun_urls_are_the_bound_ones(live_server):
     socket.create_connection(("127.0.0.1", live_server.grpc_port), timeout=2).close()  # it listens
 
 
-def test_switching_sources(live_server, tmp_path):
+def test_switching_sources(live_server):
     client = live_server.client
-    response = client.put("/api/source", json={"source": "no/such/file.mp4"})
+    # network clients play files from the data directory (tests/test_security.py has the rest)
+    response = client.put("/api/source", json={"source": str(live_server.data_dir / "no/such/file.mp4")})
     assert response.status_code == 404 and "no such file" in response.json()["detail"]
     assert client.get("/api/source").json()["state"] == "playing"  # unchanged
 
-    broken = tmp_path / "broken.mp4"
+    broken = live_server.data_dir / "broken.mp4"
     broken.write_bytes(b"\x00\x00\x00\x18ftypmp42 this is not really a video")
     status = client.put("/api/source", json={"source": str(broken)}).json()
     assert status["state"] == "error" and "cannot open" in status["message"]

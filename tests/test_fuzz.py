@@ -18,6 +18,7 @@ from hypothesis.extra import numpy as hnp
 from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
 
+from app.sources import SourceNotFound, resolve
 from conftest import SAMPLE_CLIP, ServerProcess
 from detector import Detector, DetectorParams
 from detector.detect import MIN_LINE_POINTS
@@ -414,19 +415,21 @@ def test_params_that_need_a_huge_accumulator_are_refused_not_allocated(fuzz_serv
         Detector(DetectorParams.default(**huge)).detect(np.zeros((480, 640), np.uint8))
     image = _png(np.full((480, 640), 120, np.uint8))
     response = fuzz_server.client.post("/api/detect", params=huge, content=image)
-    assert response.status_code == 422 and "intercept_bin_px" in response.json()["detail"]
-    # live: the source reports it, the server keeps serving, and recovers with sane params
-    assert fuzz_server.client.patch("/api/params", json=huge).status_code == 200
-    fuzz_server.wait_for(lambda: "accumulator" in (fuzz_server.client.get("/api/source").json()["message"] or ""),
-                         what="the source to report the accumulator limit")
-    restore(fuzz_server)
+    assert response.status_code == 422 and "intercept_bin_px" in {e["loc"][-1] for e in response.json()["detail"]}
+    # live: refused up front, the params stay, the server keeps serving (more in test_security.py)
+    version = fuzz_server.client.get("/api/params").json()["version"]
+    assert fuzz_server.client.patch("/api/params", json=huge).status_code == 422
+    assert fuzz_server.client.get("/api/params").json()["version"] == version
     assert_streaming(fuzz_server)
 
 
-def test_a_home_of_no_such_user_is_a_404_not_a_crash(fuzz_server):
+def test_a_home_of_no_such_user_is_a_clear_error_not_a_crash(fuzz_server):
     # Path("~nobody-here").expanduser() raises RuntimeError: PUT /api/source used to answer 500
+    with pytest.raises(SourceNotFound, match="no such file"):
+        resolve("~no-such-user-here/clip.mp4")
+    # from the network it is a path outside the data directory (test_security.py)
     response = fuzz_server.client.put("/api/source", json={"source": "~no-such-user-here/clip.mp4"})
-    assert response.status_code == 404 and "no such file" in response.json()["detail"]
+    assert response.status_code == 403 and "outside" in response.json()["detail"]
     assert_streaming(fuzz_server)
 
 

@@ -167,8 +167,8 @@ def test_screenshot(page):
     assert SCREENSHOT.stat().st_size > 50_000
 
 
-def test_dead_source_then_dead_server_show_the_banner(page, server, tmp_path):
-    broken = tmp_path / "broken.mp4"
+def test_dead_source_then_dead_server_show_the_banner(page, server):
+    broken = server.data_dir / "broken.mp4"  # a network client plays files from the data dir only
     broken.write_bytes(b"\x00not a video" * 100)
     server.client.put("/api/source", json={"source": str(broken)}).raise_for_status()
     banner = page.locator("#banner")

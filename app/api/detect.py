@@ -13,14 +13,13 @@ from starlette.formparsers import MultiPartException
 
 from app.api.deps import field_errors_response, get_service
 from app.api.models import DetectResponse
+from app.limits import FrameTooLarge, accumulator_errors, check_pixels, image_kind, image_size
 from app.params_store import ParamsError, build_params
 from app.service import Service
 from detector import Detector, DetectorParams, as_gray
 from detector.params import FIELD_NAMES, field_specs
 
 router = APIRouter(tags=["detect"])
-MAGIC = {b"\x89PNG\r\n\x1a\n": "PNG", b"\xff\xd8\xff": "JPEG", b"BM": "BMP",
-         b"II*\x00": "TIFF", b"MM\x00*": "TIFF"}
 _SPECS = {s["name"]: s for s in field_specs()}
 _TRUE, _FALSE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
 _EXPECTED = {"int": "an integer", "float": "a number", "bool": "true or false"}
@@ -82,13 +81,31 @@ def parse_overrides(query: dict[str, str]) -> dict[str, Any]:
     return values
 
 
-def decode_image(data: bytes) -> np.ndarray:
-    """Gray uint8 frame from PNG/JPEG/BMP/TIFF bytes; 415 for other data, 422 if it is damaged."""
-    kind = next((name for magic, name in MAGIC.items() if data.startswith(magic)), None)
+def check_image_header(data: bytes, max_pixels: int,
+                       unreadable_status: int = status.HTTP_422_UNPROCESSABLE_CONTENT) -> str:
+    """The image's kind, once its header shows it is within ``max_pixels``: 415 for data that
+    is no PNG/JPEG/BMP/TIFF, ``unreadable_status`` when the size cannot be read (an image
+    whose size is unknown is not decoded), 413 when it is too large."""
+    kind = image_kind(data)
     if kind is None:
         raise HTTPException(status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
                             "not an image this endpoint reads: send a PNG, JPEG, BMP or TIFF file"
                             + (" (the body is empty)" if not data else ""))
+    size = image_size(data)
+    if size is None:
+        raise HTTPException(unreadable_status,
+                            f"the {kind} header is truncated or corrupt: its width and height cannot be read")
+    try:
+        check_pixels(*size, max_pixels, f"the {kind} image")
+    except FrameTooLarge as exc:
+        raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, str(exc)) from None
+    return kind
+
+
+def decode_image(data: bytes, max_pixels: int) -> np.ndarray:
+    """Gray uint8 frame from PNG/JPEG/BMP/TIFF bytes, refused before decoding as
+    :func:`check_image_header` says; 422 if it is damaged."""
+    kind = check_image_header(data, max_pixels)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None or image.size == 0:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
@@ -135,9 +152,10 @@ async def read_upload(request: Request, limit_bytes: int, limit_flag: str = "--m
 
 
 @router.post("/detect", response_model=DetectResponse, openapi_extra={"requestBody": UPLOAD_BODY},
-             responses={413: {"description": "Larger than --max-upload-mb"},
+             responses={413: {"description": "Larger than --max-upload-mb, or more pixels than --max-image-pixels"},
                         415: {"description": "Not a PNG, JPEG, BMP or TIFF"},
-                        422: {"description": "Damaged image, or bad query overrides (one entry per field)"}})
+                        422: {"description": "Damaged image, or bad query overrides (one entry per field, "
+                                               "also when the params' accumulator is too large for the image)"}})
 async def detect(request: Request, service: Service = Depends(get_service)):
     """Detect the line in an uploaded image with the live params, or with params overridden
     in the query (e.g. ``?row_step=4&polarity=bright``)."""
@@ -148,10 +166,10 @@ async def detect(request: Request, service: Service = Depends(get_service)):
     except ParamsError as exc:
         raise field_errors_response(exc.errors, "query") from None
     data = await read_upload(request, int(service.settings.max_upload_mb * 2**20))
-    gray = await run_in_threadpool(decode_image, data)
-    try:
-        detection = await run_in_threadpool(_detectors.detect, gray, params)
-    except ValueError as exc:  # e.g. params whose accumulator for this frame size is too large
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"cannot detect: {exc}") from None
+    gray = await run_in_threadpool(decode_image, data, service.settings.max_image_pixels)
+    errors = accumulator_errors(params, *gray.shape, "the uploaded")
+    if errors:
+        raise field_errors_response(errors, "query")
+    detection = await run_in_threadpool(_detectors.detect, gray, params)
     return {**detection.to_dict(), "image_shape": list(gray.shape),
             "params_version": None if overrides else state.version, "overrides": overrides}

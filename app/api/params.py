@@ -23,7 +23,8 @@ def get_params(service: Service = Depends(get_service)):
 
 
 @router.patch("/params", response_model=ParamsResponse, dependencies=[Depends(require_token)],
-              responses={422: {"description": "One entry per bad field; nothing was changed"}})
+              responses={422: {"description": "One entry per bad field, also when the Hough accumulator for "
+                                              "the current frames would be too large; nothing was changed"}})
 def patch_params(patch: ParamsPatch, service: Service = Depends(get_service),  # type: ignore[valid-type]
                  source: Literal["rest", "ui"] = Query("rest", description="Who makes the change")):
     """Change some parameters. They apply from the next frame; every subscriber is told."""

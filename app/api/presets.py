@@ -42,7 +42,8 @@ def get_preset(name: str = PresetName, service: Service = Depends(get_service)):
 
 
 @router.put("/presets/{name}", response_model=Preset, dependencies=[Depends(require_token)],
-            responses={409: {"description": "Built-in presets are read-only"}})
+            responses={409: {"description": "Built-in presets are read-only"},
+                       422: {"description": "Bad params, or an accumulator too large for the current frames"}})
 def put_preset(name: str = PresetName, body: PresetSaveRequest | None = Body(None),
                service: Service = Depends(get_service)):
     """Save the live params under ``name``, or the given ``params`` over the defaults."""
@@ -50,6 +51,9 @@ def put_preset(name: str = PresetName, body: PresetSaveRequest | None = Body(Non
     try:
         params = (service.store.state.params if body is None or body.params is None
                   else build_params(DetectorParams.default(), body.params))
+        errors = service.params_errors(params)  # a preset that could not be applied is no use
+        if errors:
+            raise ParamsError(errors)
         service.presets.save(name, params)
     except ParamsError as exc:
         raise field_errors_response(exc.errors, "params") from None
@@ -68,7 +72,13 @@ def delete_preset(name: str = PresetName, service: Service = Depends(get_service
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
 
 
-@router.post("/presets/{name}/apply", response_model=ParamsResponse, dependencies=[Depends(require_token)])
+@router.post("/presets/{name}/apply", response_model=ParamsResponse, dependencies=[Depends(require_token)],
+             responses={422: {"description": "A bad preset file, or one whose accumulator is too large for "
+                                             "the current frames; the live params stay"}})
 def apply_preset(name: str = PresetName, service: Service = Depends(get_service)):
     """Make the preset the live params (``paper`` or ``default`` resets to those)."""
-    return service.store.replace(_load(service, name), "preset").to_dict()
+    params = _load(service, name)
+    try:
+        return service.store.replace(params, "preset").to_dict()
+    except ParamsError as exc:
+        raise field_errors_response(exc.errors, "preset") from None
