@@ -27,7 +27,8 @@ features): when ``update`` is given the frame, the tracker measures each
 reliable line's look, its contrast against the water and its width
 (:func:`line_look`), and keeps the track's recent look. A line looks unlike
 another when its contrast or width differs by more than ``contrast_gate_ratio``
-or ``width_gate_ratio``. A candidate unlike the track
+or ``width_gate_ratio``. An unlike detection is gated out unless it lies
+within the least gates of the prediction. A candidate unlike the track
 (or, for ``memory_frames`` after a loss, unlike the lost track, or farther
 than ``reacquire_radius_cols`` from where it was last seen) needs
 ``unlike_confirm_frames`` to be confirmed, so another rope or the edge of a
@@ -106,8 +107,9 @@ class TrackerParams:
         Offer the track's contrast in :meth:`Tracker.prior`.
     contrast_gate_ratio, width_gate_ratio : float
         A line whose measured contrast (width) is more than this factor above or
-        below the reference's is unlike it: as a candidate it needs
-        ``unlike_confirm_frames``. 0 switches the look off (position only).
+        below the reference's is unlike it: gated out beyond the least gates, and
+        as a candidate it needs ``unlike_confirm_frames``. 0 switches the look off
+        (position only).
     look_smoothing : float
         Weight of a new measurement in the track's running look, 0..1.
     memory_frames : int
@@ -446,14 +448,22 @@ class _Line:
         self.x.predict(dt)
         self.a.predict(dt)
 
-    def accepts(self, d: Detection, params: TrackerParams) -> bool:
-        """``d`` lies inside the position and angle gates. The look is no gate here: a
-        target fading into a silt cloud and out again changes its look fast."""
+    def accepts(self, d: Detection, look: Look | None, params: TrackerParams) -> bool:
+        """``d`` lies inside the position and angle gates, and, unless it lies within
+        the least gates (``gate_min_px``, ``gate_min_deg``), does not look unlike the line.
+
+        The gates widen while a line coasts, enough to take in another rope; the
+        least gates do not, and there the look is no test: a target fading into
+        a silt cloud and out again changes its look fast, not its place.
+        """
         scale = _noise_scale(d, params)
         dx, sx = self.x.innovation(float(d.steering_x_px), scale)
         da, sa = self.a.innovation(float(d.angle_deg), scale)
-        return (abs(dx) <= max(params.gate_min_px, params.gate_sigma * sx)
-                and abs(da) <= max(params.gate_min_deg, params.gate_sigma * sa))
+        if not (abs(dx) <= max(params.gate_min_px, params.gate_sigma * sx)
+                and abs(da) <= max(params.gate_min_deg, params.gate_sigma * sa)):
+            return False
+        return ((abs(dx) <= params.gate_min_px and abs(da) <= params.gate_min_deg)
+                or _alike(look, self.look, params) is not False)
 
     def correct(self, d: Detection, look: Look | None, params: TrackerParams) -> None:
         scale = _noise_scale(d, params)
@@ -595,7 +605,7 @@ class Tracker:
         """Tracking or coasting: correct the track, or coast and grow a challenger.
         Returns whether a reliable detection was gated out."""
         p = self.params
-        if usable and self._track.accepts(d, p):
+        if usable and self._track.accepts(d, look, p):
             self._track.correct(d, look, p)
             self._track.streak += 1
             self._misses = 0
@@ -655,7 +665,7 @@ class Tracker:
         """
         p = self.params
         c = self._candidate
-        if c is not None and c.accepts(d, p):
+        if c is not None and c.accepts(d, look, p):
             c.correct(d, look, p)
             c.streak += 1
         else:

@@ -244,13 +244,13 @@ def test_evaluate_tracking_main_runs_on_a_tiny_subset(capsys):
 
 def frame(cable_x_px: float | None = 300.0, gaps=(), rope_x_px: float | None = None,
           rope_contrast: float = -45.0, rope_width_px: float = 20.0, seed: int = 0,
-          noise_sigma: float = 2.0, **spec) -> np.ndarray:
-    """A natural-light frame: a cable (8 px, contrast 40) unless ``cable_x_px`` is None,
+          noise_sigma: float = 2.0, contrast: float = 40.0, **spec) -> np.ndarray:
+    """A natural-light frame: a cable (8 px, ``contrast``) unless ``cable_x_px`` is None,
     and optionally a second, straight line that is not the target (a rope)."""
     gray, _ = render_scene(SceneSpec(
         target="cable" if cable_x_px is not None else "none",
         steering_x_px=cable_x_px if cable_x_px is not None else 320.0, width_px=8.0,
-        contrast=40.0, noise_sigma=noise_sigma, gaps=gaps, line_distractor_x_px=rope_x_px,
+        contrast=contrast, noise_sigma=noise_sigma, gaps=gaps, line_distractor_x_px=rope_x_px,
         line_distractor_contrast=rope_contrast, line_distractor_width_px=rope_width_px,
         seed=seed, layout_seed=0, **spec))
     return gray
@@ -376,3 +376,21 @@ def test_threshold_prior_raises_the_contrast_offset_to_a_share_of_the_track_cont
     off = Tracker(TrackerParams(threshold_prior=False))
     run(off, [frame(300.0, seed=i) for i in range(4)])
     assert off.prior().contrast_gray is None
+
+
+def test_a_coasting_track_takes_in_a_faded_target_at_its_place_but_not_another_line():
+    params = TrackerParams(roi=False, coast_frames=30)
+    before = [frame(300.0, seed=i) for i in range(6)]
+    hidden = [frame(300.0, gaps=((0.0, 1.0),), seed=10 + i) for i in range(12)]
+    rope = [frame(None, rope_x_px=400.0, seed=30 + i) for i in range(3)]
+    got = run(Tracker(params), before + hidden + rope)
+    assert all(d.reliable for d, _ in got[-3:])
+    assert [s.state for _, s in got[-3:]] == ["coasting"] * 3
+    # Position alone: the widened gate of the coasting track takes the rope in.
+    blind = run(Tracker(params), before + hidden + rope, with_look=False)
+    assert any(s.state == "tracking" and abs(s.raw_steering_x_px - 400.0) < 5.0
+               for _, s in blind[-3:])
+    faded = [frame(301.0, seed=40 + i, contrast=14.0) for i in range(3)]
+    back = run(Tracker(params), before + hidden + faded)
+    assert line_look(faded[0], back[-3][0]).contrast_gray < 0.5 * back[5][1].contrast_gray
+    assert back[-3][1].state == "tracking"
