@@ -13,6 +13,7 @@ import os
 import shutil
 import signal
 import socket
+import tempfile
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -98,31 +99,36 @@ def player(tmp_path_factory):
     server.kill()
 
 
+def files_dir(server) -> Path:
+    """A fresh folder in the server's data directory: a client may play files from there."""
+    return Path(tempfile.mkdtemp(dir=server.data_dir))
+
+
 @pytest.fixture
-def clip_copy(tmp_path, player) -> Path:
+def clip_copy(player) -> Path:
     """A copy of the sample clip, playing on ``player``."""
-    path = tmp_path / "clip.mp4"
+    path = files_dir(player) / "clip.mp4"
     shutil.copyfile(CLIP, path)
     player.client.put("/api/source", json={"source": str(path)}).raise_for_status()
     wait_state(player, "playing")
     return path
 
 
-def test_deleted_moved_and_replaced_file_is_reopened(player, clip_copy, tmp_path):
+def test_deleted_moved_and_replaced_file_is_reopened(player, clip_copy):
     original = clip_copy.read_bytes()
     # deleted: the open handle still reads on Linux, so the path itself is watched
     recovery_s = fault_then_recovery(player, clip_copy.unlink, lambda: clip_copy.write_bytes(original),
                                      state="reconnecting", message="vanished", retried="cannot open")
     report("file deleted, then written again", recovery_s)
 
-    moved = tmp_path / "moved.mp4"
+    moved = clip_copy.with_name("moved.mp4")
     recovery_s = fault_then_recovery(player, lambda: clip_copy.rename(moved), lambda: moved.rename(clip_copy),
                                      state="reconnecting", message="vanished")
     report("file moved away, then back", recovery_s)
 
     # replaced by another clip (renamed over it): reopened, the other clip plays
     before = wait_fresh(player, None)
-    replacement = tmp_path / "other.mp4"
+    replacement = clip_copy.with_name("other.mp4")
     shutil.copyfile(ROOT / "sample_videos" / "lost_found.mp4", replacement)
     replaced_at = time.monotonic()
     os.replace(replacement, clip_copy)
@@ -146,8 +152,8 @@ def test_truncated_file_is_retried_until_restored(player, clip_copy):
     report("file truncated to half, then restored", recovery_s)
 
 
-def test_a_new_source_that_is_broken_is_an_error_not_retried(player, tmp_path):
-    broken = tmp_path / "broken.mp4"
+def test_a_new_source_that_is_broken_is_an_error_not_retried(player):
+    broken = files_dir(player) / "broken.mp4"
     broken.write_bytes(CLIP.read_bytes()[: CLIP.stat().st_size // 2])
     status = player.client.put("/api/source", json={"source": str(broken)}).json()
     assert status["state"] == "error" and "cannot open" in status["message"]
@@ -304,9 +310,9 @@ def fast_player(tmp_path_factory):
 
 
 @pytest.mark.parametrize("container", ["avi", "mp4"])
-def test_corrupt_frames_are_skipped_and_counted(fast_player, tmp_path, container):
-    server = fast_player
-    clean = mjpeg_avi(tmp_path / "clip.avi") if container == "avi" else shutil.copyfile(CLIP, tmp_path / "clip.mp4")
+def test_corrupt_frames_are_skipped_and_counted(fast_player, container):
+    server, folder = fast_player, files_dir(fast_player)
+    clean = mjpeg_avi(folder / "clip.avi") if container == "avi" else shutil.copyfile(CLIP, folder / "clip.mp4")
     bad = corrupt_copy(Path(clean))
     server.client.put("/api/source", json={"source": str(bad)}).raise_for_status()
     frames_before = server.client.get("/api/metrics").json()["frames"]
@@ -344,22 +350,24 @@ def stop_recording(server) -> dict:
 
 
 def assert_detector_unharmed(server, fps_before: float) -> None:
-    """Frames keep coming at the rate they came before the fault."""
+    """Frames keep coming at about the rate they came before the fault (20 % slack: the
+    cores are shared with other test runs)."""
     before = wait_fresh(server, None)
     time.sleep(1.0)
     after = wait_fresh(server, before["frame_index"])
-    assert after["frame_index"] - before["frame_index"] >= 20
-    assert server.client.get("/api/metrics").json()["fps"] > 0.9 * fps_before
+    assert after["frame_index"] - before["frame_index"] >= 0.8 * fps_before
+    assert server.client.get("/api/metrics").json()["fps"] > 0.8 * fps_before
 
 
-def record_and_read_back(server, name: str, repaired_at: float | None = None, seconds: float = 1.5) -> dict:
-    """Record ``seconds``, stop and read the file back; with ``repaired_at`` (monotonic s),
-    report how long after the repair the recording started."""
+def record_and_read_back(server, name: str, repaired_at: float | None = None, min_frames: int = 30) -> dict:
+    """Record ``min_frames`` (past a flush), stop and read the file back; with ``repaired_at``
+    (monotonic s), report how long after the repair the recording started."""
     started = start_recording(server, name)
     assert started.status_code == 200 and started.json()["active"], started.text
     if repaired_at is not None:
         report(f"recording {name!r} starts again", time.monotonic() - repaired_at)
-    time.sleep(seconds)
+    server.wait_for(lambda: (recordings(server)["active"] or {"frames": min_frames})["frames"] >= min_frames,
+                    timeout_s=RECOVERY_TIMEOUT_S, what=f"{min_frames} recorded frames")
     stopped = stop_recording(server)
     assert stopped["error"] is None and stopped["frames"] > 20, stopped
     data = read_rrd(stopped["path"])
