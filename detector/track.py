@@ -3,7 +3,7 @@
 The paper's next step is multi-frame processing that keeps short-term invariant
 features of past detections. :class:`Tracker` keeps the line's state (steering
 column at the middle row, angle from vertical, and their rates) in two
-independent constant-velocity Kalman filters, gates each new reliable
+independent Kalman filters (constant acceleration by default), gates each new reliable
 detection against the prediction, and runs a small state machine with
 hysteresis:
 
@@ -98,7 +98,7 @@ class TrackerParams:
         (a line fitted to fewer points scatters more). Off by default: it did not
         change the jitter/lag trade-off measurably.
     roi : bool
-        Offer a region of interest in :meth:`Tracker.prior` while tracking.
+        Offer a region of interest in :meth:`Tracker.prior` while tracking or coasting.
     roi_min_half_width_px : float
         Least half-width of that band around the predicted line, px.
     adaptive_polarity : bool
