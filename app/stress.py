@@ -8,8 +8,9 @@ Runs ``cabletrack serve`` on a sample clip in real time (30 fps) over loopback, 
    stall is not hidden by the requests it held back);
 3. loaded (``--duration-s``): the same plus, per kind, one WebSocket client (``?arrays=1``, the
    largest messages, as the web page asks) and one MJPEG client that never read. The RSS
-   growth they cause is the growth from the control's end to this phase's end, less the
-   control's own trend over as long: the server also grows slowly with no client at all.
+   growth from the control's end (just before they connect) to this phase's end bounds what
+   they cost from above: it also holds the server's own slow drift, which the control's
+   growth shows, and the control has already absorbed the readers' warm-up.
 
 The fps comes from the server's own frame index and capture times, the RSS from its process.
 Targets: loaded fps within 10 % of unloaded; every reader keeps receiving frames; the
@@ -135,11 +136,9 @@ def figures(result: dict, load: Load) -> dict:
     fps_unloaded, fps_loaded = _fps(unloaded), _fps(loaded)
     rss_loaded, rss_control = _rss_at(result["rss"], loaded), _rss_at(result["rss"], control)
     growth_loaded, growth_control = rss_loaded[-1] - rss_loaded[0], rss_control[-1] - rss_control[0]
-    # From before the never-reading clients connected to the end, less the control's trend over
-    # as long: what they cost, including their connections and the settling time.
-    slow_s = loaded[1]["at"] - control[1]["at"]
-    growth_slow = (rss_loaded[-1] - rss_control[-1]
-                   - growth_control * slow_s / (control[1]["at"] - control[0]["at"]))
+    # From just before the never-reading clients connected to the end: their connections, the
+    # settling time and the whole phase. Not detrended: the drift is too uneven to extrapolate.
+    growth_slow = rss_loaded[-1] - rss_control[-1]
     steering = {"rate_hz": load.steering_rate_hz, **result["steering"].window(loaded[0]["at"], loaded[1]["at"])}
     stream_end = loaded[1]["metrics"]["sinks"]["stream"]
     ws, mjpeg = _readers(result["ws"]), _readers(result["mjpeg"])
@@ -226,8 +225,8 @@ def format_figures(f: dict) -> str:
         + f", end {rss[4]:.1f} ({r['loaded_growth']:+.1f}); control {r['control_start_end'][0]:.1f} -> "
         f"{r['control_start_end'][1]:.1f} ({r['control_growth']:+.1f}); unloaded {r['unloaded_start_end'][0]:.1f} -> "
         f"{r['unloaded_start_end'][1]:.1f}",
-        f"  growth from never-readers {r['slow_clients_growth']:+.1f} MB (control end to loaded end, "
-        f"less the control's own trend)",
+        f"  growth from never-readers {r['slow_clients_growth']:+.1f} MB at most (from the control's end, "
+        f"before they connected, to the loaded end; the server's own drift included)",
         f"  CPU, % of one core        server {cpu['server']:.0f}, readers {cpu['readers']:.0f}, steering load "
         f"{cpu['steering_load']:.0f}; the whole machine {cpu['machine']:.0f} of {100 * psutil.cpu_count()}",
         f"  readers' loop lag ms      p50 / p99 / max {_ms(f['readers_loop_lag_ms'], ('p50', 'p99', 'max'))}",

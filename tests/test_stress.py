@@ -19,7 +19,7 @@ WS_CLIENTS, MJPEG_CLIENTS, STEERING_RATE_HZ = 6, 3, 50.0
 # Six of each kind. Were the server to buffer a copy of every frame for each (an MJPEG part
 # is about 13 KB, a WebSocket message with arrays about 19 KB, 30 of each a second), they
 # would add about 30 MB (MJPEG) and 45 MB (WebSocket) in the 13 s from their connecting to
-# the end; the bound leaves room for the server's own drift.
+# the end; the bound leaves room for the server's own drift, which the figure includes.
 SLOW_CLIENTS = 6
 SLOW_GROWTH_BOUND_MB = 8.0
 
