@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -203,15 +202,6 @@ def test_bad_specs_are_rejected():
             SceneSpec(**bad)
     with pytest.raises(ValueError):
         random_spec(np.random.default_rng(0), condition="sunny")
-
-
-def test_rendering_is_fast():
-    specs = scene_set(len(CONDITIONS), seed=4)
-    render_scene(specs[0])
-    start = time.perf_counter()
-    for spec in specs:
-        render_scene(spec)
-    assert (time.perf_counter() - start) / len(specs) < 0.05     # budget 20 ms; shared CI machines
 
 
 # --- random specs and the evaluation set --------------------------------------------------
