@@ -204,13 +204,16 @@ def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.nd
 
 @njit(cache=True, nogil=True, inline="always")
 def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok):
+    # Written whether kept or not, and counted only if kept: whether a noisy run is
+    # kept is a coin toss that a branch would mispredict half the time.
+    if n >= points.shape[0]:
+        return n
     width = last - start + 1
-    if (width_min <= width <= width_max and start >= first_ok and last <= last_ok
-            and n < points.shape[0]):
-        points[n, 0] = row
-        points[n, 1] = 0.5 * (start + last)
-        return n + 1
-    return n
+    kept = ((width_min <= width) & (width <= width_max) & (start >= first_ok)
+            & (last <= last_ok))
+    points[n, 0] = row
+    points[n, 1] = 0.5 * (start + last)
+    return n + kept
 
 
 @njit(cache=True, nogil=True)
@@ -225,6 +228,11 @@ def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, d
     row_limit = noisy_max if noisy_max > 0 else padded
     eight = np.uint64(8)
     one = np.uint64(1)
+    # Without gap bridging a lone on-pixel can never be part of a kept run (width_min
+    # >= 2), so it is cleared before the scan: on a noisy mask, as the paper's mean
+    # threshold gives, that removes about half the run ends, each a likely branch miss.
+    # With bridging it might be bridged into a run, so every pixel is kept.
+    clear_lone = gap_max == 0
     n = 0
     bypassed = 0
     for r in range(n_rows):
@@ -232,10 +240,17 @@ def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, d
         row = np.float32(r * row_step)
         start = -1     # the open run, possibly bridging small gaps: [start, last]
         last = -1
-        previous = np.uint64(0)
+        previous = np.uint64(0)       # last pixel of the previous word, as scanned
+        previous_raw = np.uint64(0)   # and as in the mask
         base = r * words_per_row
         for w in range(words_per_row):
             word = words[base + w]
+            if clear_lone:
+                following = words[base + w + 1] & one if w + 1 < words_per_row else np.uint64(0)
+                neighbours = ((word << eight) | previous_raw | (word >> eight)
+                              | (following << np.uint64(56)))
+                previous_raw = word >> np.uint64(56)
+                word &= neighbours
             # Byte k of `changes` is 1 where pixel 8w + k differs from the pixel before it.
             changes = word ^ ((word << eight) | previous)
             previous = word >> np.uint64(56)
