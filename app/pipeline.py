@@ -8,11 +8,14 @@ stream slow to answer never holds the worker; a read that hangs is bounded by th
 stream's read timeout (app/sources.py).
 
 After each detection a :class:`detector.track.Tracker` is updated with ``dt`` from the
-capture times. It is reset when the source switches, on a seek, after a gap of more than
-``TRACK_MAX_GAP_S`` (pause, reconnect), when the frame shape changes and when a params
-change alters the polarity. Its prior is not fed back into the next detection: on the
-bundled clips it did not lower the error (README, "Tracking across frames") and it would
-let the track's polarity override the params' own.
+capture times and the gray frame (for the line's look). It is reset when the source
+switches, on a seek, after a gap of more than ``TRACK_MAX_GAP_S`` (pause, reconnect),
+when the frame shape changes and when a params change alters the polarity. With
+``track_priors`` (the default) its prediction goes into the next detection: the band
+around the predicted line, the polarity (only when the params say ``auto``) and the
+line's contrast. On the generator's hard streams that cut false-reliable frames from
+171 to 0 of 509 and the jitter five-fold (README, "Tracking across frames"); without
+it every frame is detected on its own.
 """
 
 from __future__ import annotations
@@ -192,8 +195,10 @@ class Pipeline:
 
     def __init__(self, store: ParamsStore, *, stale_after_ms: float = 500.0,
                  as_fast_as_possible: bool = False, loop: bool = True, folder_fps: float = 10.0,
-                 open_source_fn: Callable[..., FrameSource] = open_source):
+                 open_source_fn: Callable[..., FrameSource] = open_source,
+                 track_priors: bool = True):
         self.store = store
+        self._track_priors = track_priors
         self.steering = SteeringStore(stale_after_ms)
         self.as_fast_as_possible = as_fast_as_possible
         self._open_options = {"loop": loop, "folder_fps": folder_fps}
@@ -418,7 +423,9 @@ class Pipeline:
         try:
             gray = as_gray(frame.image)
             t_gray = time.perf_counter()
-            detection = self._detector.detect(gray)
+            dt_s = self._track_step(t_read, gray.shape)
+            prior = self._tracker.prior() if self._track_priors else None
+            detection = self._detector.detect(gray, prior=prior)
         except Exception as exc:
             self.detector_errors += 1
             if self.detector_errors <= 5:
@@ -429,7 +436,7 @@ class Pipeline:
             if self._step_pending:
                 self._step_pending = False
         t_detect = time.perf_counter()
-        track = self._track(detection, t_read)
+        track = self._tracker.update(detection, dt_s, gray=gray)
         index = self._frame_index
         summary = {"frame_index": index, "source_frame": frame.position, "captured_at": captured_at,
                    "video_time_s": frame.video_time_s, "source_fps": self._source.fps,
@@ -449,15 +456,15 @@ class Pipeline:
         self._latency_ms.append(stage_ms["total"])
         self._detect_ms.append(stage_ms["detect"])
 
-    def _track(self, detection: Detection, t_read: float) -> TrackState:
+    def _track_step(self, t_read: float, shape: tuple[int, ...]) -> float:
+        """Seconds since the last tracked frame; resets the tracker first when the track
+        cannot carry over (first frame, a gap, a new frame shape), before its prior is used."""
         last, self._last_capture = self._last_capture, t_read
-        shape, self._track_shape = self._track_shape, tuple(detection.frame_shape)
-        if last is None or t_read - last > TRACK_MAX_GAP_S or shape != self._track_shape:
+        previous_shape, self._track_shape = self._track_shape, tuple(shape)
+        if last is None or t_read - last > TRACK_MAX_GAP_S or previous_shape != self._track_shape:
             self._tracker.reset()
-            dt = 0.0
-        else:
-            dt = max(0.0, t_read - last)
-        return self._tracker.update(detection, dt)
+            return 0.0
+        return max(0.0, t_read - last)
 
     def _reset_track(self) -> None:
         self._last_capture = None  # the next frame resets the tracker, in the worker

@@ -45,7 +45,8 @@ class Service:
                                  as_fast_as_possible=settings.as_fast_as_possible,
                                  loop=settings.loop, folder_fps=settings.folder_fps,
                                  open_source_fn=functools.partial(open_bounded,
-                                                                  max_pixels=settings.max_image_pixels))
+                                                                  max_pixels=settings.max_image_pixels),
+                                 track_priors=settings.track_priors)
         self.stream = StreamHub(settings.jpeg_quality)
         self.rerun: RerunSink | None = None
         self.web_assets = WebViewerAssets(settings.data_dir / "cache")

@@ -32,6 +32,8 @@ class Settings(BaseSettings):
     data_dir: Path = Field(Path("data"), description="Presets, recordings and cached viewer assets")
     preset: str = Field("default", description="Initial params: paper, default or a saved preset")
     stale_after_ms: float = Field(500.0, gt=0, description="Steering older than this is reported stale")
+    track_priors: bool = Field(True, description="Feed the tracker's prediction (band, polarity, contrast) "
+                                                 "into the next detection; off: every frame on its own")
     max_upload_mb: float = Field(25.0, gt=0, description="Largest image accepted by POST /api/detect")
     max_video_upload_mb: float = Field(500.0, gt=0,
                                        description="Largest video accepted by POST /api/source/upload")
