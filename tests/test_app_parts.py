@@ -216,3 +216,54 @@ def test_steering_store_goes_stale_by_age():
     time.sleep(0.08)
     assert json.loads(store.json())["stale"] is True
     assert dumps({"n": np.int64(3), "a": np.arange(2)}) == '{"n":3,"a":[0,1]}'
+
+
+# --- the worker feeds the tracker's prior back ----------------------------------------------------
+
+class _Collect(QueuedSink):
+    def __init__(self, wanted: int):
+        super().__init__("collect", max_frames=1000)
+        self.results: list = []
+        self.done = threading.Event()
+        self._wanted = wanted
+
+    def handle_frame(self, frame):
+        self.results.append(frame)
+        if len(self.results) >= self._wanted:
+            self.done.set()
+
+
+def _far_from_line_px(result) -> float:
+    """Largest distance along the row of a feature point from the frame's detected line."""
+    d = result.detection
+    if not d.found or len(d.features) == 0:
+        return 0.0
+    rows, cols = d.features[:, 0], d.features[:, 1]
+    return float(np.abs(cols - (d.slope * rows + d.intercept_px)).max())
+
+
+@pytest.mark.parametrize("track_priors", [True, False])
+def test_worker_feeds_the_track_back_only_when_asked(track_priors):
+    from app.pipeline import Pipeline
+    pipeline = Pipeline(ParamsStore(DetectorParams.default()), as_fast_as_possible=True,
+                        track_priors=track_priors)
+    sink = _Collect(wanted=120)
+    sink.start()
+    pipeline.add_sink(sink)
+    pipeline.start(resolve("synthetic:crossing_rope"))
+    try:
+        assert sink.done.wait(60), pipeline.status()
+    finally:
+        pipeline.stop()
+        sink.close()
+    results = sink.results[:120]
+    # Frames detected while a track already stood (its prior existed when they were detected).
+    tracked = [r for before, r in zip(results, results[1:])
+               if before.track.state == "tracking" and r.track.state == "tracking"]
+    assert len(tracked) >= 10
+    far = [_far_from_line_px(r) for r in tracked]
+    if track_priors:
+        # Only the band around the predicted line votes: marine snow and the rope elsewhere don't.
+        assert max(far) < 150.0, far
+    else:
+        assert sum(f > 150.0 for f in far) >= len(far) // 4, far
