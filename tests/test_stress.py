@@ -45,7 +45,9 @@ def test_every_reader_kept_receiving_frames(figures):
         readers = figures[key]
         assert readers["clients"] == clients
         assert readers["min"] > 0, f"a {key} client got nothing"
-        assert readers["min"] <= readers["median"] <= figures["frames_served"]
+        # frames_served is a difference of frame indices; a reader may also hold the frame of
+        # the first snapshot, so it can count one more.
+        assert readers["min"] <= readers["median"] <= figures["frames_served"] + 1
         # Generous: a reader stalled for good would wait the whole 23 s of the two phases.
         assert readers["max_gap_s"] < 5.0
 
