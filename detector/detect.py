@@ -329,15 +329,20 @@ class Detector:
             line = hough.link(ws.points[slot], scan[0], ws.tables, ws.accumulators[slot],
                               ws.scratch, params.intercept_window_bins,
                               REFINE_ITERATIONS if params.refine else 0, ws.masks[slot])
-            found.append((slot, name, scan, line))
+            found.append((slot, name, scan, line, self._reliability(scan, line)))
             features_s += t1 - t0
             hough_s += time.perf_counter() - t1
-        preferred = getattr(prior, "polarity", None) if prior is not None else None
-        slot, name, scan, line = max(found, key=lambda c: self._rank(c[2], c[3], c[1] == preferred))
+        if len(found) == 1:
+            chosen = found[0]
+        else:
+            # Reliable first, then the prior's polarity, then votes x margin.
+            preferred = getattr(prior, "polarity", None) if prior is not None else None
+            chosen = max(found, key=lambda c: (c[4][0], c[1] == preferred, c[3].votes * c[4][2]))
+        slot, name, scan, line, reliability = chosen
         timings = {"threshold": (after_threshold - start) * 1e3, "features": features_s * 1e3,
                    "hough": hough_s * 1e3}
-        detection = self._report(ws, slot, name, scan, line, mean_level, offset, histogram,
-                                 with_accumulator, timings)
+        detection = self._report(ws, slot, name, scan, line, reliability, mean_level, offset,
+                                 histogram, with_accumulator, timings)
         timings["total"] = (time.perf_counter() - start) * 1e3
         return detection
 
@@ -369,19 +374,13 @@ class Detector:
                     and fraction * margin >= p.min_line_score)
         return reliable, fraction, margin
 
-    def _rank(self, scan: tuple[int, int, int], line: hough.Link, preferred: bool
-              ) -> tuple[bool, bool, float]:
-        """Order of candidates for polarity "auto": reliable first, then the prior's
-        polarity (``preferred``), then votes x margin."""
-        reliable, _, margin = self._reliability(scan, line)
-        return reliable, preferred, line.votes * margin
-
     def _report(self, ws: _Workspace, slot: int, polarity: str, scan: tuple[int, int, int],
-                line: hough.Link, mean_level: float, offset: float, histogram: np.ndarray,
-                with_accumulator: bool, timings_ms: dict[str, float]) -> Detection:
+                line: hough.Link, reliability: tuple[bool, float, float], mean_level: float,
+                offset: float, histogram: np.ndarray, with_accumulator: bool,
+                timings_ms: dict[str, float]) -> Detection:
         n, rows_used, rows_bypassed = scan
         rows, cols = ws.shape
-        reliable, fraction, margin = self._reliability(scan, line)
+        reliable, fraction, margin = reliability
         found = line.votes >= MIN_LINE_POINTS
         points = ws.points[slot][:n].copy()
         mask = ws.masks[slot][:n].copy() if found else np.zeros(n, np.bool_)
