@@ -233,6 +233,12 @@ def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, d
     # threshold gives, that removes about half the run ends, each a likely branch miss.
     # With bridging it might be bridged into a run, so every pixel is kept.
     clear_lone = gap_max == 0
+    high = np.uint64(56)
+    # One row's words between two zero words, as scanned, and where each changes: computed
+    # for the whole row first, these loops carry no dependency and compile to SIMD, so the
+    # scan below only stops at words that change.
+    scanned = np.zeros(words_per_row + 2, np.uint64)
+    changed = np.empty(words_per_row, np.uint64)
     n = 0
     bypassed = 0
     for r in range(n_rows):
@@ -240,20 +246,25 @@ def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, d
         row = np.float32(r * row_step)
         start = -1     # the open run, possibly bridging small gaps: [start, last]
         last = -1
-        previous = np.uint64(0)       # last pixel of the previous word, as scanned
-        previous_raw = np.uint64(0)   # and as in the mask
         base = r * words_per_row
         for w in range(words_per_row):
-            word = words[base + w]
-            if clear_lone:
-                following = words[base + w + 1] & one if w + 1 < words_per_row else np.uint64(0)
-                neighbours = ((word << eight) | previous_raw | (word >> eight)
-                              | (following << np.uint64(56)))
-                previous_raw = word >> np.uint64(56)
-                word &= neighbours
-            # Byte k of `changes` is 1 where pixel 8w + k differs from the pixel before it.
-            changes = word ^ ((word << eight) | previous)
-            previous = word >> np.uint64(56)
+            scanned[w + 1] = words[base + w]
+        if clear_lone:
+            for w in range(words_per_row):
+                word = words[base + w]
+                neighbours = ((word << eight) | (scanned[w] >> high) | (word >> eight)
+                              | (scanned[w + 2] << high))
+                changed[w] = word & neighbours
+            for w in range(words_per_row):
+                scanned[w + 1] = changed[w]
+        # Byte k of `changed[w]` is 1 where pixel 8w + k differs from the pixel before it.
+        for w in range(words_per_row):
+            changed[w] = scanned[w + 1] ^ ((scanned[w + 1] << eight) | (scanned[w] >> high))
+        for w in range(words_per_row):
+            changes = changed[w]
+            if not changes:
+                continue
+            word = scanned[w + 1]
             while changes:
                 bit = trailing_zeros(changes)
                 changes &= changes - one
@@ -269,8 +280,8 @@ def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, d
                     last = c - 1
             if n - row_first_point > row_limit:
                 break  # the row is bypassed whatever the rest of it holds
-        if previous and w == words_per_row - 1:
-            last = padded - 1
+        if scanned[words_per_row] >> high and w == words_per_row - 1:
+            last = padded - 1  # the row ends on target: its last run closes at the edge
         if start >= 0:
             n = _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok)
         if n - row_first_point > row_limit:
