@@ -39,15 +39,19 @@ def test_no_errors(figures):
     assert figures["targets"]["no errors"] is True
 
 
+SNAPSHOT_SLACK_FRAMES = 5
+
+
 def test_every_reader_kept_receiving_frames(figures):
     assert figures["frames_served"] > 0
     for key, clients in (("ws_messages", WS_CLIENTS), ("mjpeg_frames", MJPEG_CLIENTS)):
         readers = figures[key]
         assert readers["clients"] == clients
         assert readers["min"] > 0, f"a {key} client got nothing"
-        # frames_served is a difference of frame indices; a reader may also hold the frame of
-        # the first snapshot, so it can count one more.
-        assert readers["min"] <= readers["median"] <= figures["frames_served"] + 1
+        # frames_served is a difference of frame indices read by the snapshots, and the readers'
+        # counts are reset and copied a few HTTP round trips away from them: at 30 fps a reader
+        # can count a few frames more than the indices say.
+        assert readers["min"] <= readers["median"] <= figures["frames_served"] + SNAPSHOT_SLACK_FRAMES
         # Generous: a reader stalled for good would wait the whole 23 s of the two phases.
         assert readers["max_gap_s"] < 5.0
 
