@@ -28,16 +28,13 @@ import numpy as np
 import psutil
 import websockets
 
+from app.api.stream import BOUNDARY
+from app.rerun_web import free_port
+
 ROOT = Path(__file__).resolve().parent.parent
 HOST = "127.0.0.1"
-MJPEG_BOUNDARY = b"--frame\r\n"  # app/api/stream.py's BOUNDARY
+MJPEG_BOUNDARY = f"--{BOUNDARY}\r\n".encode()
 SLOW_CLIENT_RCVBUF_BYTES = 4096  # a never-reading client's socket fills after a frame or two
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind((HOST, 0))
-        return sock.getsockname()[1]
 
 
 def percentiles_ms(samples_ms: list[float]) -> dict[str, float | None]:
