@@ -144,9 +144,7 @@ class _Workspace:
         self.hist4 = np.zeros((4, 256), np.int64)
         self.diff_hist = np.zeros(256, np.int64)
         self.background = np.zeros((scanned_rows, cols), np.uint8)
-        # The scan reads whole 64-bit words; padding columns stay 0 and mean "off target".
-        self.mask_padded = np.zeros((scanned_rows, -(-cols // 8) * 8), np.uint8)
-        self.mask = self.mask_padded[:, :cols]
+        self.reference = np.zeros((scanned_rows, cols), np.uint8)
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
@@ -293,7 +291,6 @@ class Detector:
         rows, cols = gray.shape
         ws = self._workspace_for(params, rows, cols)
 
-        processed = gray[::params.row_step]
         histogram, mean_level, sigma = features.row_statistics(
             gray, 1 if params.threshold_rows == "all" else params.row_step,
             params.threshold_mode == "background", ws.hist4, ws.diff_hist)
@@ -304,11 +301,8 @@ class Detector:
             prior_contrast = getattr(prior, "contrast_gray", None) if prior is not None else None
             if prior_contrast is not None:
                 offset = max(offset, PRIOR_CONTRAST_SHARE * float(prior_contrast))
-            # One polarity turns the background into its own mask in place: a frame-sized
-            # buffer less to bring into the cache. "auto" needs it twice, so keeps a copy.
             background = features.running_background(
-                processed, params.background_window_px,
-                ws.background if polarity == "auto" else ws.mask)
+                gray, params.row_step, params.background_window_px, ws.background)
         after_threshold = time.perf_counter()
 
         candidates = ("dark", "bright") if polarity == "auto" else (polarity,)
@@ -316,10 +310,13 @@ class Detector:
         found = []
         for slot, name in enumerate(candidates):
             t0 = time.perf_counter()
-            features.target_mask(processed, POLARITY_SIGNS[name], mean_level, background,
-                                 offset, ws.mask)
-            scan = features.scan_mask(
-                ws.mask_padded, cols=cols, row_step=params.row_step,
+            # One polarity shifts the background into its own reference in place: a
+            # frame-sized buffer less to bring into the cache. "auto" needs it twice.
+            reference = features.on_target_reference(
+                POLARITY_SIGNS[name], mean_level, background, offset,
+                ws.reference if background is None or polarity == "auto" else background)
+            scan = features.scan_rows(
+                gray, row_step=params.row_step, sign=POLARITY_SIGNS[name], reference=reference,
                 width_min_px=params.width_min_px, width_max_px=params.width_max_px,
                 gap_max_px=params.gap_max_px, noisy_row_max_points=params.noisy_row_max_points,
                 drop_edge_runs=params.drop_edge_runs, points=ws.points[slot])

@@ -6,12 +6,13 @@ in three steps, each on the processed rows only:
 
 1. ``row_statistics``: gray-level histogram (the paper's threshold is its mean)
    and a robust estimate of the sensor noise.
-2. ``running_background`` and ``target_mask``: 1 where a pixel is on the
-   target's side, with OpenCV's SIMD primitives: a global threshold, or a
-   running background along each row.
-3. ``scan_mask``: the run-length scan, compiled with numba. It reads the mask
-   64 bits (eight pixels) at a time and only stops where the mask changes, so
-   its cost follows the number of run ends, not the frame's area.
+2. ``running_background`` and ``on_target_reference``: the gray level each
+   pixel is compared with: the global threshold, or a running background along
+   each row shifted by the contrast offset, with OpenCV's SIMD primitives.
+3. ``scan_rows``: the run-length scan, compiled with numba. It compares one row
+   at a time with its reference (a row-sized mask, never a frame-sized one),
+   reads that mask 64 bits (eight pixels) at a time and only stops where it
+   changes, so its cost follows the number of run ends, not the frame's area.
 
 All steps write into caller-owned buffers: a frame allocates nothing in
 proportion to its size.
@@ -110,40 +111,53 @@ def row_statistics(gray: np.ndarray, row_step: int, with_noise: bool, hist4: np.
     return histogram, float(mean_level), float(sigma)
 
 
-@njit(cache=True, nogil=True)
-def _correct_edge(row, out, half, scale, weight, inward):
-    # ``row`` and ``out`` run inward from one edge (a reversed view for the right edge).
-    # Column c mirrors k = half - c pixels g(1)..g(k); the odd extension has 2 g(0) - g(j)
-    # there instead, which adds scale * (k * g(0) - S(k)) to the window's mean,
-    # S(k) = g(1) + ... + g(k). The prefix sums go first so that the second loop has no
-    # carried dependency and compiles to SIMD; float32 is exact enough: a rounding
-    # boundary is at least 1 / (2 * window) away and the error is below 1e-4.
-    total = np.int32(0)
-    for j in range(1, half + 1):
-        total += row[j]
-        inward[half - j] = total
-    edge_level = np.float32(row[0])
-    for c in range(half):
-        value = np.float32(out[c]) + scale * (weight[c] * edge_level - inward[c]) + np.float32(0.5)
-        out[c] = np.uint8(min(max(value, np.float32(0.0)), np.float32(255.0)))
+@njit(cache=True, nogil=True, inline="always")
+def _add_edge_correction(out, mirrored, mirrored_sum, edge_level, scale):
+    # Adds scale * (k * g(edge) - S(k)) per column; no carried dependency, so SIMD.
+    for i in range(out.shape[0]):
+        value = (np.float32(out[i]) + scale * (mirrored[i] * edge_level
+                                               - np.float32(mirrored_sum[i])) + np.float32(0.5))
+        out[i] = np.uint8(min(max(value, np.float32(0.0)), np.float32(255.0)))
 
 
 @njit(cache=True, nogil=True)
-def _odd_border_correction(rows, background, half, window):
-    n_rows, cols = rows.shape
+def _odd_border_correction(gray, row_step, background, half, window):
+    # Column c < half mirrors k = half - c pixels g(1)..g(k); the odd extension has
+    # 2 g(0) - g(j) there instead, which adds scale * (k * g(0) - S(k)) to the window's
+    # mean, S(k) = g(1) + ... + g(k); the right edge likewise, inwards from its last
+    # column. float32 is exact enough: a rounding boundary is at least 1 / (2 * window)
+    # away and the error is below 1e-4.
+    cols = gray.shape[1]
     if cols <= 2 * half + 1:
         return  # the window spans the frame: no edge region to correct
     scale = np.float32(2.0 / window)
-    weight = np.empty(half, np.float32)  # k = half - c: pixels mirrored at column c
-    for c in range(half):
-        weight[c] = half - c
-    inward = np.empty(half, np.float32)  # S(half - c)
-    for r in range(n_rows):
-        _correct_edge(rows[r], background[r], half, scale, weight, inward)
-        _correct_edge(rows[r, ::-1], background[r, ::-1], half, scale, weight, inward)
+    left_k = np.empty(half, np.float32)   # k at column c: half - c
+    right_k = np.empty(half, np.float32)  # k at column cols - half + i: i + 1
+    # The sums are integers, and go first, to keep the int-to-float conversions and the
+    # correction itself out of the carried dependency.
+    left_sum = np.empty(half, np.int32)   # S(half - c)
+    right_sum = np.empty(half, np.int32)  # S(i + 1), inwards from the right edge
+    for i in range(half):
+        left_k[i] = half - i
+        right_k[i] = i + 1
+    for r in range(background.shape[0]):
+        row = gray[r * row_step]
+        total = np.int32(0)
+        for j in range(1, half + 1):
+            total += row[j]
+            left_sum[half - j] = total
+        total = np.int32(0)
+        for j in range(1, half + 1):
+            total += row[cols - 1 - j]
+            right_sum[j - 1] = total
+        out = background[r]
+        _add_edge_correction(out[:half], left_k, left_sum, np.float32(row[0]), scale)
+        _add_edge_correction(out[cols - half:], right_k, right_sum, np.float32(row[cols - 1]),
+                             scale)
 
 
-def running_background(rows: np.ndarray, window_px: int, out: np.ndarray) -> np.ndarray:
+def running_background(gray: np.ndarray, row_step: int, window_px: int,
+                       out: np.ndarray) -> np.ndarray:
     """Mean of a ``window_px``-wide window along each row, centred on each pixel.
 
     Beyond the frame's left and right edges the row is extended by point
@@ -154,52 +168,17 @@ def running_background(rows: np.ndarray, window_px: int, out: np.ndarray) -> np.
 
     Parameters
     ----------
-    rows : (n, cols) uint8 array
-        The processed rows (a strided view of the frame is fine).
+    gray : (rows, cols) C-contiguous uint8 array
+    row_step : int
+        The background is that of rows ``0, row_step, 2*row_step, ...``.
     window_px : int
         Window width, px (odd); wider than the widest target so the target barely moves it.
     out : (n, cols) uint8 array
         Receives the background (rounded to whole gray levels) and is returned.
     """
-    cv2.blur(rows, (window_px, 1), dst=out, borderType=cv2.BORDER_REFLECT_101)
-    _odd_border_correction(rows, out, window_px // 2, window_px)
+    cv2.blur(gray[::row_step], (window_px, 1), dst=out, borderType=cv2.BORDER_REFLECT_101)
+    _odd_border_correction(gray, row_step, out, window_px // 2, window_px)
     return out
-
-
-def target_mask(rows: np.ndarray, sign: int, threshold: float, background: np.ndarray | None,
-                contrast_offset: float, mask: np.ndarray) -> np.ndarray:
-    """1 where a pixel is on the target's side, else 0.
-
-    Parameters
-    ----------
-    rows : (n, cols) uint8 array
-        The processed rows.
-    sign : {DARK, BRIGHT}
-    threshold : float
-        Global gray-level threshold, used when ``background`` is None: dark targets
-        are ``< threshold``, bright ones ``> threshold`` (the paper's segmentation).
-    background : (n, cols) uint8 array or None
-        Local threshold from ``running_background``; a pixel is on target when it
-        is darker (brighter) than it by more than ``contrast_offset`` gray levels.
-        It may be ``mask`` itself, when one polarity is tried; otherwise it is left
-        unchanged, so both polarities can be tried on it.
-    mask : (n, cols) uint8 array
-        Receives the result and is returned. The difference from the background is
-        formed in it first: no third frame-sized buffer, whose cache misses cost
-        more than the pass itself.
-    """
-    if background is None:
-        if sign == DARK:
-            # g < t  <=>  g <= ceil(t) - 1 for integer g; OpenCV keeps g > floor(level).
-            level = math.ceil(threshold) - 1
-            return cv2.threshold(rows, level, 1, cv2.THRESH_BINARY_INV, dst=mask)[1]
-        return cv2.threshold(rows, math.floor(threshold), 1, cv2.THRESH_BINARY, dst=mask)[1]
-    if sign == DARK:
-        cv2.subtract(background, rows, dst=mask)
-    else:
-        cv2.subtract(rows, background, dst=mask)
-    # Saturated uint8 difference > floor(offset)  <=>  difference > offset.
-    return cv2.threshold(mask, math.floor(contrast_offset), 1, cv2.THRESH_BINARY, dst=mask)[1]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -216,12 +195,48 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok):
     return n + kept
 
 
+def on_target_reference(sign: int, threshold: float, background: np.ndarray | None,
+                        contrast_offset: float, out: np.ndarray) -> np.ndarray:
+    """The gray levels a pixel must lie below (dark) or above (bright) to be on target.
+
+    For integer gray levels ``g`` the comparison with the reference is exactly:
+    without a background, the paper's global threshold: dark ``g < threshold``,
+    bright ``g > threshold``; with a background, darker (brighter) than it by more
+    than ``contrast_offset`` gray levels. The offset is folded into the reference
+    with OpenCV's saturating arithmetic, so the scan compares uint8 with uint8,
+    which compiles to whole SIMD registers.
+
+    Parameters
+    ----------
+    sign : {DARK, BRIGHT}
+    threshold : float
+        Global threshold, gray levels in 0..255; used when ``background`` is None.
+    background : (n, cols) uint8 array or None
+        Running background of the processed rows (``running_background``).
+    contrast_offset : float
+        Least difference from the background, gray levels (>= 0).
+    out : (n, cols) uint8 array
+        Receives the reference and is returned: one row, shared by every row, for a
+        global threshold. It may be ``background`` itself.
+    """
+    if background is None:
+        # g < t  <=>  g < ceil(t);  g > t  <=>  g > floor(t).
+        level = math.ceil(threshold) if sign == DARK else math.floor(threshold)
+        out[:1].fill(level)
+        return out[:1]
+    shift = math.floor(contrast_offset)  # b - g > offset  <=>  b - g > floor(offset)
+    if sign == DARK:
+        return cv2.subtract(background, shift, dst=out)
+    return cv2.add(background, shift, dst=out)
+
+
 @njit(cache=True, nogil=True)
-def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, drop_edge_runs,
-               points):
-    n_rows, padded = mask.shape
-    words_per_row = padded // 8
-    words = mask.reshape(-1).view(np.uint64)
+def _scan_rows(gray, row_step, reference, bright, width_min, width_max, gap_max,
+               noisy_max, drop_edge_runs, points):
+    rows, cols = gray.shape
+    n_rows = -(-rows // row_step)
+    words_per_row = -(-cols // 8)
+    padded = words_per_row * 8
     # Edge runs end at the first or last column; the padding columns are always 0.
     first_ok, last_ok = (1, cols - 2) if drop_edge_runs else (0, padded)
     # A row never holds more than padded / 2 runs, so this limit never bypasses one.
@@ -234,10 +249,12 @@ def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, d
     # With bridging it might be bridged into a run, so every pixel is kept.
     clear_lone = gap_max == 0
     high = np.uint64(56)
-    # One row's words between two zero words, as scanned, and where each changes: computed
-    # for the whole row first, these loops carry no dependency and compile to SIMD, so the
-    # scan below only stops at words that change.
+    # One row's mask (one byte per pixel, 0 or 1) between two zero words, and where it
+    # changes. The row's mask is made here rather than in a frame-sized buffer, whose
+    # cache misses cost more than the comparison. Each of these loops carries no
+    # dependency and compiles to SIMD, so the scan below only stops at words that change.
     scanned = np.zeros(words_per_row + 2, np.uint64)
+    row_mask = scanned.view(np.uint8)[8:8 + cols]
     changed = np.empty(words_per_row, np.uint64)
     n = 0
     bypassed = 0
@@ -246,12 +263,17 @@ def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, d
         row = np.float32(r * row_step)
         start = -1     # the open run, possibly bridging small gaps: [start, last]
         last = -1
-        base = r * words_per_row
-        for w in range(words_per_row):
-            scanned[w + 1] = words[base + w]
+        pixels = gray[r * row_step]
+        levels = reference[r if reference.shape[0] > 1 else 0]
+        if bright:
+            for c in range(cols):
+                row_mask[c] = pixels[c] > levels[c]
+        else:
+            for c in range(cols):
+                row_mask[c] = pixels[c] < levels[c]
         if clear_lone:
             for w in range(words_per_row):
-                word = words[base + w]
+                word = scanned[w + 1]
                 neighbours = ((word << eight) | (scanned[w] >> high) | (word >> eight)
                               | (scanned[w + 2] << high))
                 changed[w] = word & neighbours
@@ -290,20 +312,20 @@ def _scan_mask(mask, cols, row_step, width_min, width_max, gap_max, noisy_max, d
     return n, n_rows - bypassed, bypassed
 
 
-def scan_mask(mask: np.ndarray, *, cols: int, row_step: int, width_min_px: int, width_max_px: int,
-              gap_max_px: int, noisy_row_max_points: int | None, drop_edge_runs: bool,
+def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, reference: np.ndarray,
+              width_min_px: int, width_max_px: int, gap_max_px: int,
+              noisy_row_max_points: int | None, drop_edge_runs: bool,
               points: np.ndarray) -> tuple[int, int, int]:
-    """Run centres of a target mask, written to ``points``.
+    """Run centres of the target's pixels in the rows ``0, row_step, 2*row_step, ...``.
 
     Parameters
     ----------
-    mask : (n, padded_cols) C-contiguous uint8 array of 0/1
-        Row ``k`` is frame row ``k * row_step``. ``padded_cols`` is a multiple of 8
-        and the columns from ``cols`` on are 0, so the scan reads whole 64-bit
-        words and skips every word in which nothing changes.
-    cols : int
-        The frame's width, px.
+    gray : (rows, cols) C-contiguous uint8 array
     row_step : int
+    sign : {DARK, BRIGHT}
+        A pixel is on target when it is below (DARK) or above (BRIGHT) its reference.
+    reference : (ceil(rows / row_step), cols) or (1, cols) uint8 array
+        From ``on_target_reference``: per processed row, or one row for all.
     width_min_px, width_max_px : int
         Inclusive limits on a run's length, px.
     gap_max_px : int
@@ -321,5 +343,5 @@ def scan_mask(mask: np.ndarray, *, cols: int, row_step: int, width_min_px: int, 
     -------
     n_points, rows_used, rows_bypassed : int
     """
-    return _scan_mask(mask, cols, row_step, width_min_px, width_max_px, gap_max_px,
-                      noisy_row_max_points or 0, drop_edge_runs, points)
+    return _scan_rows(gray, row_step, reference, sign == BRIGHT, width_min_px, width_max_px,
+                      gap_max_px, noisy_row_max_points or 0, drop_edge_runs, points)
