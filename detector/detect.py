@@ -141,8 +141,8 @@ class _Workspace:
         self.accumulators = [np.zeros(self.tables.shape, np.int32) for _ in range(2)]
         self.scratch = np.zeros(self.tables.shape, np.int32)
         self.shape = (rows, cols)
-        self.hist4 = np.zeros((4, 256), np.int64)
-        self.diff_hist = np.zeros(256, np.int64)
+        self.hist4 = np.zeros((4, 256), np.int32)
+        self.diff_hist = np.zeros(256, np.int32)
         self.background = np.zeros((scanned_rows, cols), np.uint8)
         self.reference = np.zeros((scanned_rows, cols), np.uint8)
 

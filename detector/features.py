@@ -89,8 +89,9 @@ def row_statistics(gray: np.ndarray, row_step: int, with_noise: bool, hist4: np.
         1 histograms the whole frame, as the paper did.
     with_noise : bool
         Also estimate the sensor noise, from at most ``NOISE_ROWS`` of those rows.
-    hist4 : (4, 256) int64 scratch array
-    diff_hist : (256,) int64 scratch array
+    hist4 : (4, 256) int32 scratch array
+        Half the cache lines of int64; a bin would overflow only past 8 Gpx.
+    diff_hist : (256,) int32 scratch array
 
     Returns
     -------

@@ -200,9 +200,11 @@ def _voters(points, n_points, row_bins, fixed_scale, slope_index, first_bin, win
 @njit(cache=True, nogil=True)
 def _runner_up(points, n_points, mask, votes, row_bins, fixed_scale, accumulator, scratch,
                window):
-    # Either vote the other points afresh, or take the line's votes out and put them
-    # back: whichever touches fewer points.
-    if n_points - votes < 2 * votes:
+    # Either vote the other points afresh into a cleared scratch accumulator, or take the
+    # line's votes out and put them back: whichever costs less. Clearing is counted as
+    # one vote per 16 cells (one SIMD store; the scratch is usually out of the cache).
+    n_slopes, n_bins = accumulator.shape
+    if (n_points - votes) * n_slopes + n_slopes * n_bins // 16 < 2 * votes * n_slopes:
         scratch[:, :] = 0
         _add_votes(points, n_points, mask, False, row_bins, fixed_scale, scratch, 1)
         return _window_peak(scratch, window)[0]
