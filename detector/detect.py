@@ -138,8 +138,13 @@ class _Workspace:
         # One slot per polarity, so "auto" can keep both candidates.
         self.points = [np.zeros((capacity, 2), np.float32) for _ in range(2)]
         self.masks = [np.zeros(capacity, np.bool_) for _ in range(2)]
-        self.accumulators = [np.zeros(self.tables.shape, np.int32) for _ in range(2)]
-        self.scratch = np.zeros(self.tables.shape, np.int32)
+        # Each point votes once per cell, and one row's points in one intercept bin lie
+        # width_min_px + 1 px apart at least: int16 counts cannot overflow below that
+        # bound, and take half the cache lines to clear, vote into and search.
+        cell_votes_max = scanned_rows * -(-params.intercept_bin_px // (params.width_min_px + 1))
+        votes_dtype = np.int16 if cell_votes_max <= np.iinfo(np.int16).max else np.int32
+        self.accumulators = [np.zeros(self.tables.shape, votes_dtype) for _ in range(2)]
+        self.scratch = np.zeros(self.tables.shape, votes_dtype)
         self.shape = (rows, cols)
         self.hist4 = np.zeros((4, 256), np.int32)
         self.diff_hist = np.zeros(256, np.int32)
@@ -400,6 +405,6 @@ class Detector:
             threshold=mean_level - sign * offset, contrast_offset=offset,
             polarity_used=polarity, rows_used=rows_used, rows_bypassed=rows_bypassed,
             vote_fraction=fraction, peak_margin=margin, features=points, voter_mask=mask,
-            accumulator=ws.accumulators[slot].copy() if with_accumulator else None,
+            accumulator=ws.accumulators[slot].astype(np.int32) if with_accumulator else None,
             slopes_deg=ws.tables.slopes_deg, intercepts_px=ws.tables.intercepts_px,
             histogram=histogram, frame_shape=(rows, cols), timings_ms=timings_ms)

@@ -167,7 +167,8 @@ def _window_peak(accumulator, window):
     n_slopes, n_bins = accumulator.shape
     centre = n_slopes // 2
     best, best_s = -1, centre
-    sums = np.empty(n_bins, accumulator.dtype)  # one row: not proportional to the accumulator
+    # One row, not proportional to the accumulator; int32 whatever the accumulator's dtype.
+    sums = np.empty(n_bins, np.int32)
     # Slopes are visited from vertical outwards, so a tie goes to the one nearest vertical.
     for k in range(n_slopes):
         s = centre + (k + 1) // 2 if k % 2 else centre - k // 2
@@ -325,9 +326,10 @@ def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np
     points : (capacity, 2) float32 array
         ``(row, col)`` feature points in scan order; the first ``n_points`` are used.
     tables : HoughTables
-    accumulator : (n_slopes, n_intercepts) int32 array
-        Zeroed and filled with the votes.
-    scratch : (n_slopes, n_intercepts) int32 array
+    accumulator : (n_slopes, n_intercepts) int16 or int32 array
+        Zeroed and filled with the votes. int16 only when no cell can get more than
+        32767 votes.
+    scratch : (n_slopes, n_intercepts) array of the accumulator's dtype
         Work space for the runner-up.
     window_bins : int
         Adjacent intercept bins summed when picking the peak (1 = the paper's cell).

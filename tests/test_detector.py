@@ -168,6 +168,20 @@ def test_accumulator_axes_and_votes_are_consistent():
     assert np.all(d.accumulator.sum(axis=1) == d.total_points)
 
 
+@pytest.mark.parametrize("rows, cell_votes", [(480, 1440), (11000, 33000)])
+def test_accumulator_counts_do_not_overflow_on_tall_frames(rows, cell_votes):
+    # Runs of 2 px with 1-px gaps put 3 points of every row in one 8-px intercept bin:
+    # past 10,922 rows a vertical line's cell exceeds int16, so its counts must be wider.
+    pattern = np.full(24, 255, np.uint8)
+    for start in range(0, 24, 3):
+        pattern[start:start + 2] = 0
+    frame = np.tile(pattern, (rows, 1))
+    d = Detector(DetectorParams.paper(noisy_row_max_points=None)).detect(frame, polarity="dark")
+    assert d.accumulator.dtype == np.int32
+    assert d.total_points == 8 * rows
+    assert d.accumulator.max() == cell_votes == d.votes
+
+
 def test_detection_json_has_design_keys_and_nulls_when_not_found():
     det = Detector()
     found = det.detect(line_frame(3.0, 320.0)).to_dict()
