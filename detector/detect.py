@@ -149,7 +149,7 @@ class _Workspace:
         self.hist4 = np.zeros((4, 256), np.int32)
         self.diff_hist = np.zeros(256, np.int32)
         self.background = np.zeros((scanned_rows, cols), np.uint8)
-        self.reference = np.zeros((scanned_rows, cols), np.uint8)
+        self.level_row = np.zeros((1, cols), np.uint8)
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
@@ -315,16 +315,13 @@ class Detector:
         found = []
         for slot, name in enumerate(candidates):
             t0 = time.perf_counter()
-            # One polarity shifts the background into its own reference in place: a
-            # frame-sized buffer less to bring into the cache. "auto" needs it twice.
-            reference = features.on_target_reference(
-                POLARITY_SIGNS[name], mean_level, background, offset,
-                ws.reference if background is None or polarity == "auto" else background)
             scan = features.scan_rows(
-                gray, row_step=params.row_step, sign=POLARITY_SIGNS[name], reference=reference,
+                gray, row_step=params.row_step, sign=POLARITY_SIGNS[name],
+                threshold=mean_level, background=background, contrast_offset=offset,
                 width_min_px=params.width_min_px, width_max_px=params.width_max_px,
                 gap_max_px=params.gap_max_px, noisy_row_max_points=params.noisy_row_max_points,
-                drop_edge_runs=params.drop_edge_runs, points=ws.points[slot])
+                drop_edge_runs=params.drop_edge_runs, points=ws.points[slot],
+                level_row=ws.level_row)
             if prior is not None and getattr(prior, "half_width_px", None) is not None:
                 scan = (_keep_band(ws.points[slot], scan[0], prior), scan[1], scan[2])
             t1 = time.perf_counter()

@@ -6,13 +6,13 @@ in three steps, each on the processed rows only:
 
 1. ``row_statistics``: gray-level histogram (the paper's threshold is its mean)
    and a robust estimate of the sensor noise.
-2. ``running_background`` and ``on_target_reference``: the gray level each
-   pixel is compared with: the global threshold, or a running background along
-   each row shifted by the contrast offset, with OpenCV's SIMD primitives.
+2. ``running_background``: a running mean along each row, with OpenCV's SIMD
+   box filter, when the threshold is local.
 3. ``scan_rows``: the run-length scan, compiled with numba. It compares one row
-   at a time with its reference (a row-sized mask, never a frame-sized one),
-   reads that mask 64 bits (eight pixels) at a time and only stops where it
-   changes, so its cost follows the number of run ends, not the frame's area.
+   at a time with the global threshold, or with the background shifted by the
+   contrast offset, into a row-sized mask (never a frame-sized one), reads that
+   mask 64 bits (eight pixels) at a time and only stops where it changes, so
+   its cost follows the number of run ends, not the frame's area.
 
 All steps write into caller-owned buffers: a frame allocates nothing in
 proportion to its size.
@@ -196,43 +196,8 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok):
     return n + kept
 
 
-def on_target_reference(sign: int, threshold: float, background: np.ndarray | None,
-                        contrast_offset: float, out: np.ndarray) -> np.ndarray:
-    """The gray levels a pixel must lie below (dark) or above (bright) to be on target.
-
-    For integer gray levels ``g`` the comparison with the reference is exactly:
-    without a background, the paper's global threshold: dark ``g < threshold``,
-    bright ``g > threshold``; with a background, darker (brighter) than it by more
-    than ``contrast_offset`` gray levels. The offset is folded into the reference
-    with OpenCV's saturating arithmetic, so the scan compares uint8 with uint8,
-    which compiles to whole SIMD registers.
-
-    Parameters
-    ----------
-    sign : {DARK, BRIGHT}
-    threshold : float
-        Global threshold, gray levels in 0..255; used when ``background`` is None.
-    background : (n, cols) uint8 array or None
-        Running background of the processed rows (``running_background``).
-    contrast_offset : float
-        Least difference from the background, gray levels (>= 0).
-    out : (n, cols) uint8 array
-        Receives the reference and is returned: one row, shared by every row, for a
-        global threshold. It may be ``background`` itself.
-    """
-    if background is None:
-        # g < t  <=>  g < ceil(t);  g > t  <=>  g > floor(t).
-        level = math.ceil(threshold) if sign == DARK else math.floor(threshold)
-        out[:1].fill(level)
-        return out[:1]
-    shift = math.floor(contrast_offset)  # b - g > offset  <=>  b - g > floor(offset)
-    if sign == DARK:
-        return cv2.subtract(background, shift, dst=out)
-    return cv2.add(background, shift, dst=out)
-
-
 @njit(cache=True, nogil=True)
-def _scan_rows(gray, row_step, reference, bright, width_min, width_max, gap_max,
+def _scan_rows(gray, row_step, reference, shift, bright, width_min, width_max, gap_max,
                noisy_max, drop_edge_runs, points):
     rows, cols = gray.shape
     n_rows = -(-rows // row_step)
@@ -257,6 +222,8 @@ def _scan_rows(gray, row_step, reference, bright, width_min, width_max, gap_max,
     scanned = np.zeros(words_per_row + 2, np.uint64)
     row_mask = scanned.view(np.uint8)[8:8 + cols]
     changed = np.empty(words_per_row, np.uint64)
+    shift_u8 = np.uint8(shift)
+    shift_top = np.uint8(255 - shift)
     n = 0
     bypassed = 0
     for r in range(n_rows):
@@ -266,12 +233,14 @@ def _scan_rows(gray, row_step, reference, bright, width_min, width_max, gap_max,
         last = -1
         pixels = gray[r * row_step]
         levels = reference[r if reference.shape[0] > 1 else 0]
+        # The reference shifted by the offset with saturation, in uint8 throughout so that
+        # the loop compiles to whole SIMD registers.
         if bright:
             for c in range(cols):
-                row_mask[c] = pixels[c] > levels[c]
+                row_mask[c] = pixels[c] > np.uint8(min(levels[c], shift_top) + shift_u8)
         else:
             for c in range(cols):
-                row_mask[c] = pixels[c] < levels[c]
+                row_mask[c] = pixels[c] < np.uint8(levels[c] - min(levels[c], shift_u8))
         if clear_lone:
             for w in range(words_per_row):
                 word = scanned[w + 1]
@@ -313,20 +282,29 @@ def _scan_rows(gray, row_step, reference, bright, width_min, width_max, gap_max,
     return n, n_rows - bypassed, bypassed
 
 
-def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, reference: np.ndarray,
-              width_min_px: int, width_max_px: int, gap_max_px: int,
-              noisy_row_max_points: int | None, drop_edge_runs: bool,
-              points: np.ndarray) -> tuple[int, int, int]:
+def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
+              background: np.ndarray | None, contrast_offset: float, width_min_px: int,
+              width_max_px: int, gap_max_px: int, noisy_row_max_points: int | None,
+              drop_edge_runs: bool, points: np.ndarray, level_row: np.ndarray
+              ) -> tuple[int, int, int]:
     """Run centres of the target's pixels in the rows ``0, row_step, 2*row_step, ...``.
+
+    A pixel is on target when it lies on the target's side of the global
+    ``threshold`` (dark ``<``, bright ``>``: the paper's segmentation), or, with a
+    ``background``, when it is darker (brighter) than the background by more than
+    ``contrast_offset`` gray levels. Both tests are exact for integer gray levels.
 
     Parameters
     ----------
     gray : (rows, cols) C-contiguous uint8 array
     row_step : int
     sign : {DARK, BRIGHT}
-        A pixel is on target when it is below (DARK) or above (BRIGHT) its reference.
-    reference : (ceil(rows / row_step), cols) or (1, cols) uint8 array
-        From ``on_target_reference``: per processed row, or one row for all.
+    threshold : float
+        Global threshold, gray levels in 0..255; used when ``background`` is None.
+    background : (ceil(rows / row_step), cols) uint8 array or None
+        Running background of the processed rows (``running_background``).
+    contrast_offset : float
+        Least difference from the background, gray levels (>= 0).
     width_min_px, width_max_px : int
         Inclusive limits on a run's length, px.
     gap_max_px : int
@@ -339,10 +317,21 @@ def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, reference: np.ndarr
     points : (capacity, 2) float32 array
         Receives ``(row, col)`` run centres in frame px, in scan order (top to
         bottom, left to right). Runs beyond the capacity are dropped.
+    level_row : (1, cols) uint8 scratch array
+        Holds the global threshold's level, the reference of every row.
 
     Returns
     -------
     n_points, rows_used, rows_bypassed : int
     """
-    return _scan_rows(gray, row_step, reference, sign == BRIGHT, width_min_px, width_max_px,
-                      gap_max_px, noisy_row_max_points or 0, drop_edge_runs, points)
+    if background is None:
+        # g < t  <=>  g < ceil(t);  g > t  <=>  g > floor(t).
+        level_row.fill(math.ceil(threshold) if sign == DARK else math.floor(threshold))
+        reference, shift = level_row, 0
+    else:
+        # b - g > offset  <=>  b - g > floor(offset), and the same for g - b; past 254
+        # no pixel is on target, which a shift of 255 gives too.
+        reference, shift = background, min(math.floor(contrast_offset), 255)
+    return _scan_rows(gray, row_step, reference, shift, sign == BRIGHT, width_min_px,
+                      width_max_px, gap_max_px, noisy_row_max_points or 0, drop_edge_runs,
+                      points)
