@@ -198,15 +198,14 @@ def _as_uint8(image: np.ndarray) -> np.ndarray:
     return image.astype(np.uint8)
 
 
-def _new_frozen(cls: type, **values: Any) -> Any:
+def _new_frozen(cls: type, values: dict[str, Any]) -> Any:
     """``cls(**values)`` for a frozen dataclass with neither defaults nor ``__post_init__``.
 
-    The generated ``__init__`` sets each field through ``object.__setattr__``: about
-    6 us for Detection's 25 fields, 6 % of a 640x480 frame at ``row_step=10``.
+    The generated ``__init__`` sets each field through ``object.__setattr__``, and
+    keyword packing copies the dict again: together about 8 us for Detection's 25
+    fields, 8 % of a 640x480 frame at ``row_step=10``. ``values`` must name every
+    field (``tests/test_detector.py`` checks that ``detect`` does).
     """
-    if values.keys() != cls.__dataclass_fields__.keys():
-        raise TypeError(f"{cls.__name__} needs exactly the fields "
-                        f"{', '.join(cls.__dataclass_fields__)}")
     instance = object.__new__(cls)
     instance.__dict__.update(values)
     return instance
@@ -382,26 +381,25 @@ class Detector:
         reliable, fraction, margin = reliability
         found = line.votes >= MIN_LINE_POINTS
         points = ws.points[slot][:n].copy()
-        mask = ws.masks[slot][:n].copy() if found else np.zeros(n, np.bool_)
-        position: dict[str, Any] = dict(steering_x_px=None, steering_offset=None,
-                                        angle_deg=None, slope=None, intercept_px=None,
-                                        ends_px=None)
         if found:
-            steering = line.slope * (rows / 2) + line.intercept_px
-            first, last = points[line.first_voter], points[line.last_voter]
-            position = dict(
-                steering_x_px=steering,
-                steering_offset=min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2))),
-                angle_deg=math.degrees(math.atan(line.slope)),
-                slope=line.slope, intercept_px=line.intercept_px,
-                ends_px=((float(first[0]), float(first[1])), (float(last[0]), float(last[1]))))
-        sign = POLARITY_SIGNS[polarity]
-        return _new_frozen(
-            Detection, found=found, reliable=reliable, **position,
-            votes=line.votes if found else 0, total_points=n,
-            threshold=mean_level - sign * offset, contrast_offset=offset,
-            polarity_used=polarity, rows_used=rows_used, rows_bypassed=rows_bypassed,
-            vote_fraction=fraction, peak_margin=margin, features=points, voter_mask=mask,
-            accumulator=ws.accumulators[slot].astype(np.int32) if with_accumulator else None,
-            slopes_deg=ws.tables.slopes_deg, intercepts_px=ws.tables.intercepts_px,
-            histogram=histogram, frame_shape=(rows, cols), timings_ms=timings_ms)
+            slope, intercept = line.slope, line.intercept_px
+            steering = slope * (rows / 2) + intercept
+            steering_offset = min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2)))
+            angle = math.degrees(math.atan(slope))
+            ends = (tuple(points[line.first_voter].tolist()),
+                    tuple(points[line.last_voter].tolist()))
+            mask = ws.masks[slot][:n].copy()
+        else:
+            slope = intercept = steering = steering_offset = angle = ends = None
+            mask = np.zeros(n, np.bool_)
+        return _new_frozen(Detection, {
+            "found": found, "reliable": reliable, "steering_x_px": steering,
+            "steering_offset": steering_offset, "angle_deg": angle, "slope": slope,
+            "intercept_px": intercept, "ends_px": ends, "votes": line.votes if found else 0,
+            "total_points": n, "threshold": mean_level - POLARITY_SIGNS[polarity] * offset,
+            "contrast_offset": offset, "polarity_used": polarity, "rows_used": rows_used,
+            "rows_bypassed": rows_bypassed, "vote_fraction": fraction, "peak_margin": margin,
+            "features": points, "voter_mask": mask,
+            "accumulator": ws.accumulators[slot].astype(np.int32) if with_accumulator else None,
+            "slopes_deg": ws.tables.slopes_deg, "intercepts_px": ws.tables.intercepts_px,
+            "histogram": histogram, "frame_shape": (rows, cols), "timings_ms": timings_ms})

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from detector import Detector, DetectorParams
-from detector.detect import MIN_LINE_POINTS
+from detector.detect import MIN_LINE_POINTS, Detection
 
 ROWS, COLS = 480, 640
 
@@ -198,6 +198,9 @@ def test_detection_json_has_design_keys_and_nulls_when_not_found():
     assert set(found["timings_ms"]) == {"threshold", "features", "hough", "total"}
     with_arrays = det.detect(line_frame(3.0, 320.0)).to_dict(arrays=True)
     assert len(with_arrays["accumulator"]) == 51
+    # detect() builds its Detection without __init__: every field, and only those, is set.
+    for d in (det.detect(line_frame(3.0, 320.0)), det.detect(np.full((ROWS, COLS), 90, np.uint8))):
+        assert vars(d).keys() == Detection.__dataclass_fields__.keys()
 
 
 def test_steering_offset_sign_convention():
