@@ -148,8 +148,7 @@ class _Workspace:
         self.shape = (rows, cols)
         self.hist4 = np.zeros((4, 256), np.int32)
         self.diff_hist = np.zeros(256, np.int32)
-        self.background = np.zeros((scanned_rows, cols), np.uint8)
-        self.level_row = np.zeros((1, cols), np.uint8)
+        self.levels = np.zeros(cols, np.uint8)
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
@@ -299,14 +298,13 @@ class Detector:
             gray, 1 if params.threshold_rows == "all" else params.row_step,
             params.threshold_mode == "background", ws.hist4, ws.diff_hist)
         if params.threshold_mode == "mean":
-            offset, background = 0.0, None
+            offset, window = 0.0, None
         else:
             offset = max(params.contrast_min_gray, params.contrast_noise_k * sigma)
             prior_contrast = getattr(prior, "contrast_gray", None) if prior is not None else None
             if prior_contrast is not None:
                 offset = max(offset, PRIOR_CONTRAST_SHARE * float(prior_contrast))
-            background = features.running_background(
-                gray, params.row_step, params.background_window_px, ws.background)
+            window = params.background_window_px
         after_threshold = time.perf_counter()
 
         candidates = ("dark", "bright") if polarity == "auto" else (polarity,)
@@ -316,11 +314,11 @@ class Detector:
             t0 = time.perf_counter()
             scan = features.scan_rows(
                 gray, row_step=params.row_step, sign=POLARITY_SIGNS[name],
-                threshold=mean_level, background=background, contrast_offset=offset,
+                threshold=mean_level, background_window_px=window, contrast_offset=offset,
                 width_min_px=params.width_min_px, width_max_px=params.width_max_px,
                 gap_max_px=params.gap_max_px, noisy_row_max_points=params.noisy_row_max_points,
                 drop_edge_runs=params.drop_edge_runs, points=ws.points[slot],
-                level_row=ws.level_row)
+                levels=ws.levels)
             if prior is not None and getattr(prior, "half_width_px", None) is not None:
                 scan = (_keep_band(ws.points[slot], scan[0], prior), scan[1], scan[2])
             t1 = time.perf_counter()

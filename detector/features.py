@@ -2,17 +2,16 @@
 
 A feature point is the centre of a horizontal run of pixels on the target's side
 of the threshold whose length lies between the width limits. The work is split
-in three steps, each on the processed rows only:
+in two steps, each on the processed rows only:
 
 1. ``row_statistics``: gray-level histogram (the paper's threshold is its mean)
    and a robust estimate of the sensor noise.
-2. ``running_background``: a running mean along each row, with OpenCV's SIMD
-   box filter, when the threshold is local.
-3. ``scan_rows``: the run-length scan, compiled with numba. It compares one row
-   at a time with the global threshold, or with the background shifted by the
-   contrast offset, into a row-sized mask (never a frame-sized one), reads that
-   mask 64 bits (eight pixels) at a time and only stops where it changes, so
-   its cost follows the number of run ends, not the frame's area.
+2. ``scan_rows``: the run-length scan, compiled with numba. One row at a time,
+   it makes the row's running background (when the threshold is local),
+   compares the row with the global threshold or with the background shifted by
+   the contrast offset into a row-sized mask (never a frame-sized one), reads
+   that mask 64 bits (eight pixels) at a time and only stops where it changes,
+   so its cost follows the number of run ends, not the frame's area.
 
 All steps write into caller-owned buffers: a frame allocates nothing in
 proportion to its size.
@@ -22,7 +21,6 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 from numba import njit
 from numba.cpython.unsafe.numbers import trailing_zeros
@@ -113,6 +111,14 @@ def row_statistics(gray: np.ndarray, row_step: int, with_noise: bool, hist4: np.
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _reflect101(x, n):
+    # OpenCV's BORDER_REFLECT_101 index, repeated for windows wider than the row.
+    while x < 0 or x >= n:
+        x = -x if x < 0 else 2 * (n - 1) - x
+    return x
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _add_edge_correction(out, mirrored, mirrored_sum, edge_level, scale):
     # Adds scale * (k * g(edge) - S(k)) per column; no carried dependency, so SIMD.
     for i in range(out.shape[0]):
@@ -122,64 +128,63 @@ def _add_edge_correction(out, mirrored, mirrored_sum, edge_level, scale):
 
 
 @njit(cache=True, nogil=True)
-def _odd_border_correction(gray, row_step, background, half, window):
-    # Column c < half mirrors k = half - c pixels g(1)..g(k); the odd extension has
+def _row_background(pixels, window, prefix, left_k, right_k, left_sum, right_sum, out):
+    """Running mean of one row, point-reflected at its ends (see ``scan_rows``).
+
+    ``prefix`` holds ``cols + window + 1`` int32; ``left_k``/``right_k`` are
+    ``window // 2`` and ``window - 1 - window // 2`` mirrored-pixel counts (float32),
+    ``left_sum``/``right_sum`` int32 scratch of the same lengths.
+    """
+    cols = pixels.shape[0]
+    left = window // 2  # OpenCV's anchor: the window of column c is [c - left, c + right]
+    right = window - 1 - left
+    # Prefix sums of the row extended by mirror reflection (reflect-101), as OpenCV's box
+    # filter extends it; the window's sum is then one difference, and slices keep the
+    # indices provably non-negative so that the mean compiles to SIMD.
+    total = np.int32(0)
+    prefix[0] = 0
+    if left < cols and right < cols:
+        for i in range(left):
+            total += pixels[left - i]
+            prefix[i + 1] = total
+        body = prefix[left + 1:left + 1 + cols]
+        for c in range(cols):
+            total += pixels[c]
+            body[c] = total
+        tail = prefix[left + cols + 1:]
+        for i in range(right):
+            total += pixels[cols - 2 - i]
+            tail[i] = total
+    else:
+        for i in range(cols + left + right):
+            total += pixels[_reflect101(i - left, cols)]
+            prefix[i + 1] = total
+    # Rounded to the nearest level: float32 is exact here, since a sum below 2**24 sits
+    # at least 1 / (2 * window) from a rounding boundary, far beyond its rounding error.
+    inverse = np.float32(1.0 / window)
+    high = prefix[window:window + cols]
+    low = prefix[:cols]
+    for c in range(cols):
+        out[c] = np.uint8(np.int32(np.float32(high[c] - low[c]) * inverse + np.float32(0.5)))
+    if cols <= window:
+        return  # the window spans the frame: no edge region to correct
+    # Column c < left mirrors k = left - c pixels g(1)..g(k); the point reflection has
     # 2 g(0) - g(j) there instead, which adds scale * (k * g(0) - S(k)) to the window's
     # mean, S(k) = g(1) + ... + g(k); the right edge likewise, inwards from its last
-    # column. float32 is exact enough: a rounding boundary is at least 1 / (2 * window)
-    # away and the error is below 1e-4.
-    cols = gray.shape[1]
-    if cols <= 2 * half + 1:
-        return  # the window spans the frame: no edge region to correct
+    # column. The correction is added to the rounded mean, and float32 is exact enough:
+    # a rounding boundary is at least 1 / (2 * window) away and the error is below 1e-4.
     scale = np.float32(2.0 / window)
-    left_k = np.empty(half, np.float32)   # k at column c: half - c
-    right_k = np.empty(half, np.float32)  # k at column cols - half + i: i + 1
-    # The sums are integers, and go first, to keep the int-to-float conversions and the
-    # correction itself out of the carried dependency.
-    left_sum = np.empty(half, np.int32)   # S(half - c)
-    right_sum = np.empty(half, np.int32)  # S(i + 1), inwards from the right edge
-    for i in range(half):
-        left_k[i] = half - i
-        right_k[i] = i + 1
-    for r in range(background.shape[0]):
-        row = gray[r * row_step]
-        total = np.int32(0)
-        for j in range(1, half + 1):
-            total += row[j]
-            left_sum[half - j] = total
-        total = np.int32(0)
-        for j in range(1, half + 1):
-            total += row[cols - 1 - j]
-            right_sum[j - 1] = total
-        out = background[r]
-        _add_edge_correction(out[:half], left_k, left_sum, np.float32(row[0]), scale)
-        _add_edge_correction(out[cols - half:], right_k, right_sum, np.float32(row[cols - 1]),
-                             scale)
-
-
-def running_background(gray: np.ndarray, row_step: int, window_px: int,
-                       out: np.ndarray) -> np.ndarray:
-    """Mean of a ``window_px``-wide window along each row, centred on each pixel.
-
-    Beyond the frame's left and right edges the row is extended by point
-    reflection (``g(-x) = 2 g(0) - g(x)``), so a brightness ramp towards the edge,
-    as under vignetting, gives a background equal to the ramp itself instead of
-    the bias of a mirror image, which would turn the edge columns into a
-    phantom dark line.
-
-    Parameters
-    ----------
-    gray : (rows, cols) C-contiguous uint8 array
-    row_step : int
-        The background is that of rows ``0, row_step, 2*row_step, ...``.
-    window_px : int
-        Window width, px (odd); wider than the widest target so the target barely moves it.
-    out : (n, cols) uint8 array
-        Receives the background (rounded to whole gray levels) and is returned.
-    """
-    cv2.blur(gray[::row_step], (window_px, 1), dst=out, borderType=cv2.BORDER_REFLECT_101)
-    _odd_border_correction(gray, row_step, out, window_px // 2, window_px)
-    return out
+    total = np.int32(0)
+    for j in range(1, left + 1):
+        total += pixels[j]
+        left_sum[left - j] = total
+    total = np.int32(0)
+    for j in range(1, right + 1):
+        total += pixels[cols - 1 - j]
+        right_sum[j - 1] = total
+    _add_edge_correction(out[:left], left_k, left_sum, np.float32(pixels[0]), scale)
+    _add_edge_correction(out[cols - right:], right_k, right_sum, np.float32(pixels[cols - 1]),
+                         scale)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -197,9 +202,21 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok):
 
 
 @njit(cache=True, nogil=True)
-def _scan_rows(gray, row_step, reference, shift, bright, width_min, width_max, gap_max,
+def _scan_rows(gray, row_step, levels, window, shift, bright, width_min, width_max, gap_max,
                noisy_max, drop_edge_runs, points):
     rows, cols = gray.shape
+    # The running background's scratch: small, and rewritten row by row.
+    left = window // 2
+    right = max(window - 1 - left, 0)
+    prefix = np.empty(cols + window + 1, np.int32)
+    left_k = np.empty(left, np.float32)
+    right_k = np.empty(right, np.float32)
+    for i in range(left):
+        left_k[i] = left - i
+    for i in range(right):
+        right_k[i] = i + 1
+    left_sum = np.empty(left, np.int32)
+    right_sum = np.empty(right, np.int32)
     n_rows = -(-rows // row_step)
     words_per_row = -(-cols // 8)
     padded = words_per_row * 8
@@ -232,7 +249,8 @@ def _scan_rows(gray, row_step, reference, shift, bright, width_min, width_max, g
         start = -1     # the open run, possibly bridging small gaps: [start, last]
         last = -1
         pixels = gray[r * row_step]
-        levels = reference[r if reference.shape[0] > 1 else 0]
+        if window > 0:
+            _row_background(pixels, window, prefix, left_k, right_k, left_sum, right_sum, levels)
         # The reference shifted by the offset with saturation, in uint8 throughout so that
         # the loop compiles to whole SIMD registers.
         if bright:
@@ -283,16 +301,25 @@ def _scan_rows(gray, row_step, reference, shift, bright, width_min, width_max, g
 
 
 def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
-              background: np.ndarray | None, contrast_offset: float, width_min_px: int,
+              background_window_px: int | None, contrast_offset: float, width_min_px: int,
               width_max_px: int, gap_max_px: int, noisy_row_max_points: int | None,
-              drop_edge_runs: bool, points: np.ndarray, level_row: np.ndarray
+              drop_edge_runs: bool, points: np.ndarray, levels: np.ndarray
               ) -> tuple[int, int, int]:
     """Run centres of the target's pixels in the rows ``0, row_step, 2*row_step, ...``.
 
     A pixel is on target when it lies on the target's side of the global
     ``threshold`` (dark ``<``, bright ``>``: the paper's segmentation), or, with a
-    ``background``, when it is darker (brighter) than the background by more than
-    ``contrast_offset`` gray levels. Both tests are exact for integer gray levels.
+    running background, when it is darker (brighter) than the background by more
+    than ``contrast_offset`` gray levels. Both tests are exact for integer gray
+    levels.
+
+    The running background of a row is the mean of a ``background_window_px``-wide
+    window centred on each pixel, rounded to whole gray levels. Beyond the row's
+    ends the row is extended by point reflection (``g(-x) = 2 g(0) - g(x)``), so
+    a brightness ramp towards the edge, as under vignetting, gives a background
+    equal to the ramp itself instead of the bias of a mirror image, which would
+    turn the edge columns into a phantom dark line. It is made row by row inside
+    the scan, so it never fills a frame-sized buffer.
 
     Parameters
     ----------
@@ -300,9 +327,11 @@ def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
     row_step : int
     sign : {DARK, BRIGHT}
     threshold : float
-        Global threshold, gray levels in 0..255; used when ``background`` is None.
-    background : (ceil(rows / row_step), cols) uint8 array or None
-        Running background of the processed rows (``running_background``).
+        Global threshold, gray levels in 0..255; used without a background.
+    background_window_px : int or None
+        Width of the running background, px (more than the widest target, so the
+        target barely moves it; an even width reaches one px further left), or
+        None for the global threshold.
     contrast_offset : float
         Least difference from the background, gray levels (>= 0).
     width_min_px, width_max_px : int
@@ -317,21 +346,21 @@ def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
     points : (capacity, 2) float32 array
         Receives ``(row, col)`` run centres in frame px, in scan order (top to
         bottom, left to right). Runs beyond the capacity are dropped.
-    level_row : (1, cols) uint8 scratch array
-        Holds the global threshold's level, the reference of every row.
+    levels : (cols,) uint8 scratch array
+        Each row's reference levels: the threshold, or the row's background.
 
     Returns
     -------
     n_points, rows_used, rows_bypassed : int
     """
-    if background is None:
+    if background_window_px is None:
         # g < t  <=>  g < ceil(t);  g > t  <=>  g > floor(t).
-        level_row.fill(math.ceil(threshold) if sign == DARK else math.floor(threshold))
-        reference, shift = level_row, 0
+        levels.fill(math.ceil(threshold) if sign == DARK else math.floor(threshold))
+        window, shift = 0, 0
     else:
         # b - g > offset  <=>  b - g > floor(offset), and the same for g - b; past 254
         # no pixel is on target, which a shift of 255 gives too.
-        reference, shift = background, min(math.floor(contrast_offset), 255)
-    return _scan_rows(gray, row_step, reference, shift, sign == BRIGHT, width_min_px,
+        window, shift = background_window_px, min(math.floor(contrast_offset), 255)
+    return _scan_rows(gray, row_step, levels, window, shift, sign == BRIGHT, width_min_px,
                       width_max_px, gap_max_px, noisy_row_max_points or 0, drop_edge_runs,
                       points)
