@@ -201,14 +201,15 @@ def _voters(points, n_points, row_bins, fixed_scale, slope_index, first_bin, win
 @njit(cache=True, nogil=True)
 def _runner_up(points, n_points, mask, votes, row_bins, fixed_scale, accumulator, scratch,
                window):
-    # Either vote the other points afresh into a cleared scratch accumulator, or take the
-    # line's votes out and put them back: whichever costs less. Clearing is counted as
-    # one vote per 16 cells (one SIMD store; the scratch is usually out of the cache).
-    n_slopes, n_bins = accumulator.shape
-    if (n_points - votes) * n_slopes + n_slopes * n_bins // 16 < 2 * votes * n_slopes:
-        scratch[:, :] = 0
+    # Either vote the other points into the scratch accumulator and take them out again,
+    # which leaves it zero for the next frame without clearing it (it is usually out of
+    # the cache), or take the line's votes out of the accumulator and put them back:
+    # whichever moves fewer votes.
+    if n_points - votes < votes:
         _add_votes(points, n_points, mask, False, row_bins, fixed_scale, scratch, 1)
-        return _window_peak(scratch, window)[0]
+        best = _window_peak(scratch, window)[0]
+        _add_votes(points, n_points, mask, False, row_bins, fixed_scale, scratch, -1)
+        return best
     _add_votes(points, n_points, mask, True, row_bins, fixed_scale, accumulator, -1)
     best = _window_peak(accumulator, window)[0]
     _add_votes(points, n_points, mask, True, row_bins, fixed_scale, accumulator, 1)
@@ -330,7 +331,7 @@ def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np
         Zeroed and filled with the votes. int16 only when no cell can get more than
         32767 votes.
     scratch : (n_slopes, n_intercepts) array of the accumulator's dtype
-        Work space for the runner-up.
+        Work space for the runner-up: all zero, and left all zero.
     window_bins : int
         Adjacent intercept bins summed when picking the peak (1 = the paper's cell).
     refine_iterations : int

@@ -182,6 +182,23 @@ def test_accumulator_counts_do_not_overflow_on_tall_frames(rows, cell_votes):
     assert d.accumulator.max() == cell_votes == d.votes
 
 
+@pytest.mark.parametrize("preset", ["paper", "default"])
+def test_reused_detector_gives_what_a_fresh_one_gives(preset):
+    # The workspace (accumulators, scratch, buffers) is reused from frame to frame:
+    # nothing of one frame may leak into the next.
+    rng = np.random.default_rng(3)
+    frames = [line_frame(angle, col) for angle, col in ((-12.0, 200.0), (7.0, 420.0), (0.0, 320.0))]
+    frames += [rng.integers(0, 256, (ROWS, COLS)).astype(np.uint8) for _ in range(2)]
+    reused = Detector(DetectorParams.preset(preset))
+    for frame in frames + frames[::-1]:
+        for polarity in ("dark", "bright", "auto"):
+            a = reused.detect(frame, polarity=polarity).to_dict(arrays=True)
+            b = Detector(DetectorParams.preset(preset)).detect(frame, polarity=polarity)
+            b = b.to_dict(arrays=True)
+            a.pop("timings_ms"), b.pop("timings_ms")
+            assert a == b
+
+
 def test_detection_json_has_design_keys_and_nulls_when_not_found():
     det = Detector()
     found = det.detect(line_frame(3.0, 320.0)).to_dict()
