@@ -24,8 +24,11 @@ Method of measurement
 * ``time.perf_counter`` around each ``detect`` call; medians, which ignore the
   occasional preemption on a shared machine. Stage times are the medians of
   the detector's own ``timings_ms``.
-* Interleaved: each repeat runs every method on every frame, in an order
-  rotated per repeat, so slow drift of the machine hits all methods alike.
+* Interleaved: each repeat runs every method on every frame, in a fresh
+  seeded random order per frame, so slow drift of the machine hits all
+  methods alike, and no method always runs right after the same other one
+  (a fixed order lets a method inherit its predecessor's warm caches: code
+  and data of the same kernels, or of OpenCV's).
   The garbage collector is paused while timing.
 
 Only :func:`main` prints.
@@ -56,6 +59,9 @@ PRESET_NAMES: tuple[str, ...] = ("paper", "default")
 #: The benchmark frames: the first scenes of this seeded, condition-balanced set.
 BENCH_SEED = 1
 BENCH_FRAMES = 6
+
+#: Seed of the random order the methods run in (see "Interleaved" above).
+ORDER_SEED = 0
 
 BASELINE = "opencv"                # noise-level Canny thresholds: the baseline
 MEDIAN_BASELINE = "opencv_median"  # median-rule Canny thresholds: a reference row
@@ -257,13 +263,13 @@ def time_methods(methods: dict[str, LineMethod], frames: Sequence[tuple[np.ndarr
     for gray, polarity in frames:  # untimed pass: workspaces, caches
         for key in keys:
             methods[key].detect(gray, polarity=polarity)
+    order_rng = np.random.default_rng(ORDER_SEED)
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        for repeat in range(repeats):
-            order = keys[repeat % len(keys):] + keys[:repeat % len(keys)]
+        for _ in range(repeats):
             for gray, polarity in frames:
-                for key in order:
+                for key in order_rng.permutation(keys):
                     start = time.perf_counter()
                     result = methods[key].detect(gray, polarity=polarity)
                     samples[key].append(((time.perf_counter() - start) * 1e3, result.timings_ms))
