@@ -154,8 +154,9 @@ def _window_sums_max(row, window, sums):
     for b in range(n):
         sums[b] = row[b]
     for j in range(1, window):
+        shifted = row[j:j + n]  # a slice: indices provably non-negative, so SIMD
         for b in range(n):
-            sums[b] += row[b + j]
+            sums[b] += shifted[b]
     best = 0
     for b in range(n):
         best = max(best, sums[b])
@@ -169,9 +170,26 @@ def _window_peak(accumulator, window):
     best, best_s = -1, centre
     # One row, not proportional to the accumulator; int32 whatever the accumulator's dtype.
     sums = np.empty(n_bins, np.int32)
+    # A row's window sums are at most window x its largest cell. Rows whose bound is
+    # below what the row with the largest cell reaches cannot hold the peak and are
+    # skipped: a line's few rows are summed instead of all of them. The visiting order,
+    # and with it the tie rule, is unchanged.
+    row_max = np.empty(n_slopes, np.int32)
+    top = 0
+    for s in range(n_slopes):
+        row = accumulator[s]
+        largest = np.int32(0)
+        for b in range(n_bins):
+            largest = max(largest, np.int32(row[b]))
+        row_max[s] = largest
+        if largest > row_max[top]:
+            top = s
+    reached = _window_sums_max(accumulator[top], window, sums)
     # Slopes are visited from vertical outwards, so a tie goes to the one nearest vertical.
     for k in range(n_slopes):
         s = centre + (k + 1) // 2 if k % 2 else centre - k // 2
+        if window * row_max[s] < reached:
+            continue
         votes = _window_sums_max(accumulator[s], window, sums)
         if votes > best:
             best, best_s = votes, s
