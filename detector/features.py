@@ -32,37 +32,53 @@ DARK, BRIGHT = 1, -1
 NOISE_ROWS = 8
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _count_levels(values, hist4):
+    # Four interleaved histograms avoid a store-to-load stall on equal neighbours.
+    n = values.shape[0]
+    quad = n - n % 4
+    for c in range(0, quad, 4):
+        hist4[0, values[c]] += 1
+        hist4[1, values[c + 1]] += 1
+        hist4[2, values[c + 2]] += 1
+        hist4[3, values[c + 3]] += 1
+    for c in range(quad, n):
+        hist4[0, values[c]] += 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _merge_levels(hist4, out):
+    for level in range(256):
+        out[level] = hist4[0, level] + hist4[1, level] + hist4[2, level] + hist4[3, level]
+
+
 @njit(cache=True, nogil=True)
 def _row_statistics(gray, row_step, noise_step, hist4, diff_hist, hist):
-    hist4[:, :] = 0
-    diff_hist[:] = 0
     rows, cols = gray.shape
+    hist4[:, :] = 0
     for r in range(0, rows, row_step):
-        c = 0
-        # Four interleaved histograms avoid a store-to-load stall on equal neighbours.
-        while c + 4 <= cols:
-            hist4[0, gray[r, c]] += 1
-            hist4[1, gray[r, c + 1]] += 1
-            hist4[2, gray[r, c + 2]] += 1
-            hist4[3, gray[r, c + 3]] += 1
-            c += 4
-        while c < cols:
-            hist4[0, gray[r, c]] += 1
-            c += 1
+        _count_levels(gray[r], hist4)
+    _merge_levels(hist4, hist)
     total = 0
     level_sum = 0
     for level in range(256):
-        hist[level] = hist4[0, level] + hist4[1, level] + hist4[2, level] + hist4[3, level]
         total += hist[level]
         level_sum += level * hist[level]
     mean_level = level_sum / total
     if noise_step == 0:
         return mean_level, 0.0
+    hist4[:, :] = 0
     pairs = 0
+    differences = np.empty(cols - 1, np.uint8)
     for r in range(0, rows, noise_step):
-        for c in range(1, cols):
-            diff_hist[abs(np.int32(gray[r, c]) - np.int32(gray[r, c - 1]))] += 1
+        # |g(c) - g(c - 1)| in uint8 first, a loop that compiles to SIMD, then counted.
+        right = gray[r, 1:]
+        left = gray[r, :cols - 1]
+        for c in range(cols - 1):
+            differences[c] = np.uint8(max(right[c], left[c]) - min(right[c], left[c]))
+        _count_levels(differences, hist4)
         pairs += cols - 1
+    _merge_levels(hist4, diff_hist)
     # Median |difference|, interpolated inside its bin: |d| = k covers [k - 0.5, k + 0.5)
     # of the continuous difference, and |d| = 0 covers [0, 0.5).
     half = pairs / 2.0
