@@ -129,7 +129,8 @@ class _Workspace:
     """Buffers and tables for one (params, frame shape); reused across frames."""
 
     def __init__(self, params: DetectorParams, rows: int, cols: int):
-        self.tables = hough.build_tables(rows, cols, params.angles_deg, params.intercept_bin_px)
+        self.tables = hough.build_tables(rows, cols, params.angles_deg, params.intercept_bin_px,
+                                         params.row_step)
         for table in (self.tables.slopes_deg, self.tables.intercepts_px):
             table.flags.writeable = False  # shared by every Detection of this workspace
         scanned_rows = -(-rows // params.row_step)

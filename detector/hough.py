@@ -32,12 +32,16 @@ class HoughTables:
         Line angle from vertical of each accumulator row, degrees.
     slopes : (n_slopes,) float64 array
         ``tan(slopes_deg)``, column px per row px.
-    row_bins : (rows, n_slopes) int32 array
-        The paper's slope look-up table, in fixed point: ``(slopes[s] * r +
+    row_bins : (ceil(rows / row_step), n_slopes) int32 array
+        The paper's slope look-up table, in fixed point, for the processed rows
+        ``r = i * row_step`` only: ``row_bins[i, s] = (slopes[s] * r +
         intercept_min_px) / intercept_bin_px * 2**FIXED_BITS``. A point ``(r, c)``
-        votes at slope ``s`` in bin ``(fixed(c) - row_bins[r, s]) >> FIXED_BITS``
-        with ``fixed(c) = c / intercept_bin_px * 2**FIXED_BITS``: integer work
-        only. Row-major in ``r`` so one point's slopes are adjacent in memory.
+        votes at slope ``s`` in bin ``(fixed(c) - row_bins[r / row_step, s]) >>
+        FIXED_BITS`` with ``fixed(c) = c / intercept_bin_px * 2**FIXED_BITS``:
+        integer work only. Row-major so one point's slopes are adjacent in memory,
+        and compact so that skipped rows take no cache lines.
+    row_step : int
+        Only rows ``0, row_step, 2*row_step, ...`` may hold points.
     intercept_min_px : float
         Intercept at the lower edge of bin 0, px.
     intercept_bin_px : int
@@ -49,6 +53,7 @@ class HoughTables:
     slopes_deg: np.ndarray
     slopes: np.ndarray
     row_bins: np.ndarray
+    row_step: int
     intercept_min_px: float
     intercept_bin_px: int
     intercepts_px: np.ndarray
@@ -98,8 +103,10 @@ def accumulator_cells(rows: int, cols: int, angles_deg: tuple[float, ...],
 
 
 def build_tables(rows: int, cols: int, angles_deg: tuple[float, ...],
-                 intercept_bin_px: int) -> HoughTables:
+                 intercept_bin_px: int, row_step: int = 1) -> HoughTables:
     """Tables covering every line through a ``rows`` x ``cols`` frame at ``angles_deg``.
+
+    The look-up table holds the rows ``0, row_step, 2*row_step, ...`` only.
 
     The intercept range is that of ``c - m * r`` over the frame's corners, so
     every point's vote lands inside the accumulator.
@@ -114,27 +121,35 @@ def build_tables(rows: int, cols: int, angles_deg: tuple[float, ...],
             f"{n_intercepts} intercept bins, over the {MAX_ACCUMULATOR_CELLS} cell limit: raise "
             "angle_step_deg or intercept_bin_px, lower angle_max_deg, or use a smaller frame")
     intercept_min = -_reach_px(rows, slopes)
-    row_bins = np.rint((np.arange(rows)[:, None] * slopes[None, :] + intercept_min)
+    row_bins = np.rint((np.arange(0, rows, row_step)[:, None] * slopes[None, :] + intercept_min)
                        * (FIXED_ONE / intercept_bin_px)).astype(np.int32)
     intercepts = intercept_min + (np.arange(n_intercepts) + 0.5) * intercept_bin_px
-    return HoughTables(slopes_deg, slopes, row_bins, intercept_min,
+    return HoughTables(slopes_deg, slopes, row_bins, row_step, intercept_min,
                        intercept_bin_px, intercepts)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _bin(points, k, row_bins, fixed_scale, s):
-    return (np.int64(points[k, 1] * fixed_scale) - row_bins[int(points[k, 0]), s]) >> FIXED_BITS
+def _lut_row(points, k, row_bins, row_scale):
+    # A point's row is an exact multiple of the row step: 1 / row_step times it, rounded.
+    return row_bins[int(points[k, 0] * row_scale + 0.5)]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _bin(points, k, row_bins, row_scale, fixed_scale, s):
+    return ((np.int64(points[k, 1] * fixed_scale) - _lut_row(points, k, row_bins, row_scale)[s])
+            >> FIXED_BITS)
 
 
 @njit(cache=True, nogil=True)
-def _add_votes(points, n_points, mask, selected, row_bins, fixed_scale, accumulator, weight):
+def _add_votes(points, n_points, mask, selected, row_bins, row_scale, fixed_scale, accumulator,
+               weight):
     """Add ``weight`` for each point, or only for those with ``mask[k] == selected``."""
     n_slopes, n_bins = accumulator.shape
     for k in range(n_points):
         if mask is not None and mask[k] != selected:
             continue
         column = np.int64(points[k, 1] * fixed_scale)
-        lut = row_bins[int(points[k, 0])]
+        lut = _lut_row(points, k, row_bins, row_scale)
         for s in range(n_slopes):
             b = (column - lut[s]) >> FIXED_BITS
             if 0 <= b < n_bins:
@@ -206,10 +221,11 @@ def _window_peak(accumulator, window):
 
 
 @njit(cache=True, nogil=True)
-def _voters(points, n_points, row_bins, fixed_scale, slope_index, first_bin, window, mask):
+def _voters(points, n_points, row_bins, row_scale, fixed_scale, slope_index, first_bin, window,
+            mask):
     count = 0
     for k in range(n_points):
-        b = _bin(points, k, row_bins, fixed_scale, slope_index)
+        b = _bin(points, k, row_bins, row_scale, fixed_scale, slope_index)
         inside = first_bin <= b < first_bin + window
         mask[k] = inside
         count += inside
@@ -217,20 +233,20 @@ def _voters(points, n_points, row_bins, fixed_scale, slope_index, first_bin, win
 
 
 @njit(cache=True, nogil=True)
-def _runner_up(points, n_points, mask, votes, row_bins, fixed_scale, accumulator, scratch,
-               window):
+def _runner_up(points, n_points, mask, votes, row_bins, row_scale, fixed_scale, accumulator,
+               scratch, window):
     # Either vote the other points into the scratch accumulator and take them out again,
     # which leaves it zero for the next frame without clearing it (it is usually out of
     # the cache), or take the line's votes out of the accumulator and put them back:
     # whichever moves fewer votes.
     if n_points - votes < votes:
-        _add_votes(points, n_points, mask, False, row_bins, fixed_scale, scratch, 1)
+        _add_votes(points, n_points, mask, False, row_bins, row_scale, fixed_scale, scratch, 1)
         best = _window_peak(scratch, window)[0]
-        _add_votes(points, n_points, mask, False, row_bins, fixed_scale, scratch, -1)
+        _add_votes(points, n_points, mask, False, row_bins, row_scale, fixed_scale, scratch, -1)
         return best
-    _add_votes(points, n_points, mask, True, row_bins, fixed_scale, accumulator, -1)
+    _add_votes(points, n_points, mask, True, row_bins, row_scale, fixed_scale, accumulator, -1)
     best = _window_peak(accumulator, window)[0]
-    _add_votes(points, n_points, mask, True, row_bins, fixed_scale, accumulator, 1)
+    _add_votes(points, n_points, mask, True, row_bins, row_scale, fixed_scale, accumulator, 1)
     return best
 
 
@@ -277,12 +293,12 @@ def _refine(points, n_points, mask, slope, intercept, tolerance, iterations):
 
 
 @njit(cache=True, nogil=True)
-def _link(points, n_points, row_bins, fixed_scale, slopes, intercept_min, bin_px, accumulator,
-          scratch, window, refine_iterations, tolerance, mask):
+def _link(points, n_points, row_bins, row_scale, fixed_scale, slopes, intercept_min, bin_px,
+          accumulator, scratch, window, refine_iterations, tolerance, mask):
     accumulator[:, :] = 0
-    _add_votes(points, n_points, None, True, row_bins, fixed_scale, accumulator, 1)
+    _add_votes(points, n_points, None, True, row_bins, row_scale, fixed_scale, accumulator, 1)
     peak_votes, s, b = _window_peak(accumulator, window)
-    votes = _voters(points, n_points, row_bins, fixed_scale, s, b, window, mask)
+    votes = _voters(points, n_points, row_bins, row_scale, fixed_scale, s, b, window, mask)
     slope = slopes[s]
     intercept = intercept_min + (b + window / 2) * bin_px
     if refine_iterations > 0 and votes >= 2:
@@ -292,7 +308,7 @@ def _link(points, n_points, row_bins, fixed_scale, slopes, intercept_min, bin_px
     first = -1
     last = -1
     if votes >= 2:
-        runner_up = _runner_up(points, n_points, mask, votes, row_bins, fixed_scale,
+        runner_up = _runner_up(points, n_points, mask, votes, row_bins, row_scale, fixed_scale,
                                accumulator, scratch, window)
         for k in range(n_points):
             if mask[k]:
@@ -344,6 +360,7 @@ def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np
     ----------
     points : (capacity, 2) float32 array
         ``(row, col)`` feature points in scan order; the first ``n_points`` are used.
+        Rows are multiples of ``tables.row_step``.
     tables : HoughTables
     accumulator : (n_slopes, n_intercepts) int16 or int32 array
         Zeroed and filled with the votes. int16 only when no cell can get more than
@@ -360,9 +377,9 @@ def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np
         Receives the voters (or the refined inliers) in its first ``n_points`` entries.
     """
     tolerance_px = window_bins * tables.intercept_bin_px / 2
-    result = _link(points, n_points, tables.row_bins, tables.fixed_scale, tables.slopes,
-                   tables.intercept_min_px, float(tables.intercept_bin_px), accumulator,
-                   scratch, window_bins, refine_iterations, tolerance_px, mask)
+    result = _link(points, n_points, tables.row_bins, 1.0 / tables.row_step, tables.fixed_scale,
+                   tables.slopes, tables.intercept_min_px, float(tables.intercept_bin_px),
+                   accumulator, scratch, window_bins, refine_iterations, tolerance_px, mask)
     peak_votes, slope_index, first_bin, votes, slope, intercept, runner, first, last = result
     return Link(peak_votes, slope_index, first_bin, votes, float(slope), float(intercept),
                 runner, first, last)
