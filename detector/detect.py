@@ -385,8 +385,7 @@ class Detector:
             steering = slope * (rows / 2) + intercept
             steering_offset = min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2)))
             angle = math.degrees(math.atan(slope))
-            ends = (tuple(points[line.first_voter].tolist()),
-                    tuple(points[line.last_voter].tolist()))
+            ends = line.ends_px
             mask = ws.masks[slot][:n].copy()
         else:
             slope = intercept = steering = steering_offset = angle = ends = None

@@ -315,7 +315,10 @@ def _link(points, n_points, row_bins, row_scale, fixed_scale, slopes, intercept_
                 if first < 0:
                     first = k
                 last = k
-    return peak_votes, s, b, votes, slope, intercept, runner_up, first, last
+    # The ends' coordinates go back as plain floats: cheaper than indexing numpy later.
+    ends = (np.float64(points[max(first, 0), 0]), np.float64(points[max(first, 0), 1]),
+            np.float64(points[max(last, 0), 0]), np.float64(points[max(last, 0), 1]))
+    return peak_votes, s, b, votes, slope, intercept, runner_up, first >= 0, ends
 
 
 class Link(NamedTuple):
@@ -335,9 +338,9 @@ class Link(NamedTuple):
         Votes of the best line among the points that are *not* on this line: the
         line's votes are taken out of the accumulator, its peak read, and the votes
         put back. Unlike a suppressed neighbourhood, this cannot count the line twice.
-    first_voter, last_voter : int
-        Indices into ``points`` of the first and last point on the line (scan
-        order), or -1 when fewer than two points are on it.
+    ends_px : ((r0, c0), (r1, c1)) or None
+        The first and last point on the line in scan order (its visible ends), px,
+        or None when fewer than two points are on it.
     """
 
     peak_votes: int
@@ -347,8 +350,7 @@ class Link(NamedTuple):
     slope: float
     intercept_px: float
     runner_up: int
-    first_voter: int
-    last_voter: int
+    ends_px: tuple[tuple[float, float], tuple[float, float]] | None
 
 
 def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np.ndarray,
@@ -380,6 +382,6 @@ def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np
     result = _link(points, n_points, tables.row_bins, 1.0 / tables.row_step, tables.fixed_scale,
                    tables.slopes, tables.intercept_min_px, float(tables.intercept_bin_px),
                    accumulator, scratch, window_bins, refine_iterations, tolerance_px, mask)
-    peak_votes, slope_index, first_bin, votes, slope, intercept, runner, first, last = result
+    peak_votes, slope_index, first_bin, votes, slope, intercept, runner, has_ends, ends = result
     return Link(peak_votes, slope_index, first_bin, votes, float(slope), float(intercept),
-                runner, first, last)
+                runner, ((ends[0], ends[1]), (ends[2], ends[3])) if has_ends else None)
