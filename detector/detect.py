@@ -149,7 +149,9 @@ class _Workspace:
         self.shape = (rows, cols)
         self.hist4 = np.zeros((4, 256), np.int32)
         self.diff_hist = np.zeros(256, np.int32)
-        self.levels = np.zeros(cols, np.uint8)
+        self.level_row = np.zeros((1, cols), np.uint8)
+        # "auto" keeps each processed row's background for the second polarity.
+        self.backgrounds = np.zeros((scanned_rows, cols), np.uint8)
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
@@ -309,6 +311,8 @@ class Detector:
         after_threshold = time.perf_counter()
 
         candidates = ("dark", "bright") if polarity == "auto" else (polarity,)
+        keep_backgrounds = window is not None and len(candidates) > 1
+        levels = ws.backgrounds if keep_backgrounds else ws.level_row
         features_s = hough_s = 0.0
         found = []
         for slot, name in enumerate(candidates):
@@ -319,7 +323,7 @@ class Detector:
                 width_min_px=params.width_min_px, width_max_px=params.width_max_px,
                 gap_max_px=params.gap_max_px, noisy_row_max_points=params.noisy_row_max_points,
                 drop_edge_runs=params.drop_edge_runs, points=ws.points[slot],
-                levels=ws.levels)
+                levels=levels, levels_ready=keep_backgrounds and slot > 0)
             if prior is not None and getattr(prior, "half_width_px", None) is not None:
                 scan = (_keep_band(ws.points[slot], scan[0], prior), scan[1], scan[2])
             t1 = time.perf_counter()

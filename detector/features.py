@@ -218,8 +218,8 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok):
 
 
 @njit(cache=True, nogil=True)
-def _scan_rows(gray, row_step, levels, window, shift, bright, width_min, width_max, gap_max,
-               noisy_max, drop_edge_runs, points):
+def _scan_rows(gray, row_step, levels, levels_ready, window, shift, bright, width_min, width_max,
+               gap_max, noisy_max, drop_edge_runs, points):
     rows, cols = gray.shape
     # The running background's scratch: small, and rewritten row by row.
     left = window // 2
@@ -265,16 +265,18 @@ def _scan_rows(gray, row_step, levels, window, shift, bright, width_min, width_m
         start = -1     # the open run, possibly bridging small gaps: [start, last]
         last = -1
         pixels = gray[r * row_step]
-        if window > 0:
-            _row_background(pixels, window, prefix, left_k, right_k, left_sum, right_sum, levels)
+        reference = levels[r if levels.shape[0] > 1 else 0]
+        if window > 0 and not levels_ready:
+            _row_background(pixels, window, prefix, left_k, right_k, left_sum, right_sum,
+                            reference)
         # The reference shifted by the offset with saturation, in uint8 throughout so that
         # the loop compiles to whole SIMD registers.
         if bright:
             for c in range(cols):
-                row_mask[c] = pixels[c] > np.uint8(min(levels[c], shift_top) + shift_u8)
+                row_mask[c] = pixels[c] > np.uint8(min(reference[c], shift_top) + shift_u8)
         else:
             for c in range(cols):
-                row_mask[c] = pixels[c] < np.uint8(levels[c] - min(levels[c], shift_u8))
+                row_mask[c] = pixels[c] < np.uint8(reference[c] - min(reference[c], shift_u8))
         if clear_lone:
             for w in range(words_per_row):
                 word = scanned[w + 1]
@@ -319,8 +321,8 @@ def _scan_rows(gray, row_step, levels, window, shift, bright, width_min, width_m
 def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
               background_window_px: int | None, contrast_offset: float, width_min_px: int,
               width_max_px: int, gap_max_px: int, noisy_row_max_points: int | None,
-              drop_edge_runs: bool, points: np.ndarray, levels: np.ndarray
-              ) -> tuple[int, int, int]:
+              drop_edge_runs: bool, points: np.ndarray, levels: np.ndarray,
+              levels_ready: bool = False) -> tuple[int, int, int]:
     """Run centres of the target's pixels in the rows ``0, row_step, 2*row_step, ...``.
 
     A pixel is on target when it lies on the target's side of the global
@@ -362,8 +364,13 @@ def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
     points : (capacity, 2) float32 array
         Receives ``(row, col)`` run centres in frame px, in scan order (top to
         bottom, left to right). Runs beyond the capacity are dropped.
-    levels : (cols,) uint8 scratch array
-        Each row's reference levels: the threshold, or the row's background.
+    levels : (1, cols) or (ceil(rows / row_step), cols) uint8 array
+        Reference levels: the threshold, or each row's background. With one row
+        it is scratch, rewritten row by row; with a row per processed row the
+        backgrounds are kept, so that the other polarity can reuse them.
+    levels_ready : bool
+        ``levels`` already holds this frame's backgrounds (one per processed
+        row, from a scan of the other polarity with the same window).
 
     Returns
     -------
@@ -377,6 +384,6 @@ def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
         # b - g > offset  <=>  b - g > floor(offset), and the same for g - b; past 254
         # no pixel is on target, which a shift of 255 gives too.
         window, shift = background_window_px, min(math.floor(contrast_offset), 255)
-    return _scan_rows(gray, row_step, levels, window, shift, sign == BRIGHT, width_min_px,
-                      width_max_px, gap_max_px, noisy_row_max_points or 0, drop_edge_runs,
-                      points)
+    return _scan_rows(gray, row_step, levels, levels_ready, window, shift, sign == BRIGHT,
+                      width_min_px, width_max_px, gap_max_px, noisy_row_max_points or 0,
+                      drop_edge_runs, points)
