@@ -74,7 +74,9 @@ class Detection:
         Gray-level counts of the rows the threshold was taken from.
     frame_shape : (rows, cols)
     timings_ms : dict
-        ``threshold``, ``features``, ``hough`` and ``total``, milliseconds.
+        ``threshold`` (histogram and noise estimate), ``features`` (running
+        background, segmentation and run scan), ``hough`` (votes, peak,
+        refinement, runner-up) and ``total``, milliseconds.
     """
 
     found: bool
