@@ -64,6 +64,11 @@ class HoughTables:
         return FIXED_ONE / self.intercept_bin_px
 
     @property
+    def row_scale(self) -> float:
+        """Multiplier from a point's row in px to its row of ``row_bins``."""
+        return 1.0 / self.row_step
+
+    @property
     def shape(self) -> tuple[int, int]:
         """Accumulator shape ``(n_slopes, n_intercepts)``."""
         return len(self.slopes), len(self.intercepts_px)
@@ -337,7 +342,8 @@ class Link(NamedTuple):
     runner_up : int
         Votes of the best line among the points that are *not* on this line: the
         line's votes are taken out of the accumulator, its peak read, and the votes
-        put back. Unlike a suppressed neighbourhood, this cannot count the line twice.
+        put back (or, when fewer, the other points are voted alone into the scratch).
+        Unlike a suppressed neighbourhood, this cannot count the line twice.
     ends_px : ((r0, c0), (r1, c1)) or None
         The first and last point on the line in scan order (its visible ends), px,
         or None when fewer than two points are on it.
@@ -379,7 +385,7 @@ def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np
         Receives the voters (or the refined inliers) in its first ``n_points`` entries.
     """
     tolerance_px = window_bins * tables.intercept_bin_px / 2
-    result = _link(points, n_points, tables.row_bins, 1.0 / tables.row_step, tables.fixed_scale,
+    result = _link(points, n_points, tables.row_bins, tables.row_scale, tables.fixed_scale,
                    tables.slopes, tables.intercept_min_px, float(tables.intercept_bin_px),
                    accumulator, scratch, window_bins, refine_iterations, tolerance_px, mask)
     peak_votes, slope_index, first_bin, votes, slope, intercept, runner, has_ends, ends = result
