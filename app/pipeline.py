@@ -286,6 +286,7 @@ class Pipeline:
         return command
 
     def status(self) -> dict[str, Any]:
+        reconnect_attempts = self._reconnect_attempts  # before the message: see _schedule_reconnect
         source, spec = self._source, self._spec
         return {
             "spec": spec.spec if spec else None, "kind": spec.kind if spec else None,
@@ -296,7 +297,7 @@ class Pipeline:
             "seekable": bool(source and source.seekable),
             "live": bool(source and source.live),
             "paced": not self.as_fast_as_possible,
-            "reconnect_attempts": self._reconnect_attempts,
+            "reconnect_attempts": reconnect_attempts,
             "corrupt_frames": self.corrupt_frames,
         }
 
@@ -565,9 +566,12 @@ class Pipeline:
 
     def _schedule_reconnect(self, message: str) -> None:
         delay = min(0.5 * 2 ** self._reconnect_attempts, RECONNECT_MAX_DELAY_S)
-        self._reconnect_attempts += 1
+        attempt = self._reconnect_attempts + 1
         self._reconnect_at = time.perf_counter() + delay
-        self._set_state("reconnecting", f"{message}; retry {self._reconnect_attempts} in {delay:.1f} s")
+        # The message goes out before the count, and status() reads the count first: a count
+        # it reports comes with that attempt's message or a later one, never an older one.
+        self._set_state("reconnecting", f"{message}; retry {attempt} in {delay:.1f} s")
+        self._reconnect_attempts = attempt
 
     def _abandon_opening(self) -> None:
         if self._opening is not None:
