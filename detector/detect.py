@@ -1,4 +1,11 @@
-"""``Detector.detect(gray) -> Detection``: feature points, Hough linking and the report."""
+"""``Detector.detect(gray) -> Detection``: feature points, Hough linking and the report.
+
+One frame's stages (threshold, feature points, Hough linking, reliability and the
+choice of polarity) run in one compiled call, ``_detect_frame``: at ``row_step=10``
+a 640x480 frame takes about 0.1 ms, and every return to Python between the stages
+cost a few percent of it. Python around it validates the input, keeps the
+workspace and builds the ``Detection``.
+"""
 
 from __future__ import annotations
 
@@ -9,14 +16,21 @@ from typing import Any
 
 import cv2
 import numpy as np
+from numba import njit
 
 from . import features, hough
+from .clock import CLOCK_GETTIME, CLOCK_ID, monotonic_ns
 from .params import DetectorParams
 
 #: A line needs at least two points; below that nothing is reported as found.
 MIN_LINE_POINTS = 2
 
 POLARITY_SIGNS = {"dark": features.DARK, "bright": features.BRIGHT}
+
+#: Polarities in the order of the workspace's slots; "auto" tries both.
+SLOT_POLARITIES = ("dark", "bright")
+_POLARITY_CODES = {"dark": 0, "bright": 1, "auto": 2}
+_AUTO = 2
 
 #: Share of a prior's target contrast (``prior.contrast_gray``) that a pixel must
 #: differ from the running background by, at least, in background mode: the
@@ -127,6 +141,40 @@ class Detection:
         return out
 
 
+#: The params and tables as the per-frame kernel reads them: one record per workspace.
+_SETTINGS = np.dtype([
+    ("threshold_row_step", np.int64), ("with_noise", np.bool_),
+    ("contrast_min_gray", np.float64), ("contrast_noise_k", np.float64),
+    ("background_window_px", np.int64),  # 0: the global (mean) threshold
+    ("row_step", np.int64), ("width_min_px", np.int64), ("width_max_px", np.int64),
+    ("gap_max_px", np.int64), ("noisy_row_max_points", np.int64),  # 0: no bypass
+    ("drop_edge_runs", np.bool_),
+    ("row_scale", np.float64), ("fixed_scale", np.float64), ("intercept_min_px", np.float64),
+    ("intercept_bin_px", np.float64), ("intercept_window_bins", np.int64),
+    ("refine_iterations", np.int64), ("min_votes", np.int64), ("min_vote_fraction", np.float64),
+    ("min_peak_margin", np.float64), ("min_line_score", np.float64),
+    ("angle_limit_deg", np.float64),  # a refined line beyond this is never reliable
+], align=True)
+
+
+def _settings(params: DetectorParams, tables: hough.HoughTables) -> np.ndarray:
+    """``params`` and ``tables`` as a (1,) ``_SETTINGS`` record array."""
+    background = params.threshold_mode == "background"
+    settings = np.zeros(1, _SETTINGS)
+    settings[0] = (
+        1 if params.threshold_rows == "all" else params.row_step, background,
+        params.contrast_min_gray, params.contrast_noise_k,
+        params.background_window_px if background else 0,
+        params.row_step, params.width_min_px, params.width_max_px, params.gap_max_px,
+        params.noisy_row_max_points or 0, params.drop_edge_runs,
+        tables.row_scale, tables.fixed_scale, tables.intercept_min_px,
+        float(tables.intercept_bin_px), params.intercept_window_bins,
+        REFINE_ITERATIONS if params.refine else 0, params.min_votes, params.min_vote_fraction,
+        params.min_peak_margin, params.min_line_score,
+        params.angle_max_deg + params.angle_step_deg)
+    return settings
+
+
 class _Workspace:
     """Buffers and tables for one (params, frame shape); reused across frames."""
 
@@ -135,18 +183,19 @@ class _Workspace:
                                          params.row_step)
         for table in (self.tables.slopes_deg, self.tables.intercepts_px):
             table.flags.writeable = False  # shared by every Detection of this workspace
+        self.settings = _settings(params, self.tables)
         scanned_rows = -(-rows // params.row_step)
         # A run plus its closing gap takes at least width_min_px + 1 columns.
         capacity = scanned_rows * (cols // (params.width_min_px + 1) + 1)
-        # One slot per polarity, so "auto" can keep both candidates.
-        self.points = [np.zeros((capacity, 2), np.float32) for _ in range(2)]
-        self.masks = [np.zeros(capacity, np.bool_) for _ in range(2)]
+        # One slot per polarity (SLOT_POLARITIES), so "auto" can keep both candidates.
+        self.points = np.zeros((2, capacity, 2), np.float32)
+        self.masks = np.zeros((2, capacity), np.bool_)
         # Each point votes once per cell, and one row's points in one intercept bin lie
         # width_min_px + 1 px apart at least: int16 counts cannot overflow below that
         # bound, and take half the cache lines to clear, vote into and search.
         cell_votes_max = scanned_rows * -(-params.intercept_bin_px // (params.width_min_px + 1))
         votes_dtype = np.int16 if cell_votes_max <= np.iinfo(np.int16).max else np.int32
-        self.accumulators = [np.zeros(self.tables.shape, votes_dtype) for _ in range(2)]
+        self.accumulators = np.zeros((2, *self.tables.shape), votes_dtype)
         self.scratch = np.zeros(self.tables.shape, votes_dtype)
         self.shape = (rows, cols)
         self.hist4 = np.zeros((4, 256), np.int32)
@@ -168,6 +217,9 @@ def as_gray(image: np.ndarray) -> np.ndarray:
     ValueError
         With a message that says what was expected.
     """
+    if (type(image) is np.ndarray and image.dtype == np.uint8 and image.ndim == 2
+            and image.flags.c_contiguous and image.shape[0] >= 2 and image.shape[1] >= 2):
+        return image  # already a gray frame, as from a camera: nothing to check further
     if not isinstance(image, np.ndarray):
         raise ValueError(f"expected a numpy array (rows, cols) of uint8, got {type(image).__name__}")
     if image.size == 0:
@@ -215,15 +267,179 @@ def _new_frozen(cls: type, values: dict[str, Any]) -> Any:
     return instance
 
 
-def _keep_band(points: np.ndarray, n: int, prior: Any) -> int:
-    """Compact the first ``n`` points to those within ``prior.half_width_px`` of its line."""
-    head = points[:n]
-    keep = np.abs(head[:, 1] - (float(prior.slope) * head[:, 0] + float(prior.intercept_px))) \
-        <= float(prior.half_width_px)
-    kept = int(np.count_nonzero(keep))
-    if kept < n:
-        head[:kept] = head[keep]
+#: ``prior`` of ``_detect_frame``: band (0/1), slope, intercept_px, half_width_px,
+#: contrast_gray (NaN: none) and the preferred polarity (0 none, 1 dark, 2 bright).
+_NO_PRIOR = np.array([0.0, 0.0, 0.0, 0.0, math.nan, 0.0])
+_NO_ACCUMULATOR = np.zeros((0, 0), np.int32)
+
+
+def _prior_vector(prior: Any) -> np.ndarray:
+    """What ``_detect_frame`` reads of a prior (see ``Detector.detect``)."""
+    if prior is None:
+        return _NO_PRIOR
+    half_width = getattr(prior, "half_width_px", None)
+    contrast = getattr(prior, "contrast_gray", None)
+    preferred = getattr(prior, "polarity", None)
+    band = (1.0, float(prior.slope), float(prior.intercept_px), float(half_width)) \
+        if half_width is not None else (0.0, 0.0, 0.0, 0.0)
+    return np.array([*band, math.nan if contrast is None else float(contrast),
+                     1.0 if preferred == "dark" else 2.0 if preferred == "bright" else 0.0])
+
+
+@njit(cache=True, nogil=True)
+def _keep_band(points, n, slope, intercept, half_width):
+    """Compact the first ``n`` points to those within ``half_width`` px of the line.
+
+    In float32, as the points are, so that a point on the band's edge falls the
+    same way whatever computes it.
+    """
+    slope32, intercept32, half32 = np.float32(slope), np.float32(intercept), np.float32(half_width)
+    kept = 0
+    for k in range(n):
+        row, col = points[k, 0], points[k, 1]
+        if abs(col - (slope32 * row + intercept32)) <= half32:
+            points[kept, 0] = row
+            points[kept, 1] = col
+            kept += 1
     return kept
+
+
+@njit(cache=True, nogil=True)
+def _reliability(settings, votes, runner_up, slope, rows_scanned):
+    """``(reliable, vote_fraction, peak_margin)`` of a candidate line.
+
+    A refined line that left the searched angle range is never reliable: the
+    Hough transform did not compare it with its rivals at that angle.
+    """
+    if votes < MIN_LINE_POINTS:
+        return False, 0.0, 0.0
+    fraction = votes / rows_scanned
+    margin = max(0.0, 1.0 - runner_up / votes)
+    in_range = abs(math.degrees(math.atan(slope))) <= settings.angle_limit_deg
+    reliable = (in_range and votes >= settings.min_votes
+                and fraction >= settings.min_vote_fraction
+                and margin >= settings.min_peak_margin
+                and fraction * margin >= settings.min_line_score)
+    return reliable, fraction, margin
+
+
+@njit(cache=True, nogil=True)
+def _detect_frame(gray, settings, polarity, prior, clock, clock_id, hist4, diff_hist, histogram,
+                  level_row, backgrounds, points, masks, accumulators, scratch, row_bins, slopes,
+                  accumulator_out):
+    """One frame, from the threshold to the chosen line.
+
+    Parameters
+    ----------
+    gray : (rows, cols) C-contiguous uint8 array
+    settings : (1,) ``_SETTINGS`` array
+    polarity : int
+        0 dark, 1 bright, 2 auto (both, in slots 0 and 1).
+    prior : (6,) float64 array
+        See ``_NO_PRIOR``.
+    clock, clock_id : int
+        ``clock.CLOCK_GETTIME`` and ``clock.CLOCK_ID``.
+    hist4, diff_hist, level_row, backgrounds, points, masks, accumulators, scratch
+        The workspace's buffers; ``points``, ``masks`` and ``accumulators`` have a
+        leading axis of one slot per polarity.
+    histogram : (256,) int64 array
+        Receives the gray-level counts.
+    row_bins, slopes : arrays
+        The ``HoughTables`` fields.
+    accumulator_out : (n_slopes, n_intercepts) or (0, 0) int32 array
+        Receives the chosen line's accumulator, unless empty.
+
+    Returns
+    -------
+    tuple
+        ``(mean_level, contrast_offset, threshold_ns, slot, n_points, rows_used,
+        rows_bypassed, reliable, vote_fraction, peak_margin, votes, slope,
+        intercept_px, steering_x_px, steering_offset, angle_deg, r0, c0, r1, c1,
+        features_ns, hough_ns)``: the chosen slot (``SLOT_POLARITIES`` index with
+        "auto", else 0), its scan, its line (``hough.Link``'s fields and
+        ``Detection``'s, with the ends ``(r0, c0)`` and ``(r1, c1)``), and the
+        stage times, ns.
+    """
+    s = settings[0]
+    start = monotonic_ns(clock, clock_id)
+    mean_level, sigma = features.row_statistics(gray, s.threshold_row_step, s.with_noise, hist4,
+                                                diff_hist, histogram)
+    offset = 0.0
+    if s.background_window_px > 0:
+        # max() as Python's: the later value wins only when larger (and never a NaN).
+        offset = s.contrast_min_gray
+        if s.contrast_noise_k * sigma > offset:
+            offset = s.contrast_noise_k * sigma
+        if PRIOR_CONTRAST_SHARE * prior[4] > offset:
+            offset = PRIOR_CONTRAST_SHARE * prior[4]
+    threshold_end = monotonic_ns(clock, clock_id)
+
+    if polarity != _AUTO:
+        result = _candidate(gray, s, polarity, 0, mean_level, offset, prior, clock, clock_id,
+                            level_row, False, points, masks, accumulators, scratch, row_bins,
+                            slopes)
+    else:
+        # The dark scan keeps each row's background, for the bright one to reuse.
+        keep = s.background_window_px > 0
+        levels = backgrounds if keep else level_row
+        result = _candidate(gray, s, 0, 0, mean_level, offset, prior, clock, clock_id, levels,
+                            False, points, masks, accumulators, scratch, row_bins, slopes)
+        other = _candidate(gray, s, 1, 1, mean_level, offset, prior, clock, clock_id, levels,
+                           keep, points, masks, accumulators, scratch, row_bins, slopes)
+        # Reliable first, then the prior's polarity, then votes x margin; a tie keeps dark.
+        preferred, other_preferred = prior[5] == 1, prior[5] == 2
+        if other[4] != result[4]:
+            better = other[4]
+        elif other_preferred != preferred:
+            better = other_preferred
+        else:
+            better = other[7].votes * other[6] > result[7].votes * result[6]
+        chosen = other if better else result
+        result = chosen[:8] + (result[8] + other[8], result[9] + other[9])  # both stage times
+    slot = result[0]
+    if accumulator_out.size:
+        # Element by element: numba's whole-array assignment across dtypes does not vectorize.
+        counts = accumulators[slot]
+        for i in range(counts.shape[0]):
+            for j in range(counts.shape[1]):
+                accumulator_out[i, j] = counts[i, j]
+    line = result[7]
+    (r0, c0), (r1, c1) = line.ends_px
+    rows, cols = gray.shape
+    steering = line.slope * (rows / 2) + line.intercept_px
+    steering_offset = min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2)))
+    angle = math.degrees(math.atan(line.slope))
+    # Flat: a named tuple among the results would cost more to return to Python than
+    # the whole Hough stage.
+    return (mean_level, offset, threshold_end - start, slot, result[1], result[2], result[3],
+            result[4], result[5], result[6], line.votes, line.slope, line.intercept_px,
+            steering, steering_offset, angle, r0, c0, r1, c1, result[8], result[9])
+
+
+@njit(cache=True, nogil=True)
+def _candidate(gray, s, candidate, slot, mean_level, offset, prior, clock, clock_id, levels,
+               levels_ready, points, masks, accumulators, scratch, row_bins, slopes):
+    """Scan, band, link and judge one polarity (0 dark, 1 bright) into ``slot``.
+
+    Returns ``(slot, n_points, rows_used, rows_bypassed, reliable, vote_fraction,
+    peak_margin, link, features_ns, hough_ns)``.
+    """
+    scan_start = monotonic_ns(clock, clock_id)
+    n, rows_used, rows_bypassed = features.scan_rows(
+        gray, s.row_step, features.DARK if candidate == 0 else features.BRIGHT, mean_level,
+        s.background_window_px, offset, s.width_min_px, s.width_max_px, s.gap_max_px,
+        s.noisy_row_max_points, s.drop_edge_runs, points[slot], levels, levels_ready)
+    if prior[0]:
+        n = _keep_band(points[slot], n, prior[1], prior[2], prior[3])
+    hough_start = monotonic_ns(clock, clock_id)
+    line = hough.link(points[slot], n, row_bins, s.row_scale, s.fixed_scale, slopes,
+                      s.intercept_min_px, s.intercept_bin_px, accumulators[slot], scratch,
+                      s.intercept_window_bins, s.refine_iterations, masks[slot])
+    reliable, fraction, margin = _reliability(s, line.votes, line.runner_up, line.slope,
+                                              rows_used + rows_bypassed)
+    hough_end = monotonic_ns(clock, clock_id)
+    return (slot, n, rows_used, rows_bypassed, reliable, fraction, margin, line,
+            hough_start - scan_start, hough_end - hough_start)
 
 
 class Detector:
@@ -242,6 +458,7 @@ class Detector:
         self._params = params if params is not None else DetectorParams.default()
         self._workspace: _Workspace | None = None
         self._workspace_key: tuple | None = None
+        self._workspace_params: DetectorParams | None = None  # whose settings it holds
 
     @property
     def params(self) -> DetectorParams:
@@ -254,11 +471,19 @@ class Detector:
         self._params = params
 
     def warmup(self) -> None:
-        """Compile every kernel now, so the first live frame is not stalled by the JIT."""
+        """Compile every kernel now, so the first live frame is not stalled by the JIT.
+
+        Both accumulator widths are compiled: params that need int32 votes (tall
+        frames, wide intercept bins) would otherwise stall the stream that sets them.
+        """
         frame = np.full((48, 64), 150, np.uint8)
         frame[:, 30:34] = 40
         for params in (self._params.replace(polarity="auto"), DetectorParams.paper()):
             Detector(params).detect(frame)
+        # More votes per cell than int16 holds: 400 rows x ceil(256 / 3) bins' worth.
+        tall = np.full((400, 16), 150, np.uint8)
+        tall[:, 6:9] = 40
+        Detector(DetectorParams.default(intercept_bin_px=256)).detect(tall)
 
     def detect(self, image: np.ndarray, polarity: str | None = None, *,
                with_accumulator: bool = True, prior: Any = None) -> Detection:
@@ -293,117 +518,58 @@ class Detector:
         start = time.perf_counter()
         params = self._params
         polarity = params.polarity if polarity is None else polarity
-        if polarity not in POLARITY_SIGNS and polarity != "auto":
+        code = _POLARITY_CODES.get(polarity) if isinstance(polarity, str) else None
+        if code is None:
             raise ValueError(f"polarity must be dark, bright or auto, got {polarity!r}")
         gray = as_gray(image)
-        rows, cols = gray.shape
-        ws = self._workspace_for(params, rows, cols)
-
-        histogram, mean_level, sigma = features.row_statistics(
-            gray, 1 if params.threshold_rows == "all" else params.row_step,
-            params.threshold_mode == "background", ws.hist4, ws.diff_hist)
-        if params.threshold_mode == "mean":
-            offset, window = 0.0, None
+        ws = self._workspace
+        if ws is None or params is not self._workspace_params or ws.shape != gray.shape:
+            ws = self._workspace_for(params, *gray.shape)
+        histogram = np.empty(256, np.int64)
+        accumulator = np.empty(ws.tables.shape, np.int32) if with_accumulator else None
+        kernel_start = time.perf_counter()
+        (mean_level, offset, threshold_ns, slot, n, rows_used, rows_bypassed, reliable, fraction,
+         margin, votes, slope, intercept, steering, steering_offset, angle, r0, c0, r1, c1,
+         features_ns, hough_ns) = _detect_frame(
+            gray, ws.settings, code, _prior_vector(prior), CLOCK_GETTIME, CLOCK_ID, ws.hist4,
+            ws.diff_hist, histogram, ws.level_row, ws.backgrounds, ws.points, ws.masks,
+            ws.accumulators, ws.scratch, ws.tables.row_bins, ws.tables.slopes,
+            _NO_ACCUMULATOR if accumulator is None else accumulator)
+        timings = {"threshold": (kernel_start - start) * 1e3 + threshold_ns * 1e-6,
+                   "features": features_ns * 1e-6, "hough": hough_ns * 1e-6}
+        if code == _AUTO:
+            polarity = SLOT_POLARITIES[slot]
+        found = votes >= MIN_LINE_POINTS
+        if found:
+            ends = ((r0, c0), (r1, c1))
+            mask = ws.masks[slot, :n].copy()
         else:
-            offset = max(params.contrast_min_gray, params.contrast_noise_k * sigma)
-            prior_contrast = getattr(prior, "contrast_gray", None) if prior is not None else None
-            if prior_contrast is not None:
-                offset = max(offset, PRIOR_CONTRAST_SHARE * float(prior_contrast))
-            window = params.background_window_px
-        after_threshold = time.perf_counter()
-
-        candidates = ("dark", "bright") if polarity == "auto" else (polarity,)
-        keep_backgrounds = window is not None and len(candidates) > 1
-        levels = ws.backgrounds if keep_backgrounds else ws.level_row
-        features_s = hough_s = 0.0
-        found = []
-        for slot, name in enumerate(candidates):
-            t0 = time.perf_counter()
-            scan = features.scan_rows(
-                gray, row_step=params.row_step, sign=POLARITY_SIGNS[name],
-                threshold=mean_level, background_window_px=window, contrast_offset=offset,
-                width_min_px=params.width_min_px, width_max_px=params.width_max_px,
-                gap_max_px=params.gap_max_px, noisy_row_max_points=params.noisy_row_max_points,
-                drop_edge_runs=params.drop_edge_runs, points=ws.points[slot],
-                levels=levels, levels_ready=keep_backgrounds and slot > 0)
-            if prior is not None and getattr(prior, "half_width_px", None) is not None:
-                scan = (_keep_band(ws.points[slot], scan[0], prior), scan[1], scan[2])
-            t1 = time.perf_counter()
-            line = hough.link(ws.points[slot], scan[0], ws.tables, ws.accumulators[slot],
-                              ws.scratch, params.intercept_window_bins,
-                              REFINE_ITERATIONS if params.refine else 0, ws.masks[slot])
-            found.append((slot, name, scan, line, self._reliability(scan, line)))
-            features_s += t1 - t0
-            hough_s += time.perf_counter() - t1
-        if len(found) == 1:
-            chosen = found[0]
-        else:
-            # Reliable first, then the prior's polarity, then votes x margin.
-            preferred = getattr(prior, "polarity", None) if prior is not None else None
-            chosen = max(found, key=lambda c: (c[4][0], c[1] == preferred, c[3].votes * c[4][2]))
-        slot, name, scan, line, reliability = chosen
-        timings = {"threshold": (after_threshold - start) * 1e3, "features": features_s * 1e3,
-                   "hough": hough_s * 1e3}
-        detection = self._report(ws, slot, name, scan, line, reliability, mean_level, offset,
-                                 histogram, with_accumulator, timings)
+            slope = intercept = steering = steering_offset = angle = ends = None
+            mask = np.zeros(n, np.bool_)
+        detection = _new_frozen(Detection, {
+            "found": found, "reliable": reliable, "steering_x_px": steering,
+            "steering_offset": steering_offset, "angle_deg": angle, "slope": slope,
+            "intercept_px": intercept, "ends_px": ends, "votes": votes if found else 0,
+            "total_points": n, "threshold": mean_level - POLARITY_SIGNS[polarity] * offset,
+            "contrast_offset": offset, "polarity_used": polarity, "rows_used": rows_used,
+            "rows_bypassed": rows_bypassed, "vote_fraction": fraction, "peak_margin": margin,
+            "features": ws.points[slot, :n].copy(), "voter_mask": mask,
+            "accumulator": accumulator, "slopes_deg": ws.tables.slopes_deg,
+            "intercepts_px": ws.tables.intercepts_px, "histogram": histogram,
+            "frame_shape": ws.shape, "timings_ms": timings})
         timings["total"] = (time.perf_counter() - start) * 1e3
         return detection
 
     # --- internals ------------------------------------------------------------------
     def _workspace_for(self, params: DetectorParams, rows: int, cols: int) -> _Workspace:
+        """The workspace for new params or a new frame shape (``detect`` keeps the last)."""
         key = (rows, cols, params.angles_deg, params.intercept_bin_px, params.row_step,
                params.width_min_px)
         if self._workspace_key != key:
-            self._workspace = _Workspace(params, rows, cols)
+            ws = self._workspace = _Workspace(params, rows, cols)
             self._workspace_key = key
-        return self._workspace
-
-    def _reliability(self, scan: tuple[int, int, int], line: hough.Link
-                     ) -> tuple[bool, float, float]:
-        """``(reliable, vote_fraction, peak_margin)`` of a candidate line.
-
-        A refined line that left the searched angle range is never reliable: the
-        Hough transform did not compare it with its rivals at that angle.
-        """
-        p = self._params
-        if line.votes < MIN_LINE_POINTS:
-            return False, 0.0, 0.0
-        scanned_rows = scan[1] + scan[2]
-        fraction = line.votes / scanned_rows
-        margin = max(0.0, 1.0 - line.runner_up / line.votes)
-        in_range = abs(math.degrees(math.atan(line.slope))) <= p.angle_max_deg + p.angle_step_deg
-        reliable = (in_range and line.votes >= p.min_votes
-                    and fraction >= p.min_vote_fraction and margin >= p.min_peak_margin
-                    and fraction * margin >= p.min_line_score)
-        return reliable, fraction, margin
-
-    def _report(self, ws: _Workspace, slot: int, polarity: str, scan: tuple[int, int, int],
-                line: hough.Link, reliability: tuple[bool, float, float], mean_level: float,
-                offset: float, histogram: np.ndarray, with_accumulator: bool,
-                timings_ms: dict[str, float]) -> Detection:
-        n, rows_used, rows_bypassed = scan
-        rows, cols = ws.shape
-        reliable, fraction, margin = reliability
-        found = line.votes >= MIN_LINE_POINTS
-        points = ws.points[slot][:n].copy()
-        if found:
-            slope, intercept = line.slope, line.intercept_px
-            steering = slope * (rows / 2) + intercept
-            steering_offset = min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2)))
-            angle = math.degrees(math.atan(slope))
-            ends = line.ends_px
-            mask = ws.masks[slot][:n].copy()
-        else:
-            slope = intercept = steering = steering_offset = angle = ends = None
-            mask = np.zeros(n, np.bool_)
-        return _new_frozen(Detection, {
-            "found": found, "reliable": reliable, "steering_x_px": steering,
-            "steering_offset": steering_offset, "angle_deg": angle, "slope": slope,
-            "intercept_px": intercept, "ends_px": ends, "votes": line.votes if found else 0,
-            "total_points": n, "threshold": mean_level - POLARITY_SIGNS[polarity] * offset,
-            "contrast_offset": offset, "polarity_used": polarity, "rows_used": rows_used,
-            "rows_bypassed": rows_bypassed, "vote_fraction": fraction, "peak_margin": margin,
-            "features": points, "voter_mask": mask,
-            "accumulator": ws.accumulators[slot].astype(np.int32) if with_accumulator else None,
-            "slopes_deg": ws.tables.slopes_deg, "intercepts_px": ws.tables.intercepts_px,
-            "histogram": histogram, "frame_shape": (rows, cols), "timings_ms": timings_ms})
+        else:  # same tables and buffers, other thresholds
+            ws = self._workspace
+            ws.settings = _settings(params, ws.tables)
+        self._workspace_params = params
+        return ws

@@ -2,11 +2,12 @@
 
 A feature point is the centre of a horizontal run of pixels on the target's side
 of the threshold whose length lies between the width limits. The work is split
-in two steps, each on the processed rows only:
+in two steps, each on the processed rows only and each compiled with numba, so
+that the detector's per-frame kernel composes them without returning to Python:
 
 1. ``row_statistics``: gray-level histogram (the paper's threshold is its mean)
    and a robust estimate of the sensor noise.
-2. ``scan_rows``: the run-length scan, compiled with numba. One row at a time,
+2. ``scan_rows``: the run-length scan. One row at a time,
    it makes the row's running background (when the threshold is local),
    compares the row with the global threshold or with the background shifted by
    the contrast offset into a row-sized mask (never a frame-sized one), reads
@@ -53,20 +54,47 @@ def _merge_levels(hist4, out):
 
 
 @njit(cache=True, nogil=True)
-def _row_statistics(gray, row_step, noise_step, hist4, diff_hist, hist):
+def row_statistics(gray, row_step, with_noise, hist4, diff_hist, histogram):
+    """Histogram of the rows ``0, row_step, 2*row_step, ...``, its mean, and the noise.
+
+    Parameters
+    ----------
+    gray : (rows, cols) uint8 array, at least 2 columns
+    row_step : int
+        1 histograms the whole frame, as the paper did.
+    with_noise : bool
+        Also estimate the sensor noise, from at most ``NOISE_ROWS`` of those rows.
+    hist4 : (4, 256) int32 scratch array
+        Half the cache lines of int64; a bin would overflow only past 8 Gpx.
+    diff_hist : (256,) int32 scratch array
+    histogram : (256,) int64 array
+        Receives the gray-level counts.
+
+    Returns
+    -------
+    mean_level : float
+        The histogram's mean gray level: the paper's threshold.
+    noise_sigma : float
+        Robust sensor-noise sigma, gray levels, or 0 without ``with_noise``. For
+        Gaussian noise of sigma ``s`` two neighbours differ with sigma
+        ``s * sqrt(2)``, so the median ``|difference|`` is ``0.6745 * s * sqrt(2)``;
+        the median ignores the few large differences at real edges.
+    """
     rows, cols = gray.shape
+    scanned = -(-rows // row_step)
+    noise_step = row_step * max(1, scanned // NOISE_ROWS) if with_noise else 0
     hist4[:, :] = 0
     for r in range(0, rows, row_step):
         _count_levels(gray[r], hist4)
-    _merge_levels(hist4, hist)
+    _merge_levels(hist4, histogram)
     total = 0
     level_sum = 0
     for level in range(256):
-        total += hist[level]
-        level_sum += level * hist[level]
+        total += histogram[level]
+        level_sum += level * histogram[level]
     mean_level = level_sum / total
     if noise_step == 0:
-        return mean_level, 0.0
+        return mean_level, 0.0  # a float64, as on the other return
     hist4[:, :] = 0
     pairs = 0
     differences = np.empty(cols - 1, np.uint8)
@@ -90,40 +118,6 @@ def _row_statistics(gray, row_step, noise_step, hist4, diff_hist, hist):
     low, width = (0.0, 0.5) if level == 0 else (level - 0.5, 1.0)
     median = low + width * (half - below) / max(diff_hist[level], 1)
     return mean_level, median / (0.6745 * np.sqrt(2.0))
-
-
-def row_statistics(gray: np.ndarray, row_step: int, with_noise: bool, hist4: np.ndarray,
-                   diff_hist: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Histogram of the rows ``0, row_step, 2*row_step, ...``, its mean, and the noise.
-
-    Parameters
-    ----------
-    gray : (rows, cols) uint8 array, at least 2 columns
-    row_step : int
-        1 histograms the whole frame, as the paper did.
-    with_noise : bool
-        Also estimate the sensor noise, from at most ``NOISE_ROWS`` of those rows.
-    hist4 : (4, 256) int32 scratch array
-        Half the cache lines of int64; a bin would overflow only past 8 Gpx.
-    diff_hist : (256,) int32 scratch array
-
-    Returns
-    -------
-    histogram : (256,) int64 array
-        Gray-level counts (a new array, owned by the caller).
-    mean_level : float
-        The histogram's mean gray level: the paper's threshold.
-    noise_sigma : float
-        Robust sensor-noise sigma, gray levels, or 0 without ``with_noise``. For
-        Gaussian noise of sigma ``s`` two neighbours differ with sigma
-        ``s * sqrt(2)``, so the median ``|difference|`` is ``0.6745 * s * sqrt(2)``;
-        the median ignores the few large differences at real edges.
-    """
-    scanned = -(-gray.shape[0] // row_step)
-    noise_step = row_step * max(1, scanned // NOISE_ROWS) if with_noise else 0
-    histogram = np.empty(256, np.int64)
-    mean_level, sigma = _row_statistics(gray, row_step, noise_step, hist4, diff_hist, histogram)
-    return histogram, float(mean_level), float(sigma)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -318,11 +312,10 @@ def _scan_rows(gray, row_step, levels, levels_ready, window, shift, bright, widt
     return n, n_rows - bypassed, bypassed
 
 
-def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
-              background_window_px: int | None, contrast_offset: float, width_min_px: int,
-              width_max_px: int, gap_max_px: int, noisy_row_max_points: int | None,
-              drop_edge_runs: bool, points: np.ndarray, levels: np.ndarray,
-              levels_ready: bool = False) -> tuple[int, int, int]:
+@njit(cache=True, nogil=True)
+def scan_rows(gray, row_step, sign, threshold, background_window_px, contrast_offset,
+              width_min_px, width_max_px, gap_max_px, noisy_row_max_points, drop_edge_runs,
+              points, levels, levels_ready):
     """Run centres of the target's pixels in the rows ``0, row_step, 2*row_step, ...``.
 
     A pixel is on target when it lies on the target's side of the global
@@ -346,18 +339,19 @@ def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
     sign : {DARK, BRIGHT}
     threshold : float
         Global threshold, gray levels in 0..255; used without a background.
-    background_window_px : int or None
+    background_window_px : int
         Width of the running background, px (more than the widest target, so the
-        target barely moves it; an even width reaches one px further left), or
-        None for the global threshold.
+        target barely moves it; an even width reaches one px further left), or 0
+        for the global threshold.
     contrast_offset : float
         Least difference from the background, gray levels (>= 0).
     width_min_px, width_max_px : int
         Inclusive limits on a run's length, px.
     gap_max_px : int
         Off-target gaps up to this length inside a run are bridged, px.
-    noisy_row_max_points : int or None
-        A row with more runs than this contributes none (the paper's noisy-row bypass).
+    noisy_row_max_points : int
+        A row with more runs than this contributes none (the paper's noisy-row
+        bypass); 0 bypasses no row.
     drop_edge_runs : bool
         Ignore runs touching the first or last column: they are cut off by the
         frame, so their centres are wrong, and a running background is biased there.
@@ -376,14 +370,14 @@ def scan_rows(gray: np.ndarray, *, row_step: int, sign: int, threshold: float,
     -------
     n_points, rows_used, rows_bypassed : int
     """
-    if background_window_px is None:
+    if background_window_px == 0:
         # g < t  <=>  g < ceil(t);  g > t  <=>  g > floor(t).
-        levels.fill(math.ceil(threshold) if sign == DARK else math.floor(threshold))
-        window, shift = 0, 0
+        levels[:, :] = math.ceil(threshold) if sign == DARK else math.floor(threshold)
+        shift = 0
     else:
         # b - g > offset  <=>  b - g > floor(offset), and the same for g - b; past 254
         # no pixel is on target, which a shift of 255 gives too.
-        window, shift = background_window_px, min(math.floor(contrast_offset), 255)
-    return _scan_rows(gray, row_step, levels, levels_ready, window, shift, sign == BRIGHT,
-                      width_min_px, width_max_px, gap_max_px, noisy_row_max_points or 0,
-                      drop_edge_runs, points)
+        shift = min(math.floor(contrast_offset), 255)
+    return _scan_rows(gray, row_step, levels, levels_ready, background_window_px, shift,
+                      sign == BRIGHT, width_min_px, width_max_px, gap_max_px,
+                      noisy_row_max_points, drop_edge_runs, points)

@@ -297,35 +297,6 @@ def _refine(points, n_points, mask, slope, intercept, tolerance, iterations):
     return slope, intercept, count
 
 
-@njit(cache=True, nogil=True)
-def _link(points, n_points, row_bins, row_scale, fixed_scale, slopes, intercept_min, bin_px,
-          accumulator, scratch, window, refine_iterations, tolerance, mask):
-    accumulator[:, :] = 0
-    _add_votes(points, n_points, None, True, row_bins, row_scale, fixed_scale, accumulator, 1)
-    peak_votes, s, b = _window_peak(accumulator, window)
-    votes = _voters(points, n_points, row_bins, row_scale, fixed_scale, s, b, window, mask)
-    slope = slopes[s]
-    intercept = intercept_min + (b + window / 2) * bin_px
-    if refine_iterations > 0 and votes >= 2:
-        slope, intercept, votes = _refine(points, n_points, mask, slope, intercept, tolerance,
-                                          refine_iterations)
-    runner_up = 0
-    first = -1
-    last = -1
-    if votes >= 2:
-        runner_up = _runner_up(points, n_points, mask, votes, row_bins, row_scale, fixed_scale,
-                               accumulator, scratch, window)
-        for k in range(n_points):
-            if mask[k]:
-                if first < 0:
-                    first = k
-                last = k
-    # The ends' coordinates go back as plain floats: cheaper than indexing numpy later.
-    ends = (np.float64(points[max(first, 0), 0]), np.float64(points[max(first, 0), 1]),
-            np.float64(points[max(last, 0), 0]), np.float64(points[max(last, 0), 1]))
-    return peak_votes, s, b, votes, slope, intercept, runner_up, first >= 0, ends
-
-
 class Link(NamedTuple):
     """The line that the accumulator's peak stands for.
 
@@ -344,9 +315,9 @@ class Link(NamedTuple):
         line's votes are taken out of the accumulator, its peak read, and the votes
         put back (or, when fewer, the other points are voted alone into the scratch).
         Unlike a suppressed neighbourhood, this cannot count the line twice.
-    ends_px : ((r0, c0), (r1, c1)) or None
-        The first and last point on the line in scan order (its visible ends), px,
-        or None when fewer than two points are on it.
+    ends_px : ((r0, c0), (r1, c1))
+        The first and last point on the line in scan order (its visible ends), px;
+        meaningless when fewer than two points are on it.
     """
 
     peak_votes: int
@@ -356,20 +327,22 @@ class Link(NamedTuple):
     slope: float
     intercept_px: float
     runner_up: int
-    ends_px: tuple[tuple[float, float], tuple[float, float]] | None
+    ends_px: tuple[tuple[float, float], tuple[float, float]]
 
 
-def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np.ndarray,
-         scratch: np.ndarray, window_bins: int, refine_iterations: int,
-         mask: np.ndarray) -> Link:
+@njit(cache=True, nogil=True)
+def link(points, n_points, row_bins, row_scale, fixed_scale, slopes, intercept_min_px,
+         intercept_bin_px, accumulator, scratch, window_bins, refine_iterations, mask):
     """Vote, take the peak, flag its voters, refine, and measure the runner-up.
 
     Parameters
     ----------
     points : (capacity, 2) float32 array
         ``(row, col)`` feature points in scan order; the first ``n_points`` are used.
-        Rows are multiples of ``tables.row_step``.
-    tables : HoughTables
+        Rows are multiples of the tables' row step.
+    row_bins, row_scale, fixed_scale, slopes, intercept_min_px, intercept_bin_px
+        The ``HoughTables`` fields and properties of the same names (the bin width
+        as a float).
     accumulator : (n_slopes, n_intercepts) int16 or int32 array
         Zeroed and filled with the votes. int16 only when no cell can get more than
         32767 votes.
@@ -383,11 +356,33 @@ def link(points: np.ndarray, n_points: int, tables: HoughTables, accumulator: np
         fit. An iteration that would leave fewer than two points stops. 0 = none.
     mask : (capacity,) bool array
         Receives the voters (or the refined inliers) in its first ``n_points`` entries.
+
+    Returns
+    -------
+    Link
     """
-    tolerance_px = window_bins * tables.intercept_bin_px / 2
-    result = _link(points, n_points, tables.row_bins, tables.row_scale, tables.fixed_scale,
-                   tables.slopes, tables.intercept_min_px, float(tables.intercept_bin_px),
-                   accumulator, scratch, window_bins, refine_iterations, tolerance_px, mask)
-    peak_votes, slope_index, first_bin, votes, slope, intercept, runner, has_ends, ends = result
-    return Link(peak_votes, slope_index, first_bin, votes, float(slope), float(intercept),
-                runner, ((ends[0], ends[1]), (ends[2], ends[3])) if has_ends else None)
+    accumulator[:, :] = 0
+    _add_votes(points, n_points, None, True, row_bins, row_scale, fixed_scale, accumulator, 1)
+    peak_votes, s, b = _window_peak(accumulator, window_bins)
+    votes = _voters(points, n_points, row_bins, row_scale, fixed_scale, s, b, window_bins, mask)
+    slope = slopes[s]
+    intercept = intercept_min_px + (b + window_bins / 2) * intercept_bin_px
+    if refine_iterations > 0 and votes >= 2:
+        tolerance_px = window_bins * intercept_bin_px / 2
+        slope, intercept, votes = _refine(points, n_points, mask, slope, intercept, tolerance_px,
+                                          refine_iterations)
+    runner_up = 0
+    first = 0
+    last = 0
+    if votes >= 2:
+        runner_up = _runner_up(points, n_points, mask, votes, row_bins, row_scale, fixed_scale,
+                               accumulator, scratch, window_bins)
+        first = -1
+        for k in range(n_points):
+            if mask[k]:
+                if first < 0:
+                    first = k
+                last = k
+    ends = ((np.float64(points[first, 0]), np.float64(points[first, 1])),
+            (np.float64(points[last, 0]), np.float64(points[last, 1])))
+    return Link(peak_votes, s, b, votes, slope, intercept, runner_up, ends)

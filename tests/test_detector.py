@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -199,6 +201,23 @@ def test_reused_detector_gives_what_a_fresh_one_gives(preset):
             assert a == b
 
 
+def test_new_params_on_a_reused_detector_take_effect():
+    # Params that keep the tables and buffers (same shape, angles, bins, row step, width_min)
+    # still change the thresholds the compiled kernel reads.
+    frame = line_frame(5.0, 300.0)
+    det = Detector(DetectorParams.default())
+    det.detect(frame)
+    for changes in ({"min_votes": 10_000}, {"threshold_mode": "mean"}, {"width_max_px": 3},
+                    {"polarity": "bright"}, {"refine": False}, {"noisy_row_max_points": 1}):
+        params = DetectorParams.default(**changes)
+        det.params = params
+        a = det.detect(frame).to_dict(arrays=True)
+        b = Detector(params).detect(frame).to_dict(arrays=True)
+        a.pop("timings_ms"), b.pop("timings_ms")
+        assert a == b, changes
+    assert not Detector(DetectorParams.default(min_votes=10_000)).detect(frame).reliable
+
+
 def test_detection_json_has_design_keys_and_nulls_when_not_found():
     det = Detector()
     found = det.detect(line_frame(3.0, 320.0)).to_dict()
@@ -336,3 +355,12 @@ def test_vignette_ramp_at_the_frame_edges_makes_no_phantom_lines():
     near_edges = (d.features[:, 1] < 60) | (d.features[:, 1] > COLS - 60)
     assert near_edges.sum() <= 0.05 * ROWS
     assert d.peak_margin > 0.8
+
+
+def test_warmup_compiles_both_accumulator_widths():
+    # In a fresh process, so that no other test has compiled a width already.
+    script = ("from detector.detect import Detector, _detect_frame; Detector().warmup(); "
+              "print(sorted({str(s[13].dtype) for s in _detect_frame.signatures}))")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         check=True, timeout=600).stdout
+    assert out.strip() == "['int16', 'int32']"
