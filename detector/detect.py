@@ -206,7 +206,7 @@ class _Workspace:
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
-    """Validate a frame and return it as a C-contiguous 2-D uint8 array.
+    """Validate a frame and return it as a C-contiguous, writable 2-D uint8 array.
 
     Colour arrays (rows, cols, 3|4), taken as OpenCV's BGR(A), are converted to
     gray. Integer or float arrays are accepted when every value is a finite
@@ -217,9 +217,11 @@ def as_gray(image: np.ndarray) -> np.ndarray:
     ValueError
         With a message that says what was expected.
     """
-    if (type(image) is np.ndarray and image.dtype == np.uint8 and image.ndim == 2
-            and image.flags.c_contiguous and image.shape[0] >= 2 and image.shape[1] >= 2):
-        return image  # already a gray frame, as from a camera: nothing to check further
+    if type(image) is np.ndarray and image.dtype == np.uint8 and image.ndim == 2:
+        flags = image.flags
+        if flags.c_contiguous and flags.writeable and image.shape[0] >= 2 \
+                and image.shape[1] >= 2:
+            return image  # already a gray frame, as from a camera: nothing to check further
     if not isinstance(image, np.ndarray):
         raise ValueError(f"expected a numpy array (rows, cols) of uint8, got {type(image).__name__}")
     if image.size == 0:
@@ -234,7 +236,10 @@ def as_gray(image: np.ndarray) -> np.ndarray:
                          f"(rows, cols, 3|4), got shape {image.shape}")
     if image.shape[0] < 2 or image.shape[1] < 2:
         raise ValueError(f"expected an image of at least 2x2 px, got shape {image.shape}")
-    return np.ascontiguousarray(_as_uint8(image))
+    gray = np.ascontiguousarray(_as_uint8(image))
+    # A read-only array is another type to the compiled kernel: it would be compiled
+    # anew, seconds of stall in a live stream, so it is copied instead.
+    return gray if gray.flags.writeable else gray.copy()
 
 
 def _as_uint8(image: np.ndarray) -> np.ndarray:

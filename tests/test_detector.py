@@ -364,3 +364,25 @@ def test_warmup_compiles_both_accumulator_widths():
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          check=True, timeout=600).stdout
     assert out.strip() == "['int16', 'int32']"
+
+
+def test_read_only_frame_is_detected_without_a_new_kernel_compile():
+    from detector.detect import _detect_frame
+    frame = line_frame(4.0, 300.0)
+    expected = Detector().detect(frame)
+    frame.flags.writeable = False
+    got = Detector().detect(frame)
+    assert got.steering_x_px == expected.steering_x_px and got.votes == expected.votes
+    assert all(signature[0].mutable for signature in _detect_frame.signatures)
+
+
+@pytest.mark.parametrize("polarity", ["dark", "auto"])
+def test_stage_times_are_measured_and_fit_inside_the_total(polarity):
+    # The stages are timed inside the compiled kernel, the total around it in Python.
+    frame = line_frame(4.0, 300.0)
+    det = Detector()
+    det.detect(frame)
+    t = det.detect(frame, polarity=polarity).timings_ms
+    assert all(t[stage] > 0 for stage in ("threshold", "features", "hough"))
+    assert t["threshold"] + t["features"] + t["hough"] <= t["total"]
+    assert t["total"] < 1000
