@@ -154,6 +154,7 @@ _SETTINGS = np.dtype([
     ("refine_iterations", np.int64), ("min_votes", np.int64), ("min_vote_fraction", np.float64),
     ("min_peak_margin", np.float64), ("min_line_score", np.float64),
     ("angle_limit_deg", np.float64),  # a refined line beyond this is never reliable
+    ("clock_gettime", np.int64), ("clock_id", np.int64),  # see clock.monotonic_ns
 ], align=True)
 
 
@@ -171,7 +172,7 @@ def _settings(params: DetectorParams, tables: hough.HoughTables) -> np.ndarray:
         float(tables.intercept_bin_px), params.intercept_window_bins,
         REFINE_ITERATIONS if params.refine else 0, params.min_votes, params.min_vote_fraction,
         params.min_peak_margin, params.min_line_score,
-        params.angle_max_deg + params.angle_step_deg)
+        params.angle_max_deg + params.angle_step_deg, CLOCK_GETTIME, CLOCK_ID)
     return settings
 
 
@@ -183,7 +184,6 @@ class _Workspace:
                                          params.row_step)
         for table in (self.tables.slopes_deg, self.tables.intercepts_px):
             table.flags.writeable = False  # shared by every Detection of this workspace
-        self.settings = _settings(params, self.tables)
         scanned_rows = -(-rows // params.row_step)
         # A run plus its closing gap takes at least width_min_px + 1 columns.
         capacity = scanned_rows * (cols // (params.width_min_px + 1) + 1)
@@ -195,14 +195,22 @@ class _Workspace:
         # bound, and take half the cache lines to clear, vote into and search.
         cell_votes_max = scanned_rows * -(-params.intercept_bin_px // (params.width_min_px + 1))
         votes_dtype = np.int16 if cell_votes_max <= np.iinfo(np.int16).max else np.int32
-        self.accumulators = np.zeros((2, *self.tables.shape), votes_dtype)
-        self.scratch = np.zeros(self.tables.shape, votes_dtype)
+        # One per polarity slot, and the runner-up's scratch last.
+        self.accumulators = np.zeros((3, *self.tables.shape), votes_dtype)
         self.shape = (rows, cols)
-        self.hist4 = np.zeros((4, 256), np.int32)
-        self.diff_hist = np.zeros(256, np.int32)
-        self.level_row = np.zeros((1, cols), np.uint8)
-        # "auto" keeps each processed row's background for the second polarity.
-        self.backgrounds = np.zeros((scanned_rows, cols), np.uint8)
+        # Four interleaved gray-level histograms, and the noise's difference histogram.
+        self.counts = np.zeros((5, 256), np.int32)
+        # Reference levels: the first row is rewritten row by row, except that "auto"
+        # keeps each processed row's background there for the second polarity.
+        self.levels = np.zeros((scanned_rows, cols), np.uint8)
+        self.use(params)
+
+    def use(self, params: DetectorParams) -> None:
+        """Take the thresholds of ``params`` (whose tables and buffers these are)."""
+        # The kernel's arguments after the per-frame ones: one attribute for detect to read.
+        self.kernel_args = (_settings(params, self.tables), self.counts, self.levels,
+                            self.points, self.masks, self.accumulators, self.tables.row_bins,
+                            self.tables.slopes)
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
@@ -329,30 +337,26 @@ def _reliability(settings, votes, runner_up, slope, rows_scanned):
 
 
 @njit(cache=True, nogil=True)
-def _detect_frame(gray, settings, polarity, prior, clock, clock_id, hist4, diff_hist, histogram,
-                  level_row, backgrounds, points, masks, accumulators, scratch, row_bins, slopes,
-                  accumulator_out):
+def _detect_frame(gray, polarity, prior, histogram, accumulator_out, settings, counts, levels,
+                  points, masks, accumulators, row_bins, slopes):
     """One frame, from the threshold to the chosen line.
 
     Parameters
     ----------
     gray : (rows, cols) C-contiguous uint8 array
-    settings : (1,) ``_SETTINGS`` array
     polarity : int
         0 dark, 1 bright, 2 auto (both, in slots 0 and 1).
     prior : (6,) float64 array
         See ``_NO_PRIOR``.
-    clock, clock_id : int
-        ``clock.CLOCK_GETTIME`` and ``clock.CLOCK_ID``.
-    hist4, diff_hist, level_row, backgrounds, points, masks, accumulators, scratch
-        The workspace's buffers; ``points``, ``masks`` and ``accumulators`` have a
-        leading axis of one slot per polarity.
     histogram : (256,) int64 array
         Receives the gray-level counts.
-    row_bins, slopes : arrays
-        The ``HoughTables`` fields.
     accumulator_out : (n_slopes, n_intercepts) or (0, 0) int32 array
         Receives the chosen line's accumulator, unless empty.
+    settings, counts, levels, points, masks, accumulators, row_bins, slopes
+        ``_Workspace.kernel_args``: the (1,) ``_SETTINGS`` record, the workspace's
+        buffers and the ``HoughTables`` fields. ``points``, ``masks`` and
+        ``accumulators`` have a leading axis of one slot per polarity
+        (``accumulators`` one more, the runner-up's scratch).
 
     Returns
     -------
@@ -366,9 +370,9 @@ def _detect_frame(gray, settings, polarity, prior, clock, clock_id, hist4, diff_
         stage times, ns.
     """
     s = settings[0]
-    start = monotonic_ns(clock, clock_id)
-    mean_level, sigma = features.row_statistics(gray, s.threshold_row_step, s.with_noise, hist4,
-                                                diff_hist, histogram)
+    start = monotonic_ns(s.clock_gettime, s.clock_id)
+    mean_level, sigma = features.row_statistics(gray, s.threshold_row_step, s.with_noise,
+                                                counts[:4], counts[4], histogram)
     offset = 0.0
     if s.background_window_px > 0:
         # max() as Python's: the later value wins only when larger (and never a NaN).
@@ -377,20 +381,20 @@ def _detect_frame(gray, settings, polarity, prior, clock, clock_id, hist4, diff_
             offset = s.contrast_noise_k * sigma
         if PRIOR_CONTRAST_SHARE * prior[4] > offset:
             offset = PRIOR_CONTRAST_SHARE * prior[4]
-    threshold_end = monotonic_ns(clock, clock_id)
+    threshold_end = monotonic_ns(s.clock_gettime, s.clock_id)
 
+    single_row = levels[:1]  # rewritten row by row
     if polarity != _AUTO:
-        result = _candidate(gray, s, polarity, 0, mean_level, offset, prior, clock, clock_id,
-                            level_row, False, points, masks, accumulators, scratch, row_bins,
-                            slopes)
+        result = _candidate(gray, s, polarity, 0, mean_level, offset, prior, single_row, False,
+                            points, masks, accumulators, row_bins, slopes)
     else:
         # The dark scan keeps each row's background, for the bright one to reuse.
         keep = s.background_window_px > 0
-        levels = backgrounds if keep else level_row
-        result = _candidate(gray, s, 0, 0, mean_level, offset, prior, clock, clock_id, levels,
-                            False, points, masks, accumulators, scratch, row_bins, slopes)
-        other = _candidate(gray, s, 1, 1, mean_level, offset, prior, clock, clock_id, levels,
-                           keep, points, masks, accumulators, scratch, row_bins, slopes)
+        kept = levels if keep else single_row
+        result = _candidate(gray, s, 0, 0, mean_level, offset, prior, kept, False, points, masks,
+                            accumulators, row_bins, slopes)
+        other = _candidate(gray, s, 1, 1, mean_level, offset, prior, kept, keep, points, masks,
+                           accumulators, row_bins, slopes)
         # Reliable first, then the prior's polarity, then votes x margin; a tie keeps dark.
         preferred, other_preferred = prior[5] == 1, prior[5] == 2
         if other[4] != result[4]:
@@ -404,10 +408,10 @@ def _detect_frame(gray, settings, polarity, prior, clock, clock_id, hist4, diff_
     slot = result[0]
     if accumulator_out.size:
         # Element by element: numba's whole-array assignment across dtypes does not vectorize.
-        counts = accumulators[slot]
-        for i in range(counts.shape[0]):
-            for j in range(counts.shape[1]):
-                accumulator_out[i, j] = counts[i, j]
+        votes = accumulators[slot]
+        for i in range(votes.shape[0]):
+            for j in range(votes.shape[1]):
+                accumulator_out[i, j] = votes[i, j]
     line = result[7]
     (r0, c0), (r1, c1) = line.ends_px
     rows, cols = gray.shape
@@ -422,27 +426,28 @@ def _detect_frame(gray, settings, polarity, prior, clock, clock_id, hist4, diff_
 
 
 @njit(cache=True, nogil=True)
-def _candidate(gray, s, candidate, slot, mean_level, offset, prior, clock, clock_id, levels,
-               levels_ready, points, masks, accumulators, scratch, row_bins, slopes):
+def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, levels_ready, points,
+               masks, accumulators, row_bins, slopes):
     """Scan, band, link and judge one polarity (0 dark, 1 bright) into ``slot``.
 
     Returns ``(slot, n_points, rows_used, rows_bypassed, reliable, vote_fraction,
     peak_margin, link, features_ns, hough_ns)``.
     """
-    scan_start = monotonic_ns(clock, clock_id)
+    scan_start = monotonic_ns(s.clock_gettime, s.clock_id)
     n, rows_used, rows_bypassed = features.scan_rows(
         gray, s.row_step, features.DARK if candidate == 0 else features.BRIGHT, mean_level,
         s.background_window_px, offset, s.width_min_px, s.width_max_px, s.gap_max_px,
         s.noisy_row_max_points, s.drop_edge_runs, points[slot], levels, levels_ready)
     if prior[0]:
         n = _keep_band(points[slot], n, prior[1], prior[2], prior[3])
-    hough_start = monotonic_ns(clock, clock_id)
+    hough_start = monotonic_ns(s.clock_gettime, s.clock_id)
     line = hough.link(points[slot], n, row_bins, s.row_scale, s.fixed_scale, slopes,
-                      s.intercept_min_px, s.intercept_bin_px, accumulators[slot], scratch,
-                      s.intercept_window_bins, s.refine_iterations, masks[slot])
+                      s.intercept_min_px, s.intercept_bin_px, accumulators[slot],
+                      accumulators[2], s.intercept_window_bins, s.refine_iterations,
+                      masks[slot])
     reliable, fraction, margin = _reliability(s, line.votes, line.runner_up, line.slope,
                                               rows_used + rows_bypassed)
-    hough_end = monotonic_ns(clock, clock_id)
+    hough_end = monotonic_ns(s.clock_gettime, s.clock_id)
     return (slot, n, rows_used, rows_bypassed, reliable, fraction, margin, line,
             hough_start - scan_start, hough_end - hough_start)
 
@@ -536,10 +541,8 @@ class Detector:
         (mean_level, offset, threshold_ns, slot, n, rows_used, rows_bypassed, reliable, fraction,
          margin, votes, slope, intercept, steering, steering_offset, angle, r0, c0, r1, c1,
          features_ns, hough_ns) = _detect_frame(
-            gray, ws.settings, code, _prior_vector(prior), CLOCK_GETTIME, CLOCK_ID, ws.hist4,
-            ws.diff_hist, histogram, ws.level_row, ws.backgrounds, ws.points, ws.masks,
-            ws.accumulators, ws.scratch, ws.tables.row_bins, ws.tables.slopes,
-            _NO_ACCUMULATOR if accumulator is None else accumulator)
+            gray, code, _prior_vector(prior), histogram,
+            _NO_ACCUMULATOR if accumulator is None else accumulator, *ws.kernel_args)
         timings = {"threshold": (kernel_start - start) * 1e3 + threshold_ns * 1e-6,
                    "features": features_ns * 1e-6, "hough": hough_ns * 1e-6}
         if code == _AUTO:
@@ -575,6 +578,6 @@ class Detector:
             self._workspace_key = key
         else:  # same tables and buffers, other thresholds
             ws = self._workspace
-            ws.settings = _settings(params, ws.tables)
+            ws.use(params)
         self._workspace_params = params
         return ws
