@@ -283,7 +283,6 @@ def _new_frozen(cls: type, values: dict[str, Any]) -> Any:
 #: ``prior`` of ``_detect_frame``: band (0/1), slope, intercept_px, half_width_px,
 #: contrast_gray (NaN: none) and the preferred polarity (0 none, 1 dark, 2 bright).
 _NO_PRIOR = np.array([0.0, 0.0, 0.0, 0.0, math.nan, 0.0])
-_NO_ACCUMULATOR = np.zeros((0, 0), np.int32)
 
 
 def _prior_vector(prior: Any) -> np.ndarray:
@@ -337,8 +336,8 @@ def _reliability(settings, votes, runner_up, slope, rows_scanned):
 
 
 @njit(cache=True, nogil=True)
-def _detect_frame(gray, polarity, prior, histogram, accumulator_out, settings, counts, levels,
-                  points, masks, accumulators, row_bins, slopes):
+def _detect_frame(gray, polarity, prior, with_accumulator, settings, counts, levels, points,
+                  masks, accumulators, row_bins, slopes):
     """One frame, from the threshold to the chosen line.
 
     Parameters
@@ -348,10 +347,8 @@ def _detect_frame(gray, polarity, prior, histogram, accumulator_out, settings, c
         0 dark, 1 bright, 2 auto (both, in slots 0 and 1).
     prior : (6,) float64 array
         See ``_NO_PRIOR``.
-    histogram : (256,) int64 array
-        Receives the gray-level counts.
-    accumulator_out : (n_slopes, n_intercepts) or (0, 0) int32 array
-        Receives the chosen line's accumulator, unless empty.
+    with_accumulator : bool
+        Return a copy of the chosen line's accumulator.
     settings, counts, levels, points, masks, accumulators, row_bins, slopes
         ``_Workspace.kernel_args``: the (1,) ``_SETTINGS`` record, the workspace's
         buffers and the ``HoughTables`` fields. ``points``, ``masks`` and
@@ -364,13 +361,18 @@ def _detect_frame(gray, polarity, prior, histogram, accumulator_out, settings, c
         ``(mean_level, contrast_offset, threshold_ns, slot, n_points, rows_used,
         rows_bypassed, reliable, vote_fraction, peak_margin, votes, slope,
         intercept_px, steering_x_px, steering_offset, angle_deg, r0, c0, r1, c1,
-        features_ns, hough_ns)``: the chosen slot (``SLOT_POLARITIES`` index with
-        "auto", else 0), its scan, its line (``hough.Link``'s fields and
-        ``Detection``'s, with the ends ``(r0, c0)`` and ``(r1, c1)``), and the
-        stage times, ns.
+        features_ns, hough_ns, histogram, accumulator, features, voter_mask)``:
+        the chosen slot (``SLOT_POLARITIES`` index with "auto", else 0), its scan,
+        its line (``hough.Link``'s fields and ``Detection``'s, with the ends
+        ``(r0, c0)`` and ``(r1, c1)``), the stage times, ns, and the arrays a
+        ``Detection`` owns, made here: the gray-level counts, the int32
+        accumulator ((0, 0) without ``with_accumulator``), the feature points
+        and their voter flags (all False when no line is found). Each numpy
+        call in Python costs microseconds when its code is out of the cache.
     """
     s = settings[0]
     start = monotonic_ns(s.clock_gettime, s.clock_id)
+    histogram = np.empty(256, np.int64)
     mean_level, sigma = features.row_statistics(gray, s.threshold_row_step, s.with_noise,
                                                 counts[:4], counts[4], histogram)
     offset = 0.0
@@ -406,13 +408,17 @@ def _detect_frame(gray, polarity, prior, histogram, accumulator_out, settings, c
         chosen = other if better else result
         result = chosen[:8] + (result[8] + other[8], result[9] + other[9])  # both stage times
     slot = result[0]
-    if accumulator_out.size:
+    line = result[7]
+    votes = accumulators[slot]
+    accumulator = np.empty(votes.shape if with_accumulator else (0, 0), np.int32)
+    if with_accumulator:
         # Element by element: numba's whole-array assignment across dtypes does not vectorize.
-        votes = accumulators[slot]
         for i in range(votes.shape[0]):
             for j in range(votes.shape[1]):
-                accumulator_out[i, j] = votes[i, j]
-    line = result[7]
+                accumulator[i, j] = votes[i, j]
+    n = result[1]
+    found_points = points[slot, :n].copy()
+    voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
     (r0, c0), (r1, c1) = line.ends_px
     rows, cols = gray.shape
     steering = line.slope * (rows / 2) + line.intercept_px
@@ -422,7 +428,8 @@ def _detect_frame(gray, polarity, prior, histogram, accumulator_out, settings, c
     # the whole Hough stage.
     return (mean_level, offset, threshold_end - start, slot, result[1], result[2], result[3],
             result[4], result[5], result[6], line.votes, line.slope, line.intercept_px,
-            steering, steering_offset, angle, r0, c0, r1, c1, result[8], result[9])
+            steering, steering_offset, angle, r0, c0, r1, c1, result[8], result[9],
+            histogram, accumulator, found_points, voters)
 
 
 @njit(cache=True, nogil=True)
@@ -535,14 +542,11 @@ class Detector:
         ws = self._workspace
         if ws is None or params is not self._workspace_params or ws.shape != gray.shape:
             ws = self._workspace_for(params, *gray.shape)
-        histogram = np.empty(256, np.int64)
-        accumulator = np.empty(ws.tables.shape, np.int32) if with_accumulator else None
         kernel_start = time.perf_counter()
         (mean_level, offset, threshold_ns, slot, n, rows_used, rows_bypassed, reliable, fraction,
          margin, votes, slope, intercept, steering, steering_offset, angle, r0, c0, r1, c1,
-         features_ns, hough_ns) = _detect_frame(
-            gray, code, _prior_vector(prior), histogram,
-            _NO_ACCUMULATOR if accumulator is None else accumulator, *ws.kernel_args)
+         features_ns, hough_ns, histogram, accumulator, points, mask) = _detect_frame(
+            gray, code, _prior_vector(prior), with_accumulator, *ws.kernel_args)
         timings = {"threshold": (kernel_start - start) * 1e3 + threshold_ns * 1e-6,
                    "features": features_ns * 1e-6, "hough": hough_ns * 1e-6}
         if code == _AUTO:
@@ -550,10 +554,8 @@ class Detector:
         found = votes >= MIN_LINE_POINTS
         if found:
             ends = ((r0, c0), (r1, c1))
-            mask = ws.masks[slot, :n].copy()
         else:
             slope = intercept = steering = steering_offset = angle = ends = None
-            mask = np.zeros(n, np.bool_)
         detection = _new_frozen(Detection, {
             "found": found, "reliable": reliable, "steering_x_px": steering,
             "steering_offset": steering_offset, "angle_deg": angle, "slope": slope,
@@ -561,8 +563,8 @@ class Detector:
             "total_points": n, "threshold": mean_level - POLARITY_SIGNS[polarity] * offset,
             "contrast_offset": offset, "polarity_used": polarity, "rows_used": rows_used,
             "rows_bypassed": rows_bypassed, "vote_fraction": fraction, "peak_margin": margin,
-            "features": ws.points[slot, :n].copy(), "voter_mask": mask,
-            "accumulator": accumulator, "slopes_deg": ws.tables.slopes_deg,
+            "features": points, "voter_mask": mask,
+            "accumulator": accumulator if with_accumulator else None, "slopes_deg": ws.tables.slopes_deg,
             "intercepts_px": ws.tables.intercepts_px, "histogram": histogram,
             "frame_shape": ws.shape, "timings_ms": timings})
         timings["total"] = (time.perf_counter() - start) * 1e3

@@ -358,10 +358,11 @@ def test_vignette_ramp_at_the_frame_edges_makes_no_phantom_lines():
 
 
 def test_warmup_compiles_both_accumulator_widths():
-    # In a fresh process, so that no other test has compiled a width already; argument 10
-    # of the kernel is the accumulators.
-    script = ("from detector.detect import Detector, _detect_frame; Detector().warmup(); "
-              "print(sorted({str(s[10].dtype) for s in _detect_frame.signatures}))")
+    # In a fresh process, so that no other test has compiled a width already.
+    script = ("import inspect; from detector.detect import Detector, _detect_frame; "
+              "Detector().warmup(); "
+              "k = list(inspect.signature(_detect_frame.py_func).parameters).index('accumulators'); "
+              "print(sorted({str(s[k].dtype) for s in _detect_frame.signatures}))")
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          check=True, timeout=600).stdout
     assert out.strip() == "['int16', 'int32']"
