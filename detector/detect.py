@@ -409,13 +409,13 @@ def _detect_frame(gray, polarity, prior, with_accumulator, settings, counts, lev
         result = chosen[:8] + (result[8] + other[8], result[9] + other[9])  # both stage times
     slot = result[0]
     line = result[7]
-    votes = accumulators[slot]
-    accumulator = np.empty(votes.shape if with_accumulator else (0, 0), np.int32)
+    chosen_counts = accumulators[slot]
+    accumulator = np.empty(chosen_counts.shape if with_accumulator else (0, 0), np.int32)
     if with_accumulator:
         # Element by element: numba's whole-array assignment across dtypes does not vectorize.
-        for i in range(votes.shape[0]):
-            for j in range(votes.shape[1]):
-                accumulator[i, j] = votes[i, j]
+        for i in range(chosen_counts.shape[0]):
+            for j in range(chosen_counts.shape[1]):
+                accumulator[i, j] = chosen_counts[i, j]
     n = result[1]
     found_points = points[slot, :n].copy()
     voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
