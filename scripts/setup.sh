@@ -9,3 +9,6 @@ if [ "${1:-}" = "test" ]; then
 else
     .venv/bin/python -m pip install --quiet -e .
 fi
+# Compile the detector's kernels into numba's disk cache now (about 20 s, once), rather than
+# in the first server or test that runs them.
+.venv/bin/python -c "from detector import Detector; Detector().warmup()"
