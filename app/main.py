@@ -16,7 +16,6 @@ from pydantic import SecretStr
 from starlette.concurrency import run_in_threadpool
 
 from app.api import detect, params, presets, recordings, source, steering, stream, system
-from detector import Detector
 from app.service import Service
 from app.settings import WEB_DIR, Settings
 
@@ -45,10 +44,6 @@ def ensure_token(settings: Settings) -> str | None:
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     service: Service = app.state.service
-    # Compile (or load from numba's disk cache) the detector's kernels before the server
-    # answers: a request to /api/detect in the meantime would wait for the compiler,
-    # about 20 s on a fresh install, 0.7 s from the cache.
-    await run_in_threadpool(Detector().warmup)
     service.start(asyncio.get_running_loop())
     try:
         yield

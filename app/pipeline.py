@@ -247,6 +247,13 @@ class Pipeline:
         ``error`` for a switch."""
         if spec is None and error is not None:
             self._set_state("error", error)
+        # Compile (or load from numba's disk cache) the kernels before a server that starts
+        # the pipeline answers: /api/detect would otherwise wait for the compiler, about
+        # 20 s on a fresh install, 0.7 s from the cache.
+        try:
+            Detector(self.store.state.params).warmup()
+        except Exception:  # the first frames will show the same failure in detector_errors
+            log.exception("detector warmup failed")
         self._thread = threading.Thread(target=self._run, name="pipeline", daemon=True)
         self._thread.start()
         if spec is not None:
@@ -320,10 +327,6 @@ class Pipeline:
         state = self.store.state
         self._detector = Detector(state.params)
         self._params_version = state.version
-        try:
-            self._detector.warmup()
-        except Exception:  # the first frames will show the same failure in detector_errors
-            log.exception("detector warmup failed")
         while not self._stopping:
             try:
                 self._step()
