@@ -9,14 +9,15 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from app.settings import Settings
+from cabletrack.app.settings import Settings
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cabletrack", description=__doc__)
-    commands = parser.add_subparsers(dest="command", required=True)
-    serve = commands.add_parser("serve", help="run the live service",
-                                description="Stream a source through the detector to Rerun, REST and WebSocket.")
+    serve = argparse.ArgumentParser(
+        prog="cabletrack serve",
+        description="Stream a source through the detector to the web page, REST, WebSocket/MJPEG, "
+                    "Rerun and the viser panel. Every flag overrides its CABLETRACK_* environment "
+                    "variable (e.g. --stale-after-ms and CABLETRACK_STALE_AFTER_MS).")
     serve.add_argument("--source", help="video file, camera index, stream URL, image folder, sample clip name "
                                         "or synthetic:<scenario> (default: a bundled sample clip)")
     serve.add_argument("--host", help="interface to bind (default 127.0.0.1)")
@@ -41,20 +42,21 @@ def build_parser() -> argparse.ArgumentParser:
                        help="do not serve the Rerun web viewer at /rerun/")
     serve.add_argument("--udp-target", metavar="HOST:PORT",
                        help="push one JSON datagram of steering per frame to this address (default off)")
-    serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
-    return parser
+    serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"],
+                       help="server log detail (default: %(default)s)")
+    return serve
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    overrides = {k: v for k, v in vars(args).items() if v is not None and k not in ("command", "log_level")}
+    overrides = {k: v for k, v in vars(args).items() if v is not None and k != "log_level"}
     try:
         settings = Settings(**overrides)
     except ValidationError as exc:
         print(f"cabletrack: bad setting\n{exc}", file=sys.stderr)
         return 2
-    from app.main import make_server
+    from cabletrack.app.main import make_server
     try:
         server = make_server(settings, args.log_level, on_started=print_urls)
     except ValueError as exc:

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import cv2
 
-from app.sources import IMAGE_SUFFIXES, FrameSource, SourceError, SourceSpec, open_source
-from detector import DetectorParams
-from detector.hough import MAX_ACCUMULATOR_CELLS, accumulator_cells
+from cabletrack.app.sources import IMAGE_SUFFIXES, FrameSource, SourceError, SourceSpec, open_source
+from cabletrack.detector import DetectorParams
+from cabletrack.detector.hough import MAX_ACCUMULATOR_CELLS, accumulator_cells
 
 Buffer = bytes | bytearray | memoryview | mmap.mmap  # what the header readers index and unpack
 

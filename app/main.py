@@ -15,9 +15,10 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import SecretStr
 from starlette.concurrency import run_in_threadpool
 
-from app.api import detect, params, presets, recordings, source, steering, stream, system
-from app.service import Service
-from app.settings import WEB_DIR, Settings
+from cabletrack.app.api import detect, params, presets, recordings, source, steering, stream, system
+from cabletrack.app.service import Service
+from cabletrack.app.settings import Settings
+from cabletrack.resources import web_dir
 
 log = logging.getLogger("cabletrack")
 GRACEFUL_SHUTDOWN_S = 3
@@ -86,8 +87,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         raise HTTPException(status.HTTP_404_NOT_FOUND,
                             f"no API endpoint /api/{path}; see /docs for the endpoints")
 
-    if (WEB_DIR / "index.html").is_file():
-        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
+    page_dir = web_dir()
+    if page_dir is not None:
+        app.mount("/", StaticFiles(directory=page_dir, html=True), name="web")
     else:
         @app.get("/", include_in_schema=False, response_class=HTMLResponse)
         def fallback_page():

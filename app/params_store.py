@@ -15,19 +15,18 @@ import re
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from detector import DetectorParams
-from detector.params import FIELD_NAMES, PRESETS
+from cabletrack.detector import DetectorParams
+from cabletrack.detector.params import FIELD_NAMES, PRESETS, from_json_numbers
 
 log = logging.getLogger("cabletrack.params")
 
 ChangeSource = Literal["startup", "rest", "ui", "viser", "lighting", "preset"]
 # Names that become file names (presets, recordings): nothing path-like gets through.
 SAFE_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-_FLOAT_FIELDS = frozenset(f.name for f in fields(DetectorParams) if isinstance(f.default, float))
 
 
 class ParamsError(ValueError):
@@ -50,11 +49,7 @@ def field_errors(exc: ValueError) -> list[tuple[str, str]]:
 
 def build_params(base: DetectorParams, changes: dict[str, Any]) -> DetectorParams:
     """``base`` with ``changes``, validated; raises :class:`ParamsError` listing every bad field."""
-    # JSON has one number type: 20 for a float field must not leave an int in the params.
-    # (an int too large for a float stays an int, so validation names it as not finite)
-    coerced = {name: float(value) if name in _FLOAT_FIELDS and type(value) is int
-               and abs(value) < 2**1023 else value
-               for name, value in changes.items() if name in FIELD_NAMES}
+    coerced = from_json_numbers({name: value for name, value in changes.items() if name in FIELD_NAMES})
     errors = [(name, f"unknown parameter; known: {', '.join(FIELD_NAMES)}")
               for name in changes if name not in FIELD_NAMES]
     try:

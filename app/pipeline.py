@@ -32,12 +32,12 @@ from typing import Any, Literal
 
 import numpy as np
 
-from app.params_store import ParamsStore
-from app.sinks.base import QueuedSink
-from app.sources import (FrameSource, FrameUnreadable, SourceDropped, SourceError, SourceFrame, SourceSpec,
+from cabletrack.app.params_store import ParamsStore
+from cabletrack.app.sinks.base import QueuedSink
+from cabletrack.app.sources import (FrameSource, FrameUnreadable, SourceDropped, SourceError, SourceFrame, SourceSpec,
                          open_source)
-from detector import Detection, Detector, DetectorParams, as_gray
-from detector.track import Tracker, TrackState
+from cabletrack.detector import Detection, Detector, DetectorParams, as_gray
+from cabletrack.detector.track import Tracker, TrackState
 
 log = logging.getLogger("cabletrack.pipeline")
 

@@ -15,18 +15,19 @@ from urllib.parse import quote
 
 import psutil
 
-from app.limits import FALLBACK_FRAME_SHAPE, accumulator_errors, open_bounded
-from app.params_store import ParamsStore, PresetStore
-from app.pipeline import Pipeline
-from app.rerun_web import WebViewerAssets
-from app.settings import Settings
-from app.sinks.base import QueuedSink
-from app.sinks.rerun_sink import RerunSink
-from app.sinks.stream import StreamHub
-from app.sinks.udp import UdpSink
-from app.sinks.viser_panel import start_panel
-from app.sources import SourceNotFound, default_spec, resolve
-from detector import DetectorParams
+from cabletrack.app.limits import FALLBACK_FRAME_SHAPE, accumulator_errors, open_bounded
+from cabletrack.app.params_store import ParamsStore, PresetStore
+from cabletrack.app.pipeline import Pipeline
+from cabletrack.app.rerun_web import WebViewerAssets
+from cabletrack.app.settings import Settings
+from cabletrack.app.sinks.base import QueuedSink
+from cabletrack.app.sinks.rerun_sink import RerunSink
+from cabletrack.app.sinks.stream import StreamHub
+from cabletrack.app.sinks.udp import UdpSink
+from cabletrack.app.sinks.viser_panel import start_panel
+from cabletrack.app.samples import SampleClips
+from cabletrack.app.sources import SourceNotFound, resolve
+from cabletrack.detector import DetectorParams
 
 log = logging.getLogger("cabletrack")
 GIL_SWITCH_INTERVAL_S = 0.0005
@@ -36,6 +37,7 @@ class Service:
     def __init__(self, settings: Settings):
         self.settings = settings
         self.presets = PresetStore(settings.presets_dir)
+        self.samples = SampleClips.for_data_dir(settings.data_dir)
         try:
             initial = self.presets.load(settings.preset)
         except KeyError:
@@ -82,8 +84,10 @@ class Service:
         if s.rerun_web_viewer:
             self.web_assets.prepare_in_background()
         try:
-            self.pipeline.start(resolve(s.source or default_spec()))
-        except SourceNotFound as exc:  # stay up, so a client can read the error and switch source
+            spec = s.source or f"sample:{self.samples.default_name()}"
+            self.pipeline.start(resolve(spec, samples=self.samples))
+        except (SourceNotFound, LookupError, OSError) as exc:
+            # Stay up, so a client can read the error and switch source.
             self.pipeline.start(None, error=str(exc))
 
     def add_sink(self, sink: QueuedSink) -> None:

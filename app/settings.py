@@ -8,9 +8,8 @@ from pathlib import Path
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
-SAMPLE_VIDEOS_DIR = PROJECT_ROOT / "sample_videos"
-WEB_DIR = PROJECT_ROOT / "web"
+from cabletrack.resources import bundled_clips_dir
+
 
 
 class Settings(BaseSettings):
@@ -52,14 +51,14 @@ class Settings(BaseSettings):
     @classmethod
     def _udp_target(cls, value: str | None) -> str | None:
         if value is not None:
-            from app.sinks.udp import parse_target
+            from cabletrack.app.sinks.udp import parse_target
             parse_target(value)
         return value
 
     @field_validator("preset")
     @classmethod
     def _preset_name(cls, value: str) -> str:
-        from app.params_store import validate_preset_name
+        from cabletrack.app.params_store import validate_preset_name
         validate_preset_name(value)
         return value
 
@@ -84,9 +83,10 @@ class Settings(BaseSettings):
 
     @property
     def source_dirs(self) -> tuple[Path, ...]:
-        """Folders a network client (PUT /api/source) may play files and folders from; the
-        command line's --source may name any path."""
-        return (self.data_dir, SAMPLE_VIDEOS_DIR)
+        """Folders a network client (PUT /api/source) may play files and folders from: the data
+        directory and the bundled clips; the command line's --source may name any path."""
+        bundled = bundled_clips_dir()
+        return (self.data_dir,) if bundled is None else (self.data_dir, bundled)
 
     @property
     def presets_dir(self) -> Path:

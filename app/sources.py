@@ -2,7 +2,7 @@
 
 A source spec is one string:
 
-- ``sway_drift`` or ``sample:sway_drift``: a bundled clip in ``sample_videos/`` (with its truth);
+- ``sway_drift`` or ``sample:sway_drift``: a sample clip (with its truth), see ``samples.py``;
 - ``synthetic:<scenario>``: the generator, endless, with ground truth;
 - ``0``, ``1``, ...: a camera index;
 - ``rtsp://...``, ``http(s)://...`` and other URLs: anything ``cv2.VideoCapture`` opens;
@@ -35,11 +35,10 @@ from urllib.parse import parse_qs
 import cv2
 import numpy as np
 
-from app.settings import SAMPLE_VIDEOS_DIR
+from cabletrack.app.samples import SampleClips
 
 SourceKind = Literal["sample", "file", "camera", "stream", "folder", "synthetic"]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-DEFAULT_SAMPLES = ("sway_drift", "lighting_switch", "lost_found", "turbid", "chain_seafloor")
 _URL = re.compile(r"^[a-z][a-z0-9+.-]*://", re.IGNORECASE)
 #: URL schemes a network client may open: network streams only. FFmpeg also reads local data
 #: (file:, pipe:, fd:, unix:, concat:, subfile:, cache: and more), so this lists what is allowed.
@@ -85,15 +84,8 @@ class SourceFrame:
     truth: dict[str, Any] | None = None
 
 
-def default_spec() -> str:
-    """The first bundled clip, else the live synthetic scene (before the clips are made)."""
-    for name in DEFAULT_SAMPLES:
-        if (SAMPLE_VIDEOS_DIR / f"{name}.mp4").is_file():
-            return f"sample:{name}"
-    return "synthetic:sway_drift"
-
-
-def resolve(spec: str, allowed_dirs: Sequence[Path] | None = None) -> SourceSpec:
+def resolve(spec: str, allowed_dirs: Sequence[Path] | None = None,
+            samples: SampleClips | None = None) -> SourceSpec:
     """The :class:`SourceSpec` of ``spec``; ``SourceNotFound`` when nothing matches.
 
     Parameters
@@ -105,6 +97,8 @@ def resolve(spec: str, allowed_dirs: Sequence[Path] | None = None) -> SourceSpec
         and symlinks are resolved, and a URL must be a network stream; ``SourceForbidden``
         otherwise, raised before the path is looked up so the answer does not tell which host
         paths exist. None (the command line's ``--source``): any path or URL.
+    samples : SampleClips, optional
+        Where clip names are looked up; default: the bundled clips only.
     """
     spec = spec.strip()
     if not spec:
@@ -112,17 +106,17 @@ def resolve(spec: str, allowed_dirs: Sequence[Path] | None = None) -> SourceSpec
                              "sample clip name or synthetic:<scenario>")
     kind, _, rest = spec.partition(":")
     if kind == "synthetic":
-        from detector.synthetic import VIDEO_SCENARIOS
+        from cabletrack.detector.synthetic import VIDEO_SCENARIOS
         if rest not in VIDEO_SCENARIOS:
             raise SourceNotFound(f"unknown synthetic scenario {rest!r}; choose one of "
                                  f"{', '.join(VIDEO_SCENARIOS)}")
         return SourceSpec("synthetic", rest, spec)
-    sample = rest if kind == "sample" else spec
-    if re.fullmatch(r"[A-Za-z0-9_-]{1,64}", sample) and (SAMPLE_VIDEOS_DIR / f"{sample}.mp4").is_file():
-        return SourceSpec("sample", str(SAMPLE_VIDEOS_DIR / f"{sample}.mp4"), spec)
+    samples = SampleClips.for_data_dir(None) if samples is None else samples
+    clip = samples.path(rest if kind == "sample" else spec)
+    if clip is not None:
+        return SourceSpec("sample", str(clip), spec)
     if kind == "sample":
-        names = sorted(p.stem for p in SAMPLE_VIDEOS_DIR.glob("*.mp4"))
-        raise SourceNotFound(f"no sample clip {rest!r}; available: {', '.join(names) or 'none'}")
+        raise SourceNotFound(f"no sample clip {rest!r}; available: {', '.join(samples.names()) or 'none'}")
     if spec.isdigit():
         return SourceSpec("camera", spec, spec)
     if _URL.match(spec):
@@ -351,7 +345,7 @@ class SyntheticSource(FrameSource):
     kind = "synthetic"
 
     def __init__(self, spec: SourceSpec, fps: float = 30.0, shape: tuple[int, int] = (480, 640)):
-        from detector.synthetic import video_frames
+        from cabletrack.detector.synthetic import video_frames
         super().__init__(spec)
         self.fps = fps
         self._frames = video_frames(spec.target, n_frames=2**62, shape=shape, fps=fps)

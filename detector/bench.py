@@ -1,4 +1,4 @@
-"""Speed against the OpenCV baseline: ``python -m detector bench [--json] [--quick]``.
+"""Speed against the OpenCV baseline: ``cabletrack bench [--json] [--quick]``.
 
 Every method is timed in the same run on the same frames: a few fixed generated
 scenes rendered at 640x480, 1280x720 and 1920x1080. They carry the generator's
@@ -372,8 +372,8 @@ def format_bench(report: BenchReport) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m detector bench [--json] [--quick]``."""
-    parser = argparse.ArgumentParser(prog="python -m detector bench",
+    """``cabletrack bench [--json] [--quick]``."""
+    parser = argparse.ArgumentParser(prog="cabletrack bench",
                                      description="Speed against the OpenCV baseline, one core.")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument("--quick", action="store_true", help="a short smoke run, not a measurement")

@@ -1,4 +1,4 @@
-"""Accuracy against ground truth: ``python -m detector evaluate [--n N] [--negatives N] [--json]``.
+"""Accuracy against ground truth: ``cabletrack evaluate [--n N] [--negatives N] [--json]``.
 
 Every method sees the same frames: a fixed, seeded, condition-balanced set of
 generated scenes (``synthetic.scene_set``), a fixed, seeded set of extra
@@ -61,14 +61,16 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
+from cabletrack.resources import bundled_clips_dir
+
 from .detect import Detector
 from .params import DetectorParams
 from .track import Tracker, TrackerParams
 from .synthetic import (CONDITIONS, SAMPLE_SCENARIOS, VIDEO_SCENARIOS, SceneSpec, SceneTruth,
                         random_spec, render_scene, scene_set, video_frames)
 
-#: Bundled clips live beside the package, at the project's top level.
-SAMPLE_VIDEOS_DIR = Path(__file__).resolve().parent.parent / "sample_videos"
+#: The bundled clips of a checkout, or None: an install without them scores regenerated clips.
+SAMPLE_VIDEOS_DIR: Path | None = bundled_clips_dir()
 
 #: A hit lies within this fraction of the frame width of the true steering column.
 HIT_TOLERANCE_FRACTION = 0.02
@@ -366,7 +368,7 @@ def truth_from_dict(data: dict[str, Any]) -> SceneTruth:
 
 
 def read_sample_clip(name: str, frame_step: int,
-                     directory: Path = SAMPLE_VIDEOS_DIR) -> Iterator[tuple[np.ndarray, SceneTruth]]:
+                     directory: Path | None = SAMPLE_VIDEOS_DIR) -> Iterator[tuple[np.ndarray, SceneTruth]]:
     """Every ``frame_step``-th frame of a bundled clip with its sidecar truth.
 
     Reads ``<directory>/<name>.mp4`` and ``<name>.json``; stops at the shorter
@@ -395,18 +397,19 @@ def read_sample_clip(name: str, frame_step: int,
 
 
 def clip_sources(frame_step: int = CLIP_FRAME_STEP,
-                 directory: Path = SAMPLE_VIDEOS_DIR) -> list[ClipSource]:
+                 directory: Path | None = SAMPLE_VIDEOS_DIR) -> list[ClipSource]:
     """One ``ClipSource`` per sample scenario: the bundled file when it exists."""
     sources = []
     for name in SAMPLE_SCENARIOS:
-        bundled = (directory / f"{name}.mp4").is_file() and (directory / f"{name}.json").is_file()
+        bundled = directory is not None and (directory / f"{name}.mp4").is_file() \
+            and (directory / f"{name}.json").is_file()
         origin = f"{directory.name}/{name}.mp4" if bundled else GENERATED_ORIGIN
         sources.append(ClipSource(name, origin, frame_step))
     return sources
 
 
 def clip_frames(source: ClipSource,
-                directory: Path = SAMPLE_VIDEOS_DIR) -> Iterator[tuple[np.ndarray, SceneTruth]]:
+                directory: Path | None = SAMPLE_VIDEOS_DIR) -> Iterator[tuple[np.ndarray, SceneTruth]]:
     """The scored frames of one clip, from its file or regenerated."""
     if source.origin == GENERATED_ORIGIN:
         return islice(video_frames(source.name), 0, None, source.frame_step)
@@ -764,7 +767,7 @@ TARGET_PAIRS: tuple[tuple[str, str], ...] = (("track+priors", "detect"),
 
 def tracking_sources(include_clips: bool = True, include_generated: bool = True,
                      names: Sequence[str] | None = None, n_frames: int | None = None,
-                     seed: int = 0, directory: Path = SAMPLE_VIDEOS_DIR
+                     seed: int = 0, directory: Path | None = SAMPLE_VIDEOS_DIR
                      ) -> list[tuple[str, str, float, Any]]:
     """``(stream, origin, fps, frames factory)`` for every tracking stream.
 
@@ -1184,10 +1187,10 @@ def format_table(report: EvaluationReport) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m detector evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--ablation]
+    """``cabletrack evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--ablation]
     [--json]``, or ``evaluate --tracking [--streams NAME...] [--frames N] [--seed S]
     [--no-clips] [--no-generated] [--json]``."""
-    parser = argparse.ArgumentParser(prog="python -m detector evaluate",
+    parser = argparse.ArgumentParser(prog="cabletrack evaluate",
                                      description="Accuracy on generated scenes and the bundled clips.")
     parser.add_argument("--n", type=int, default=400, help="number of generated scenes (400)")
     parser.add_argument("--negatives", type=int, default=None, metavar="N",

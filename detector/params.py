@@ -151,6 +151,7 @@ class DetectorParams:
 
 PRESETS: tuple[str, ...] = ("paper", "default")
 FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(DetectorParams))
+_FLOAT_FIELDS = frozenset(f.name for f in fields(DetectorParams) if isinstance(f.default, float))
 
 
 def field_specs() -> list[dict[str, Any]]:
@@ -172,6 +173,55 @@ def field_specs() -> list[dict[str, Any]]:
             spec["choices"] = list(choices[f.name])
         specs.append(spec)
     return specs
+
+
+def from_json_numbers(changes: dict[str, Any]) -> dict[str, Any]:
+    """``changes`` with whole numbers in float fields made floats.
+
+    JSON has one number type: ``20`` for a float field must not leave an int in the params. An
+    int too large for a float stays an int, so validation names it as not finite.
+    """
+    return {name: float(value) if name in _FLOAT_FIELDS and type(value) is int
+            and abs(value) < 2**1023 else value for name, value in changes.items()}
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """``"NAME=VALUE"`` (a command line's ``--param``) as ``(name, value)`` of the field's type.
+
+    VALUE is read as the field's type: an integer, a number, ``true``/``false`` for a switch,
+    a choice's name, or ``none``/``null`` where the field allows None. Range checks are left
+    to ``DetectorParams`` itself. Raises ``ValueError`` naming what to write instead.
+    """
+    name, sep, raw = text.partition("=")
+    name, raw = name.strip(), raw.strip()
+    if not sep or not name:
+        raise ValueError(f"expected NAME=VALUE, got {text!r}")
+    specs = {spec["name"]: spec for spec in field_specs()}
+    if name not in specs:
+        raise ValueError(f"unknown parameter {name!r}; known: {', '.join(FIELD_NAMES)}")
+    spec = specs[name]
+    if spec["nullable"] and raw.lower() in ("none", "null"):
+        return name, None
+    kind = spec["type"]
+    try:
+        if kind == "int":
+            return name, int(raw)
+        if kind == "float":
+            value = float(raw)
+            if not math.isfinite(value):
+                raise ValueError
+            return name, value
+    except ValueError:
+        wanted = "an integer" if kind == "int" else "a finite number"
+        raise ValueError(f"{name}: expected {wanted}"
+                         f"{' or none' if spec['nullable'] else ''}, got {raw!r}") from None
+    if kind == "bool":
+        if raw.lower() in ("true", "1", "yes", "on"):
+            return name, True
+        if raw.lower() in ("false", "0", "no", "off"):
+            return name, False
+        raise ValueError(f"{name}: expected true or false, got {raw!r}")
+    return name, raw  # a choice: DetectorParams names the allowed values
 
 
 def _is_int(value: Any) -> bool:

@@ -83,7 +83,7 @@ class TrackerParams:
     model : {"cv", "ca"}
         Motion model of both filters: constant velocity, or constant acceleration
         (the default: it follows a sway with less lag for the same smoothing,
-        measured with ``python -m detector evaluate --tracking`` on seed 1).
+        measured with ``cabletrack evaluate --tracking`` on seed 1).
     drive_px, drive_deg : float
         Process noise: standard deviation of the unmodelled acceleration ("cv",
         px/s^2 and deg/s^2) or jerk ("ca", px/s^3 and deg/s^3).

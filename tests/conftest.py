@@ -29,7 +29,7 @@ def sample_truth(name: str = SAMPLE_CLIP) -> list[dict]:
 
 
 class ServerProcess:
-    """``python -m app serve`` with its own data dir; ``stop`` ends it with SIGTERM (as Ctrl-C would)."""
+    """``cabletrack serve`` with its own data dir; ``stop`` ends it with SIGTERM (as Ctrl-C would)."""
 
     def __init__(self, data_dir: Path, *args: str, env: dict[str, str] | None = None, preexec_fn=None):
         self.port, self.grpc_port, self.viser_port = free_port(), free_port(), free_port()
@@ -37,7 +37,7 @@ class ServerProcess:
         self.url = f"http://127.0.0.1:{self.port}"
         self.log_path = data_dir / "server.log"
         data_dir.mkdir(parents=True, exist_ok=True)
-        command = [sys.executable, "-m", "app", "serve", "--host", "127.0.0.1", "--port", str(self.port),
+        command = [sys.executable, "-m", "cabletrack", "serve", "--host", "127.0.0.1", "--port", str(self.port),
                    "--rerun-grpc-port", str(self.grpc_port), "--data-dir", str(data_dir), *args]
         if "--viser-port" not in args:
             command += ["--viser-port", str(self.viser_port)]

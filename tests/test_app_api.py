@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from app.main import ensure_token
-from app.settings import Settings
+from cabletrack.app.main import ensure_token
+from cabletrack.app.settings import Settings
 from conftest import ROOT, sample_truth
 
 TOKEN = "s3cret-token"
@@ -226,7 +226,7 @@ def test_bad_startup_settings_exit_with_a_message(tmp_path):
     import sys
     for args, needle in ((["--preset", "nope"], "unknown preset 'nope'"), (["--preset", "../x"], "bad name"),
                          (["--port", "99999"], "port")):
-        run = subprocess.run([sys.executable, "-m", "app", "serve", "--data-dir", str(tmp_path), *args],
+        run = subprocess.run([sys.executable, "-m", "cabletrack", "serve", "--data-dir", str(tmp_path), *args],
                              cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert run.returncode == 2 and needle in run.stderr, (args, run.stderr[-500:])
 

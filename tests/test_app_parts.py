@@ -10,13 +10,13 @@ import cv2
 import numpy as np
 import pytest
 
-from app.params_store import ParamsError, ParamsStore, PresetStore, validate_preset_name
-from app.pipeline import SteeringStore, dumps, empty_summary
-from app.sinks.base import QueuedSink
-from app.sinks.stream import Latest
-from app.sources import (FrameUnreadable, ImageFolderSource, SourceError, SourceNotFound, SyntheticSource,
+from cabletrack.app.params_store import ParamsError, ParamsStore, PresetStore, validate_preset_name
+from cabletrack.app.pipeline import SteeringStore, dumps, empty_summary
+from cabletrack.app.sinks.base import QueuedSink
+from cabletrack.app.sinks.stream import Latest
+from cabletrack.app.sources import (FrameUnreadable, ImageFolderSource, SourceError, SourceNotFound, SyntheticSource,
                          VideoFileSource, open_source, resolve)
-from detector import DetectorParams
+from cabletrack.detector import DetectorParams
 
 
 # --- params -----------------------------------------------------------------------------------------
@@ -244,7 +244,7 @@ def _far_from_line_px(result) -> float:
 
 @pytest.mark.parametrize("track_priors", [True, False])
 def test_worker_feeds_the_track_back_only_when_asked(track_priors):
-    from app.pipeline import Pipeline
+    from cabletrack.app.pipeline import Pipeline
     pipeline = Pipeline(ParamsStore(DetectorParams.default()), as_fast_as_possible=True,
                         track_priors=track_priors)
     sink = _Collect(wanted=120)

@@ -16,7 +16,7 @@ import pytest
 import websockets
 from rerun.chunk import RrdReader
 
-from app.rerun_web import rerun_executable
+from cabletrack.app.rerun_web import rerun_executable
 
 EXPECTED_ENTITIES = {
     "/camera/image", "/camera/features", "/camera/line", "/camera/ends", "/camera/steering", "/camera/truth",

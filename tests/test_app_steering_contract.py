@@ -10,7 +10,7 @@ import time
 import pytest
 import websockets
 
-from app.sinks.udp import DATAGRAM_KEYS
+from cabletrack.app.sinks.udp import DATAGRAM_KEYS
 from conftest import SAMPLE_CLIP, ServerProcess
 
 STATES = {"searching", "tracking", "coasting", "lost"}
@@ -121,7 +121,7 @@ def test_paused_source_turns_stale_and_stays_stale(server):
 
 
 def test_udp_target_is_validated():
-    from app.settings import Settings
+    from cabletrack.app.settings import Settings
     with pytest.raises(ValueError):
         Settings(udp_target="nohost")
     with pytest.raises(ValueError):

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from detector import bench
+from cabletrack.detector import bench
 
 
 @pytest.fixture(scope="module")

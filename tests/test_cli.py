@@ -1,4 +1,4 @@
-"""``python -m detector detect``: one JSON object per image, bad files reported, others kept."""
+"""``cabletrack detect``: one JSON object per image, bad files reported, others kept."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ PROJECT = Path(__file__).resolve().parents[1]
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "detector", *args], cwd=PROJECT,
+    return subprocess.run([sys.executable, "-m", "cabletrack", *args], cwd=PROJECT,
                           capture_output=True, text=True, timeout=120)
 
 

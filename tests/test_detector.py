@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from detector import Detector, DetectorParams
-from detector.detect import MIN_LINE_POINTS, Detection
+from cabletrack.detector import Detector, DetectorParams
+from cabletrack.detector.detect import MIN_LINE_POINTS, Detection
 
 ROWS, COLS = 480, 640
 
@@ -359,7 +359,7 @@ def test_vignette_ramp_at_the_frame_edges_makes_no_phantom_lines():
 
 def test_warmup_compiles_both_accumulator_widths():
     # In a fresh process, so that no other test has compiled a width already.
-    script = ("import inspect; from detector.detect import Detector, _detect_frame; "
+    script = ("import inspect; from cabletrack.detector.detect import Detector, _detect_frame; "
               "Detector().warmup(); "
               "k = list(inspect.signature(_detect_frame.py_func).parameters).index('accumulators'); "
               "print(sorted({str(s[k].dtype) for s in _detect_frame.signatures}))")
@@ -369,7 +369,7 @@ def test_warmup_compiles_both_accumulator_widths():
 
 
 def test_read_only_frame_is_detected_without_a_new_kernel_compile():
-    from detector.detect import _detect_frame
+    from cabletrack.detector.detect import _detect_frame
     frame = line_frame(4.0, 300.0)
     expected = Detector().detect(frame)
     frame.flags.writeable = False

@@ -12,15 +12,15 @@ import cv2
 import numpy as np
 import pytest
 
-from detector import evaluate
-from detector.detect import Detector
-from detector.evaluate import (GENERATED_ORIGIN, HIT_TOLERANCE_FRACTION, NEGATIVE, POSITIVE,
+from cabletrack.detector import evaluate
+from cabletrack.detector.detect import Detector
+from cabletrack.detector.evaluate import (GENERATED_ORIGIN, HIT_TOLERANCE_FRACTION, NEGATIVE, POSITIVE,
                                TILT_OUT, FrameOutcome, OpenCVBaseline, binomial_cdf, clip_frames,
                                clip_sources, clopper_pearson_upper, controller_polarity,
                                extra_negative_specs, frame_kind, read_sample_clip,
                                rho_theta_to_line, score_frame, summarise, truth_from_dict)
-from detector.params import DetectorParams
-from detector.synthetic import SAMPLE_SCENARIOS, SceneSpec, render_scene, scene_set
+from cabletrack.detector.params import DetectorParams
+from cabletrack.detector.synthetic import SAMPLE_SCENARIOS, SceneSpec, render_scene, scene_set
 
 
 @pytest.mark.parametrize("theta_deg", [0.0, 7.0, 25.0, 155.0, 172.0, 179.0])

@@ -18,11 +18,11 @@ from hypothesis.extra import numpy as hnp
 from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
 
-from app.sources import SourceNotFound, resolve
+from cabletrack.app.sources import SourceNotFound, resolve
 from conftest import SAMPLE_CLIP, ServerProcess
-from detector import Detector, DetectorParams
-from detector.detect import MIN_LINE_POINTS
-from detector.params import FIELD_NAMES, field_specs
+from cabletrack.detector import Detector, DetectorParams
+from cabletrack.detector.detect import MIN_LINE_POINTS
+from cabletrack.detector.params import FIELD_NAMES, field_specs
 
 FUZZ_SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
                          suppress_health_check=list(HealthCheck))
@@ -96,8 +96,8 @@ def error_has_detail(ctx, response, case):
 
 def _operations() -> list[tuple[str, str]]:
     """Every documented operation but the endless streams (``/api/ws`` is not in OpenAPI)."""
-    from app.main import create_app
-    from app.settings import Settings
+    from cabletrack.app.main import create_app
+    from cabletrack.app.settings import Settings
     paths = create_app(Settings()).openapi()["paths"]
     return [(method.upper(), path) for path, ops in paths.items() for method in ops
             if path not in ("/api/stream.mjpg", "/api/ws")]

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from detector import Detector, DetectorParams
+from cabletrack.detector import Detector, DetectorParams
 
 REAL_FRAMES = Path(__file__).resolve().parents[2] / "shared" / "real_frames"
 pytestmark = pytest.mark.skipif(

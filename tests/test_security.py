@@ -17,13 +17,13 @@ import psutil
 import pytest
 from starlette.routing import Route
 
-from app.cli import build_parser
-from app.limits import image_size
-from app.params_store import PresetStore
-from app.settings import Settings
+from cabletrack.app.cli import build_parser
+from cabletrack.app.limits import image_size
+from cabletrack.app.params_store import PresetStore
+from cabletrack.app.settings import Settings
 from conftest import ROOT, SAMPLE_CLIP, ServerProcess, free_port
-from detector import DetectorParams
-from detector.hough import MAX_ACCUMULATOR_CELLS, accumulator_cells, build_tables
+from cabletrack.detector import DetectorParams
+from cabletrack.detector.hough import MAX_ACCUMULATOR_CELLS, accumulator_cells, build_tables
 
 TOKEN = "security-test-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -404,7 +404,7 @@ def state_changing_routes() -> set[tuple[str, str]]:
     """Every (method, path) that may change state: the documented operations (FastAPI 0.168
     includes routers lazily, so ``app.routes`` does not list theirs) and the app's own routes,
     documented or not."""
-    from app.main import create_app
+    from cabletrack.app.main import create_app
     app = create_app(Settings(_env_file=None))
     routes = {(method.upper(), path) for path, operations in app.openapi()["paths"].items()
               for method in operations}

@@ -1,4 +1,4 @@
-"""``python -m app.stress`` on a real server, shorter and with fewer clients: it must measure
+"""``cabletrack stress`` on a real server, shorter and with fewer clients: it must measure
 what it says (every figure present, every client really connected and served, no errors),
 and the never-reading clients must not grow the server's memory. Correctness, not timings."""
 
@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-from app import stress
+from cabletrack.app import stress
 from conftest import ROOT
 
 WS_CLIENTS, MJPEG_CLIENTS, STEERING_RATE_HZ = 6, 3, 50.0
@@ -94,7 +94,7 @@ def test_every_figure_is_reported(figures):
 
 
 def test_the_command_runs_as_a_module():
-    done = subprocess.run([sys.executable, "-m", "app.stress", "--help"], cwd=ROOT, capture_output=True,
+    done = subprocess.run([sys.executable, "-m", "cabletrack", "stress", "--help"], cwd=ROOT, capture_output=True,
                           text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     for option in ("--duration-s", "--baseline-s", "--ws-clients", "--mjpeg-clients", "--steering-rate-hz",

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from detector.synthetic import (
+from cabletrack.detector.synthetic import (
     CONDITIONS,
     SAMPLE_SCENARIOS,
     VIDEO_SCENARIOS,

@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from detector import evaluate
-from detector.detect import PRIOR_CONTRAST_SHARE, Detection, Detector
-from detector.params import DetectorParams
-from detector.synthetic import SceneSpec, render_scene
-from detector.track import STATES, Tracker, TrackerParams, TrackPrior, line_look
+from cabletrack.detector import evaluate
+from cabletrack.detector.detect import PRIOR_CONTRAST_SHARE, Detection, Detector
+from cabletrack.detector.params import DetectorParams
+from cabletrack.detector.synthetic import SceneSpec, render_scene
+from cabletrack.detector.track import STATES, Tracker, TrackerParams, TrackPrior, line_look
 
 ROWS, COLS = 480, 640
 DT_S = 1 / 30

@@ -20,9 +20,9 @@ import viser
 import zstandard
 from websockets.sync.client import ClientConnection, connect
 
-from app.settings import Settings
-from app.sinks.viser_panel import refusal
-from detector.params import FIELD_NAMES
+from cabletrack.app.settings import Settings
+from cabletrack.app.sinks.viser_panel import refusal
+from cabletrack.detector.params import FIELD_NAMES
 from conftest import SAMPLE_CLIP, ServerProcess, free_port
 
 HEADER_BYTES = 16

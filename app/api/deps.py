@@ -6,7 +6,7 @@ import secrets
 
 from fastapi import Header, HTTPException, Request, status
 
-from app.service import Service
+from cabletrack.app.service import Service
 
 
 def get_service(request: Request) -> Service:

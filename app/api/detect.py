@@ -11,13 +11,13 @@ from fastapi import APIRouter, Depends, HTTPException, Request, status
 from starlette.concurrency import run_in_threadpool
 from starlette.formparsers import MultiPartException
 
-from app.api.deps import field_errors_response, get_service
-from app.api.models import DetectResponse
-from app.limits import FrameTooLarge, accumulator_errors, check_pixels, image_kind, image_size
-from app.params_store import ParamsError, build_params
-from app.service import Service
-from detector import Detector, DetectorParams, as_gray
-from detector.params import FIELD_NAMES, field_specs
+from cabletrack.app.api.deps import field_errors_response, get_service
+from cabletrack.app.api.models import DetectResponse
+from cabletrack.app.limits import FrameTooLarge, accumulator_errors, check_pixels, image_kind, image_size
+from cabletrack.app.params_store import ParamsError, build_params
+from cabletrack.app.service import Service
+from cabletrack.detector import Detector, DetectorParams, as_gray
+from cabletrack.detector.params import FIELD_NAMES, field_specs
 
 router = APIRouter(tags=["detect"])
 _SPECS = {s["name"]: s for s in field_specs()}

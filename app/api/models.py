@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from detector.params import field_specs
+from cabletrack.detector.params import field_specs
 
 _SPEC_TYPES: dict[str, Any] = {"int": int, "float": float, "bool": bool}
 

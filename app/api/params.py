@@ -6,11 +6,11 @@ from typing import Literal
 
 from fastapi import APIRouter, Depends, Query
 
-from app.api.deps import field_errors_response, get_service, require_token
-from app.api.models import FieldSpec, LightingRequest, LightingResponse, ParamsPatch, ParamsResponse
-from app.params_store import ParamsError
-from app.service import Service
-from detector.params import field_specs
+from cabletrack.app.api.deps import field_errors_response, get_service, require_token
+from cabletrack.app.api.models import FieldSpec, LightingRequest, LightingResponse, ParamsPatch, ParamsResponse
+from cabletrack.app.params_store import ParamsError
+from cabletrack.app.service import Service
+from cabletrack.detector.params import field_specs
 
 router = APIRouter(tags=["params"])
 POLARITY_OF_LIGHTING = {"natural": "dark", "artificial": "bright"}

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Body, Depends, HTTPException, Path, status
 
-from app.api.deps import field_errors_response, get_service, require_token
-from app.api.models import ParamsResponse, Preset, PresetList, PresetSaveRequest
-from app.params_store import ParamsError, build_params, validate_preset_name
-from app.service import Service
-from detector import DetectorParams
+from cabletrack.app.api.deps import field_errors_response, get_service, require_token
+from cabletrack.app.api.models import ParamsResponse, Preset, PresetList, PresetSaveRequest
+from cabletrack.app.params_store import ParamsError, build_params, validate_preset_name
+from cabletrack.app.service import Service
+from cabletrack.detector import DetectorParams
 
 router = APIRouter(tags=["presets"])
 PresetName = Path(description="1-64 letters, digits, '_' or '-'")

@@ -7,10 +7,10 @@ import time
 from fastapi import APIRouter, Depends, HTTPException, Path, status
 from fastapi.responses import FileResponse
 
-from app.api.deps import field_errors_response, get_service, require_token
-from app.api.models import RecordingInfo, RecordingList, RecordingRequest
-from app.params_store import SAFE_NAME
-from app.service import Service
+from cabletrack.app.api.deps import field_errors_response, get_service, require_token
+from cabletrack.app.api.models import RecordingInfo, RecordingList, RecordingRequest
+from cabletrack.app.params_store import SAFE_NAME
+from cabletrack.app.service import Service
 
 router = APIRouter(tags=["recordings"])
 

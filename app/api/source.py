@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import secrets
 import time
 from pathlib import Path
@@ -12,15 +11,14 @@ import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Request, status
 from starlette.concurrency import run_in_threadpool
 
-from app.api.deps import field_errors_response, get_service, require_token
-from app.api.detect import check_image_header, read_upload
-from app.api.models import SampleList, SampleSource, SourceControl, SourceRequest, SourceStatus
-from app.limits import FrameTooLarge, check_pixels, file_frame_size, image_kind
-from app.service import Service
-from app.settings import SAMPLE_VIDEOS_DIR
-from app.sources import SourceForbidden, SourceNotFound, SourceSpec, resolve
-from detector import as_gray
-from detector.synthetic import VIDEO_SCENARIOS
+from cabletrack.app.api.deps import field_errors_response, get_service, require_token
+from cabletrack.app.api.detect import check_image_header, read_upload
+from cabletrack.app.api.models import SampleList, SampleSource, SourceControl, SourceRequest, SourceStatus
+from cabletrack.app.limits import FrameTooLarge, check_pixels, file_frame_size, image_kind
+from cabletrack.app.service import Service
+from cabletrack.app.sources import SourceForbidden, SourceNotFound, SourceSpec, resolve
+from cabletrack.detector import as_gray
+from cabletrack.detector.synthetic import VIDEO_SCENARIOS
 
 UPLOAD_VIDEO_BODY = {"content": {
     "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
@@ -39,15 +37,13 @@ def get_source(service: Service = Depends(get_service)):
 
 
 @router.get("/source/samples", response_model=SampleList)
-def list_samples():
-    """The bundled clips (with their per-frame truth) and the live generated scenarios."""
+def list_samples(service: Service = Depends(get_service)):
+    """The sample clips (with their per-frame truth) and the live generated scenarios."""
     samples = []
-    for sidecar in sorted(SAMPLE_VIDEOS_DIR.glob("*.json")):
-        if not sidecar.with_suffix(".mp4").is_file():
-            continue
-        info = json.loads(sidecar.read_text())
-        samples.append(SampleSource(source=sidecar.stem, description=info.get("description", ""),
-                                    frames=len(info.get("frames", [])), fps=info.get("fps", 30.0)))
+    for name in service.samples.names():
+        info = service.samples.info(name)
+        samples.append(SampleSource(source=name, description=info.get("description", ""),
+                                    frames=len(info.get("frames", [])) or None, fps=info.get("fps", 30.0)))
     samples += [SampleSource(source=f"synthetic:{name}", description=text, frames=None, fps=30.0)
                 for name, text in VIDEO_SCENARIOS.items()]
     return SampleList(samples=samples)
@@ -133,7 +129,7 @@ def put_source(body: SourceRequest, service: Service = Depends(get_service)):
     Files and folders must lie in the data directory or sample_videos/ (the command line's
     ``--source`` may name any path), and URLs must be network streams (rtsp, http, udp...)."""
     try:
-        spec = resolve(body.source, allowed_dirs=service.settings.source_dirs)
+        spec = resolve(body.source, allowed_dirs=service.settings.source_dirs, samples=service.samples)
     except SourceForbidden as exc:
         raise HTTPException(status.HTTP_403_FORBIDDEN, str(exc)) from None
     except SourceNotFound as exc:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Response
 
-from app.api.deps import get_service
-from app.api.models import SteeringResponse
-from app.service import Service
+from cabletrack.app.api.deps import get_service
+from cabletrack.app.api.models import SteeringResponse
+from cabletrack.app.service import Service
 
 router = APIRouter(tags=["steering"])
 

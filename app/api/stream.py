@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect
 from fastapi.responses import StreamingResponse
 
-from app.api.deps import get_service
-from app.service import Service
+from cabletrack.app.api.deps import get_service
+from cabletrack.app.service import Service
 
 router = APIRouter(tags=["stream"])
 BOUNDARY = "frame"

@@ -6,9 +6,9 @@ import time
 
 from fastapi import APIRouter, Depends
 
-from app.api.deps import get_service
-from app.api.models import Health, Metrics, RerunInfo, UiUrls
-from app.service import Service
+from cabletrack.app.api.deps import get_service
+from cabletrack.app.api.models import Health, Metrics, RerunInfo, UiUrls
+from cabletrack.app.service import Service
 
 router = APIRouter(tags=["system"])
 

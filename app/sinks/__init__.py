@@ -1,5 +1,5 @@
 """Consumers of processed frames. Each runs in its own thread behind a bounded drop-oldest queue."""
 
-from app.sinks.base import QueuedSink
+from cabletrack.app.sinks.base import QueuedSink
 
 __all__ = ["QueuedSink"]

@@ -42,11 +42,11 @@ import rerun.blueprint as rrb
 
 from rerun_bindings import check_for_rrd_footer
 
-from app.params_store import ParamsState, SAFE_NAME
-from app.rerun_web import rerun_executable
-from app.pipeline import FrameResult
-from app.sinks import palette
-from app.sinks.base import QueuedSink
+from cabletrack.app.params_store import ParamsState, SAFE_NAME
+from cabletrack.app.rerun_web import rerun_executable
+from cabletrack.app.pipeline import FrameResult
+from cabletrack.app.sinks import palette
+from cabletrack.app.sinks.base import QueuedSink
 
 log = logging.getLogger("cabletrack.rerun")
 

@@ -15,10 +15,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from app.pipeline import FrameResult, dumps
-from app.sinks import palette
-from app.sinks.base import QueuedSink
-from detector import Detection
+from cabletrack.app.pipeline import FrameResult, dumps
+from cabletrack.app.sinks import palette
+from cabletrack.app.sinks.base import QueuedSink
+from cabletrack.detector import Detection
 
 VOTER_BGR, OTHER_POINT_BGR, LINE_BGR, END_BGR, STEERING_BGR, CENTRE_BGR = map(palette.bgr, (
     palette.VOTER, palette.OTHER_POINT, palette.LINE, palette.END, palette.STEERING, palette.CENTRE))

@@ -38,8 +38,8 @@ from __future__ import annotations
 import socket
 from typing import Any
 
-from app.pipeline import FrameResult, dumps
-from app.sinks.base import QueuedSink
+from cabletrack.app.pipeline import FrameResult, dumps
+from cabletrack.app.sinks.base import QueuedSink
 
 DATAGRAM_KEYS = ("frame_index", "captured_at", "state", "confidence", "stale", "steering_offset",
                  "tracked_steering_offset", "angle_deg", "votes", "total_points", "reliable",

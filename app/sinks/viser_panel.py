@@ -29,18 +29,18 @@ import numpy as np
 import viser
 from viser import _messages as viser_messages
 
-from app.params_store import ParamsError, ParamsState
-from app.pipeline import FrameResult
-from app.settings import SAMPLE_VIDEOS_DIR, Settings
-from app.sinks.base import QueuedSink
-from app.sinks.rerun_sink import colormapped
-from app.sinks.stream import annotate
-from app.sources import SourceNotFound, resolve
-from detector import Detection
-from detector.params import FIELD_NAMES, DetectorParams, field_specs
+from cabletrack.app.params_store import ParamsError, ParamsState
+from cabletrack.app.pipeline import FrameResult
+from cabletrack.app.settings import Settings
+from cabletrack.app.sinks.base import QueuedSink
+from cabletrack.app.sinks.rerun_sink import colormapped
+from cabletrack.app.sinks.stream import annotate
+from cabletrack.app.sources import SourceNotFound, resolve
+from cabletrack.detector import Detection
+from cabletrack.detector.params import FIELD_NAMES, DetectorParams, field_specs
 
 if TYPE_CHECKING:
-    from app.service import Service
+    from cabletrack.app.service import Service
 
 log = logging.getLogger("cabletrack.viser")
 
@@ -92,10 +92,6 @@ def start_panel(service: Service) -> ViserPanel | None:
     panel = ViserPanel(service)
     service.add_sink(panel)
     return panel
-
-
-def sample_clips() -> list[str]:
-    return sorted(p.stem for p in SAMPLE_VIDEOS_DIR.glob("*.mp4"))
 
 
 def height_field_faces(n_slopes: int, n_intercepts: int) -> np.ndarray:
@@ -234,7 +230,7 @@ class ViserPanel(QueuedSink):
         for action, icon in (("pause", viser.Icon.PLAYER_PAUSE), ("resume", viser.Icon.PLAYER_PLAY),
                              ("step", viser.Icon.PLAYER_TRACK_NEXT)):
             gui.add_button(action, icon=icon).on_click(functools.partial(self._on_source_button, action))
-        clips = sample_clips()
+        clips = self.service.samples.names()
         self.clip_choice = gui.add_dropdown("sample clip", clips or ["(none)"], disabled=not clips,
                                             initial_value=self._current_clip() or (clips or ["(none)"])[0])
         self.clip_choice.on_update(self._on_clip_choice)
@@ -272,7 +268,7 @@ class ViserPanel(QueuedSink):
         if event.client is None:
             return
         try:
-            self.service.pipeline.switch(resolve(f"sample:{self.clip_choice.value}"))
+            self.service.pipeline.switch(resolve(f"sample:{self.clip_choice.value}", samples=self.service.samples))
             self._set_status(f"source: sample clip {self.clip_choice.value}")
         except SourceNotFound as exc:
             self._set_status(f"source: {exc}", error=True)
@@ -416,4 +412,4 @@ class ViserPanel(QueuedSink):
         status = self.service.pipeline.status()
         if status["kind"] != "sample":
             return None
-        return Path(resolve(status["spec"]).target).stem
+        return Path(resolve(status["spec"], samples=self.service.samples).target).stem

@@ -1,4 +1,4 @@
-"""Load and slow clients on the live service: ``python -m app.stress [--duration-s 60] [--json]``.
+"""Load and slow clients on the live service: ``cabletrack stress [--duration-s 60] [--json]``.
 
 Runs ``cabletrack serve`` on a sample clip in real time (30 fps) over loopback, in three phases:
 
@@ -31,7 +31,7 @@ import httpx
 import psutil
 import websockets
 
-from app.loadgen import (ClientStats, Served, SteeringProcess, loop_lag, mjpeg_never_reads, mjpeg_reader,
+from cabletrack.devtools.loadgen import (ClientStats, Served, SteeringProcess, loop_lag, mjpeg_never_reads, mjpeg_reader,
                          percentiles_ms, sample_rss, serve, ws_never_reads, ws_reader)
 
 FPS_RATIO_MIN = 0.90
@@ -238,7 +238,7 @@ def format_figures(f: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m app.stress", description=__doc__,
+    parser = argparse.ArgumentParser(prog="cabletrack stress", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--duration-s", type=float, default=60.0, help="loaded phase, and the control phase")
     parser.add_argument("--baseline-s", type=float, default=15.0, help="unloaded phase, before them")

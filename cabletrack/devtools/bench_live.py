@@ -1,4 +1,4 @@
-"""Load benchmark of the live service: ``python -m app.bench [--duration-s 60]``.
+"""Load benchmark of the live service: ``cabletrack bench-live [--duration-s 60]``.
 
 Runs ``cabletrack serve`` on a sample clip in real time (30 fps) with every sink busy:
 a Rerun recording, the live gRPC server, 3 WebSocket readers, 1 WebSocket client that
@@ -22,7 +22,7 @@ import httpx
 import numpy as np
 import psutil
 
-from app.loadgen import ClientStats, mjpeg_reader, sample_rss, serve, ws_never_reads, ws_reader
+from cabletrack.devtools.loadgen import ClientStats, mjpeg_reader, sample_rss, serve, ws_never_reads, ws_reader
 
 
 def steering_poller(port: int, latencies_ms: list, stop: threading.Event, rate_hz: float = 100.0) -> None:
@@ -109,7 +109,7 @@ def report(result: dict, source_fps: float) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m app.bench", description=__doc__,
+    parser = argparse.ArgumentParser(prog="cabletrack bench-live", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--source", default="sway_drift", help="sample clip or any source spec")
     parser.add_argument("--duration-s", type=float, default=60.0, help="measured time (300 for the RSS target)")

@@ -1,4 +1,4 @@
-"""Load-generation parts shared by ``python -m app.bench`` and ``python -m app.stress``.
+"""Load-generation parts shared by ``cabletrack bench-live`` and ``cabletrack stress``.
 
 A real ``cabletrack serve`` in a subprocess on free loopback ports, and asyncio clients that
 are cheap enough to run by the dozen on the same two cores as the server: WebSocket readers,
@@ -28,8 +28,8 @@ import numpy as np
 import psutil
 import websockets
 
-from app.api.stream import BOUNDARY
-from app.rerun_web import free_port
+from cabletrack.app.api.stream import BOUNDARY
+from cabletrack.app.rerun_web import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 HOST = "127.0.0.1"
@@ -62,7 +62,7 @@ class Served:
 @contextmanager
 def serve(source: str, *extra_args: str, env: dict[str, str] | None = None,
           start_timeout_s: float = 60.0) -> Iterator[Served]:
-    """Run ``python -m app serve`` on ``source`` with its own ports and data dir until the
+    """Run ``cabletrack serve`` on ``source`` with its own ports and data dir until the
     source plays; SIGTERM (then kill) on exit. Its stderr goes to ``server.log`` in the data
     dir, which a failed start quotes."""
     port = free_port()
@@ -71,7 +71,7 @@ def serve(source: str, *extra_args: str, env: dict[str, str] | None = None,
         log_path = Path(data_dir) / "server.log"
         with open(log_path, "wb") as log:
             server = subprocess.Popen(
-                [sys.executable, "-m", "app", "serve", "--source", source, "--host", HOST, "--port", str(port),
+                [sys.executable, "-m", "cabletrack", "serve", "--source", source, "--host", HOST, "--port", str(port),
                  "--rerun-grpc-port", str(free_port()), "--viser-port", str(free_port()),
                  "--data-dir", data_dir, "--no-rerun-web-viewer", "--log-level", "warning", *extra_args],
                 cwd=ROOT, env={**os.environ, **(env or {})}, stdout=subprocess.DEVNULL, stderr=log)

@@ -1,0 +1,3 @@
+from cabletrack.cli import main
+
+raise SystemExit(main())

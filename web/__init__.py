@@ -1,0 +1,1 @@
+"""The web page, served at ``/`` (package data: read through ``importlib.resources``)."""
