@@ -31,13 +31,15 @@ def sample_truth(name: str = SAMPLE_CLIP) -> list[dict]:
 class ServerProcess:
     """``cabletrack serve`` with its own data dir; ``stop`` ends it with SIGTERM (as Ctrl-C would)."""
 
-    def __init__(self, data_dir: Path, *args: str, env: dict[str, str] | None = None, preexec_fn=None):
+    def __init__(self, data_dir: Path, *args: str, env: dict[str, str] | None = None, preexec_fn=None,
+                 program: tuple[str, ...] = (sys.executable, "-m", "cabletrack"), cwd: Path = ROOT,
+                 ready_timeout_s: float = 60.0):
         self.port, self.grpc_port, self.viser_port = free_port(), free_port(), free_port()
         self.data_dir = data_dir
         self.url = f"http://127.0.0.1:{self.port}"
         self.log_path = data_dir / "server.log"
         data_dir.mkdir(parents=True, exist_ok=True)
-        command = [sys.executable, "-m", "cabletrack", "serve", "--host", "127.0.0.1", "--port", str(self.port),
+        command = [*program, "serve", "--host", "127.0.0.1", "--port", str(self.port),
                    "--rerun-grpc-port", str(self.grpc_port), "--data-dir", str(data_dir), *args]
         if "--viser-port" not in args:
             command += ["--viser-port", str(self.viser_port)]
@@ -46,10 +48,10 @@ class ServerProcess:
         else:
             command.append("--no-rerun-web-viewer")
         self._log = open(self.log_path, "wb")
-        self.process = subprocess.Popen(command, cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT,
+        self.process = subprocess.Popen(command, cwd=cwd, stdout=self._log, stderr=subprocess.STDOUT,
                                         env={**os.environ, **(env or {})}, preexec_fn=preexec_fn)
         self.client = httpx.Client(base_url=self.url, timeout=10.0)
-        self._wait_ready()
+        self._wait_ready(ready_timeout_s)
 
     def _wait_ready(self, timeout_s: float = 60.0) -> None:
         deadline = time.monotonic() + timeout_s
