@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import re
 import threading
 import time
 from collections.abc import Callable
@@ -19,14 +18,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from cabletrack.app.names import SAFE_NAME, validate_preset_name
 from cabletrack.detector import DetectorParams
 from cabletrack.detector.params import FIELD_NAMES, PRESETS, from_json_numbers
 
 log = logging.getLogger("cabletrack.params")
 
 ChangeSource = Literal["startup", "rest", "ui", "viser", "lighting", "preset"]
-# Names that become file names (presets, recordings): nothing path-like gets through.
-SAFE_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
 class ParamsError(ValueError):
@@ -133,12 +131,6 @@ class ParamsStore:
             except Exception:  # a broken subscriber must not undo or block the change
                 log.exception("params subscriber %r failed", callback)
         return state
-
-
-def validate_preset_name(name: str) -> str:
-    if not SAFE_NAME.match(name):
-        raise ValueError(f"bad name {name!r}: use 1-64 letters, digits, '_' or '-'")
-    return name
 
 
 class PresetStore:

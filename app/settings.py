@@ -8,8 +8,8 @@ from pathlib import Path
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from cabletrack.app.names import parse_target, validate_preset_name
 from cabletrack.resources import bundled_clips_dir
-
 
 
 class Settings(BaseSettings):
@@ -51,14 +51,12 @@ class Settings(BaseSettings):
     @classmethod
     def _udp_target(cls, value: str | None) -> str | None:
         if value is not None:
-            from cabletrack.app.sinks.udp import parse_target
             parse_target(value)
         return value
 
     @field_validator("preset")
     @classmethod
     def _preset_name(cls, value: str) -> str:
-        from cabletrack.app.params_store import validate_preset_name
         validate_preset_name(value)
         return value
 

@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from cabletrack.app.params_store import ParamsError, ParamsStore, PresetStore, validate_preset_name
+from cabletrack.app.names import validate_preset_name
+from cabletrack.app.params_store import ParamsError, ParamsStore, PresetStore
 from cabletrack.app.pipeline import SteeringStore, dumps, empty_summary
 from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sinks.stream import Latest

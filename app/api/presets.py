@@ -6,7 +6,8 @@ from fastapi import APIRouter, Body, Depends, HTTPException, Path, status
 
 from cabletrack.app.api.deps import field_errors_response, get_service, require_token
 from cabletrack.app.api.models import ParamsResponse, Preset, PresetList, PresetSaveRequest
-from cabletrack.app.params_store import ParamsError, build_params, validate_preset_name
+from cabletrack.app.names import validate_preset_name
+from cabletrack.app.params_store import ParamsError, build_params
 from cabletrack.app.service import Service
 from cabletrack.detector import DetectorParams
 

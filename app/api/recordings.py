@@ -9,7 +9,7 @@ from fastapi.responses import FileResponse
 
 from cabletrack.app.api.deps import field_errors_response, get_service, require_token
 from cabletrack.app.api.models import RecordingInfo, RecordingList, RecordingRequest
-from cabletrack.app.params_store import SAFE_NAME
+from cabletrack.app.names import SAFE_NAME
 from cabletrack.app.service import Service
 
 router = APIRouter(tags=["recordings"])

@@ -38,21 +38,13 @@ from __future__ import annotations
 import socket
 from typing import Any
 
+from cabletrack.app.names import parse_target
 from cabletrack.app.pipeline import FrameResult, dumps
 from cabletrack.app.sinks.base import QueuedSink
 
 DATAGRAM_KEYS = ("frame_index", "captured_at", "state", "confidence", "stale", "steering_offset",
                  "tracked_steering_offset", "angle_deg", "votes", "total_points", "reliable",
                  "params_version")
-
-
-def parse_target(target: str) -> tuple[str, int]:
-    """``"host:port"`` (IPv6 as ``"[::1]:port"``) as ``(host, port)``; ``ValueError`` otherwise."""
-    host, sep, port = target.rpartition(":")
-    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
-    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise ValueError(f"expected HOST:PORT with a port in 1..65535, got {target!r}")
-    return host, int(port)
 
 
 def datagram(summary: dict[str, Any]) -> bytes:
