@@ -12,7 +12,8 @@ import pytest
 
 from cabletrack.app.names import validate_preset_name
 from cabletrack.app.params_store import ParamsError, ParamsStore, PresetStore
-from cabletrack.app.pipeline import SteeringStore, dumps, empty_summary
+from cabletrack.app.pipeline import SteeringStore
+from cabletrack.app.results import dumps, empty_summary
 from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sinks.stream import Latest
 from cabletrack.app.sources import (FrameUnreadable, ImageFolderSource, SourceError, SourceNotFound, SyntheticSource,

@@ -45,7 +45,7 @@ from rerun_bindings import check_for_rrd_footer
 from cabletrack.app.names import SAFE_NAME
 from cabletrack.app.params_store import ParamsState
 from cabletrack.app.rerun_web import rerun_executable
-from cabletrack.app.pipeline import FrameResult
+from cabletrack.app.results import FrameResult
 from cabletrack.app.sinks import palette
 from cabletrack.app.sinks.base import QueuedSink
 

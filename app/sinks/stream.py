@@ -15,7 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from cabletrack.app.pipeline import FrameResult, dumps
+from cabletrack.app.results import FrameResult, dumps
 from cabletrack.app.sinks import palette
 from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.detector import Detection

@@ -39,7 +39,7 @@ import socket
 from typing import Any
 
 from cabletrack.app.names import parse_target
-from cabletrack.app.pipeline import FrameResult, dumps
+from cabletrack.app.results import FrameResult, dumps
 from cabletrack.app.sinks.base import QueuedSink
 
 DATAGRAM_KEYS = ("frame_index", "captured_at", "state", "confidence", "stale", "steering_offset",

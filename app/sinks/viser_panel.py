@@ -30,7 +30,7 @@ import viser
 from viser import _messages as viser_messages
 
 from cabletrack.app.params_store import ParamsError, ParamsState
-from cabletrack.app.pipeline import FrameResult
+from cabletrack.app.results import FrameResult
 from cabletrack.app.settings import Settings
 from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sinks.rerun_sink import colormapped
