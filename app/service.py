@@ -24,7 +24,7 @@ from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sinks.rerun_sink import RerunSink
 from cabletrack.app.sinks.stream import StreamHub
 from cabletrack.app.sinks.udp import UdpSink
-from cabletrack.app.sinks.viser_panel import start_panel
+from cabletrack.app.sinks.viser_panel import PanelParts, start_panel
 from cabletrack.app.samples import SampleClips
 from cabletrack.app.sources import SourceNotFound, resolve
 from cabletrack.detector import DetectorParams
@@ -73,8 +73,9 @@ class Service:
             self.add_sink(UdpSink(s.udp_target, max_frames=s.sink_queue_frames))
         self._unsubscribe = self.store.subscribe(self.rerun.notify)
         self.rerun.notify(self.store.state)
-        panel = start_panel(self)  # None (logged) on a host it cannot protect
-        if panel is not None:
+        panel = start_panel(PanelParts(settings=s, store=self.store, presets=self.presets, samples=self.samples,
+                                       source=self.pipeline, rerun=self.rerun, add_sink=self.add_sink))
+        if panel is not None:  # None (logged) on a host it cannot protect
             self.extra_urls["viser_url"] = panel.url
         if s.record is not None:
             try:

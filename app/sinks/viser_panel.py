@@ -21,26 +21,28 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import cv2
 import numpy as np
 import viser
 from viser import _messages as viser_messages
 
-from cabletrack.app.params_store import ParamsError, ParamsState
+from cabletrack.app.params_store import ParamsError, ParamsState, ParamsStore, PresetStore
 from cabletrack.app.results import FrameResult
+from cabletrack.app.samples import SampleClips
 from cabletrack.app.settings import Settings
 from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sinks.rerun_sink import colormapped
 from cabletrack.app.sinks.stream import annotate
-from cabletrack.app.sources import SourceNotFound, resolve
+from cabletrack.app.sources import SourceNotFound, SourceSpec, resolve
 from cabletrack.detector import Detection
 from cabletrack.detector.params import FIELD_NAMES, DetectorParams, field_specs
 
 if TYPE_CHECKING:
-    from cabletrack.app.service import Service
+    from cabletrack.app.sinks.rerun_sink import RerunSink
 
 log = logging.getLogger("cabletrack.viser")
 
@@ -83,14 +85,38 @@ def refusal(settings: Settings) -> str | None:
             "bind --host 127.0.0.1 and reach it through an SSH tunnel")
 
 
-def start_panel(service: Service) -> ViserPanel | None:
-    """Start the panel as a sink of ``service``; None (and a logged reason) when it must not run."""
-    reason = refusal(service.settings)
+class SourceControls(Protocol):
+    """The source controls the panel's buttons and readout use (``Pipeline`` has them)."""
+
+    def control(self, action: str, frame: int | None = None, wait_s: float = 3.0) -> None: ...
+
+    def switch(self, spec: SourceSpec, wait_s: float = 3.0) -> None: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+
+@dataclass(frozen=True)
+class PanelParts:
+    """The parts of the service the panel works with, and nothing else of it."""
+
+    settings: Settings
+    store: ParamsStore
+    presets: PresetStore
+    samples: SampleClips
+    source: SourceControls
+    rerun: RerunSink                          # recording start/stop and the active recording
+    add_sink: Callable[[QueuedSink], None]    # starts the panel and feeds it frames
+
+
+def start_panel(parts: PanelParts) -> ViserPanel | None:
+    """Start the panel as a sink through ``parts.add_sink``; None (and a logged reason) when
+    it must not run."""
+    reason = refusal(parts.settings)
     if reason is not None:
         log.warning("viser panel not started: %s", reason)
         return None
-    panel = ViserPanel(service)
-    service.add_sink(panel)
+    panel = ViserPanel(parts)
+    parts.add_sink(panel)
     return panel
 
 
@@ -132,10 +158,10 @@ def from_control(name: str, value: Any) -> Any:
 class ViserPanel(QueuedSink):
     tick_interval_s = IMAGE_PERIOD_S
 
-    def __init__(self, service: Service):
+    def __init__(self, parts: PanelParts):
         # One pending frame: when the panel falls behind it shows the newest, never a backlog.
         super().__init__("viser", max_frames=1)
-        self.service = service
+        self.parts = parts
         self.server: viser.ViserServer | None = None
         self.controls: dict[str, viser.GuiInputHandle] = {}
         self._edited: set[str] = set()
@@ -151,11 +177,11 @@ class ViserPanel(QueuedSink):
     @property
     def url(self) -> str:
         """The URL as bound: viser moves to the next free port when its own is taken."""
-        return f"http://{self.service.settings.url_host}:{self.server.get_port()}/"
+        return f"http://{self.parts.settings.url_host}:{self.server.get_port()}/"
 
     # --- lifecycle (service thread) --------------------------------------------------------------
     def start(self) -> None:
-        settings = self.service.settings
+        settings = self.parts.settings
         self.server = viser.ViserServer(host=settings.host, port=settings.viser_port, label="cabletrack",
                                         verbose=False)
         # A share URL is a public tunnel around the loopback bind: no client may ask for one.
@@ -163,7 +189,7 @@ class ViserPanel(QueuedSink):
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self._build_gui()
         self._build_scene()
-        self._unsubscribe = self.service.store.subscribe(self._on_store_change)
+        self._unsubscribe = self.parts.store.subscribe(self._on_store_change)
         super().start()
         log.info("viser panel at %s", self.url)
 
@@ -179,10 +205,10 @@ class ViserPanel(QueuedSink):
         self.readout = gui.add_markdown("waiting for the first frame")
         with gui.add_folder("View"):
             self.frame_image = gui.add_image(np.zeros((48, 64, 3), np.uint8), label="annotated frame",
-                                             jpeg_quality=self.service.settings.jpeg_quality)
+                                             jpeg_quality=self.parts.settings.jpeg_quality)
             self.heatmap_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), format="png",
                                                label="Hough votes (down: angle, across: intercept)")
-        params = self.service.store.state.params
+        params = self.parts.store.state.params
         specs = {spec["name"]: spec for spec in field_specs()}
         for folder, names in FOLDERS.items():
             with gui.add_folder(folder):
@@ -214,8 +240,8 @@ class ViserPanel(QueuedSink):
         return handle
 
     def _build_presets(self) -> None:
-        gui, presets = self.server.gui, self.service.presets
-        self.preset_choice = gui.add_dropdown("preset", presets.names(), initial_value=self.service.settings.preset)
+        gui, presets = self.server.gui, self.parts.presets
+        self.preset_choice = gui.add_dropdown("preset", presets.names(), initial_value=self.parts.settings.preset)
         gui.add_button("load preset").on_click(
             lambda event: self._run_action(lambda: self._load_preset(self.preset_choice.value), event))
         self.preset_name = gui.add_text("save as", "my-preset", hint="1-64 letters, digits, '_' or '-'")
@@ -230,7 +256,7 @@ class ViserPanel(QueuedSink):
         for action, icon in (("pause", viser.Icon.PLAYER_PAUSE), ("resume", viser.Icon.PLAYER_PLAY),
                              ("step", viser.Icon.PLAYER_TRACK_NEXT)):
             gui.add_button(action, icon=icon).on_click(functools.partial(self._on_source_button, action))
-        clips = self.service.samples.names()
+        clips = self.parts.samples.names()
         self.clip_choice = gui.add_dropdown("sample clip", clips or ["(none)"], disabled=not clips,
                                             initial_value=self._current_clip() or (clips or ["(none)"])[0])
         self.clip_choice.on_update(self._on_clip_choice)
@@ -259,7 +285,7 @@ class ViserPanel(QueuedSink):
 
     def _on_source_button(self, action: str, event: viser.GuiEvent) -> None:
         try:
-            self.service.pipeline.control(action)
+            self.parts.source.control(action)
             self._set_status(f"source: {action}")
         except (RuntimeError, ValueError) as exc:
             self._set_status(f"source: {exc}", error=True)
@@ -268,7 +294,7 @@ class ViserPanel(QueuedSink):
         if event.client is None:
             return
         try:
-            self.service.pipeline.switch(resolve(f"sample:{self.clip_choice.value}", samples=self.service.samples))
+            self.parts.source.switch(resolve(f"sample:{self.clip_choice.value}", samples=self.parts.samples))
             self._set_status(f"source: sample clip {self.clip_choice.value}")
         except SourceNotFound as exc:
             self._set_status(f"source: {exc}", error=True)
@@ -287,10 +313,10 @@ class ViserPanel(QueuedSink):
             names, self._edited = self._edited, set()
         changes = {name: from_control(name, self.controls[name].value) for name in names}
         try:
-            self.service.store.update(changes, "viser")
+            self.parts.store.update(changes, "viser")
         except ParamsError as exc:
             self._set_status("; ".join(f"{name}: {problem}" for name, problem in exc.errors), error=True)
-            self._show_params(self.service.store.state.params)  # back to what is in force
+            self._show_params(self.parts.store.state.params)  # back to what is in force
         else:
             self._set_status("")
 
@@ -308,28 +334,28 @@ class ViserPanel(QueuedSink):
             self._set_status(f"{type(exc).__name__}: {exc}", error=True)
 
     def _load_preset(self, name: str) -> str:
-        params = self.service.presets.load(name)
-        self.service.store.replace(params, "viser")
+        params = self.parts.presets.load(name)
+        self.parts.store.replace(params, "viser")
         self._show_params(params)
         return f"loaded preset {name}"
 
     def _save_preset(self) -> str:
         name = self.preset_name.value.strip()
-        self.service.presets.save(name, self.service.store.state.params)
-        self.preset_choice.options = self.service.presets.names()
+        self.parts.presets.save(name, self.parts.store.state.params)
+        self.preset_choice.options = self.parts.presets.names()
         self.preset_choice.value = name
         return f"saved preset {name}"
 
     def _start_recording(self) -> str:
-        rerun = self.service.rerun
+        rerun = self.parts.rerun
         name = time.strftime("rec-%Y%m%d-%H%M%S")
         if rerun.recording_path(name) is not None:
             raise RuntimeError(f"recording {name!r} exists; wait a second")
-        info = rerun.start_recording(self.service.settings.recordings_dir / f"{name}.rrd")
+        info = rerun.start_recording(self.parts.settings.recordings_dir / f"{name}.rrd")
         return f"recording to {info.get('path', name)}"
 
     def _stop_recording(self) -> str:
-        info = self.service.rerun.stop_recording()
+        info = self.parts.rerun.stop_recording()
         return f"recording stopped: {info.get('path', '')}"
 
     def _set_status(self, text: str, error: bool = False) -> None:
@@ -377,7 +403,7 @@ class ViserPanel(QueuedSink):
             self.mesh.vertices = vertices
 
     def _show_readout(self, r: FrameResult) -> None:
-        d, state = r.detection, self.service.store.state
+        d, state = r.detection, self.parts.store.state
         fps = self._fps(r)
         if d.found:
             steering = (f"**steering** {d.steering_offset:+.3f} (x {d.steering_x_px:.0f} px, "
@@ -385,8 +411,8 @@ class ViserPanel(QueuedSink):
         else:
             steering = "**steering** no line"
         timings = " · ".join(f"{k} {v:.1f}" for k, v in d.timings_ms.items())
-        source = self.service.pipeline.status()
-        recording = self.service.rerun.active_recording
+        source = self.parts.source.status()
+        recording = self.parts.rerun.active_recording
         self.readout.content = "\n\n".join([
             f"{steering} · **reliable** {'yes' if d.reliable else 'NO'}",
             f"**votes / total** {d.votes} / {d.total_points} · **fps** {fps:.1f}" if fps is not None
@@ -409,7 +435,7 @@ class ViserPanel(QueuedSink):
         return (r.frame_index - previous[0]) / (r.captured_at - previous[1])
 
     def _current_clip(self) -> str | None:
-        status = self.service.pipeline.status()
+        status = self.parts.source.status()
         if status["kind"] != "sample":
             return None
-        return Path(resolve(status["spec"], samples=self.service.samples).target).stem
+        return Path(resolve(status["spec"], samples=self.parts.samples).target).stem
