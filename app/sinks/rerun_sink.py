@@ -48,6 +48,7 @@ from cabletrack.app.rerun_web import rerun_executable
 from cabletrack.app.results import FrameResult
 from cabletrack.app.sinks import palette
 from cabletrack.app.sinks.base import QueuedSink
+from cabletrack.app.sinks.drawing import colormapped, hough_peak, line_segment
 
 log = logging.getLogger("cabletrack.rerun")
 
@@ -92,16 +93,6 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
-VIRIDIS_RGB = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)[:, 0, ::-1].copy()
-
-
-def colormapped(accumulator: np.ndarray) -> np.ndarray:
-    """The accumulator as an RGB heatmap (viridis, scaled to its own peak)."""
-    peak = int(accumulator.max())
-    scaled = (accumulator * (255.0 / peak)).astype(np.uint8) if peak > 0 else np.zeros(accumulator.shape, np.uint8)
-    return VIRIDIS_RGB[scaled]
-
-
 def hough_axes(slopes_deg: np.ndarray, intercepts_px: np.ndarray) -> rr.Points2D:
     """Tick labels for the accumulator image: angles down the left edge, intercepts along the bottom."""
     n_slopes, n_intercepts = len(slopes_deg), len(intercepts_px)
@@ -129,8 +120,8 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
     colors = np.where(d.voter_mask[:, None], np.array(palette.VOTER, np.uint8), np.array(palette.OTHER_POINT, np.uint8))
     out.append(("camera/features", rr.Points2D(xy, colors=colors, radii=1.5)))
     if d.found:
-        ends = np.array([[d.intercept_px, 0.0], [d.slope * rows + d.intercept_px, float(rows)]])
-        out.append(("camera/line", rr.LineStrips2D([ends + [0.5, 0.0]], colors=palette.LINE, radii=1.0)))
+        line = line_segment(d.slope, d.intercept_px, rows) + [0.5, 0.0]
+        out.append(("camera/line", rr.LineStrips2D([line], colors=palette.LINE, radii=1.0)))
         if d.ends_px is not None:
             (r0, c0), (r1, c1) = d.ends_px
             out.append(("camera/ends", rr.Points2D([(c0 + 0.5, r0 + 0.5), (c1 + 0.5, r1 + 0.5)],
@@ -142,14 +133,15 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
         out.extend((path, rr.Clear(recursive=False)) for path in _CLEARED)
     truth = r.truth
     if truth and truth.get("has_target") and truth.get("slope") is not None:
-        line = [(truth["intercept_px"] + 0.5, 0.0), (truth["slope"] * rows + truth["intercept_px"] + 0.5, float(rows))]
+        line = line_segment(truth["slope"], truth["intercept_px"], rows) + [0.5, 0.0]
         out.append(("camera/truth", rr.LineStrips2D([line], colors=palette.TRUTH, radii=0.5, labels=["truth"])))
     elif truth is not None:
         out.append(("camera/truth", rr.Clear(recursive=False)))
 
     out.append(("hough/accumulator", rr.Image(colormapped(d.accumulator), color_model="RGB")))
-    if d.accumulator.size and d.accumulator.max() > 0:
-        i, j = np.unravel_index(int(np.argmax(d.accumulator)), d.accumulator.shape)
+    peak = hough_peak(d.accumulator)
+    if peak is not None and d.accumulator[peak] > 0:
+        i, j = peak
         out.append(("hough/peak", rr.Points2D(
             [(j + 0.5, i + 0.5)], radii=1.2, colors=(255, 60, 60),
             labels=[f"peak {d.slopes_deg[i]:+.0f} deg, {d.intercepts_px[j]:.0f} px: {int(d.accumulator[i, j])} votes"])))

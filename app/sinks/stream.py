@@ -13,45 +13,10 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 import cv2
-import numpy as np
 
 from cabletrack.app.results import FrameResult, dumps
-from cabletrack.app.sinks import palette
 from cabletrack.app.sinks.base import QueuedSink
-from cabletrack.detector import Detection
-
-VOTER_BGR, OTHER_POINT_BGR, LINE_BGR, END_BGR, STEERING_BGR, CENTRE_BGR = map(palette.bgr, (
-    palette.VOTER, palette.OTHER_POINT, palette.LINE, palette.END, palette.STEERING, palette.CENTRE))
-
-
-def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
-    """The frame in colour with features (voters green, others orange), the line, its ends,
-    the image centre and the steering marker on the middle row."""
-    image = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
-    rows, cols = gray.shape
-    if len(d.features):
-        points = np.rint(d.features).astype(np.int32)
-        r, c = points[:, 0].clip(0, rows - 1), points[:, 1].clip(0, cols - 1)
-        voters = d.voter_mask.astype(bool)
-        image[r[~voters], c[~voters]] = OTHER_POINT_BGR
-        image[r[voters], c[voters]] = VOTER_BGR
-    middle = rows // 2
-    cv2.line(image, (cols // 2, middle - 12), (cols // 2, middle + 12), CENTRE_BGR, 1)
-    if d.found:
-        top = (int(round(d.intercept_px)), 0)
-        bottom = (int(round(d.slope * (rows - 1) + d.intercept_px)), rows - 1)
-        cv2.line(image, top, bottom, LINE_BGR, 1, cv2.LINE_AA)
-        for r_end, c_end in d.ends_px or ():
-            cv2.circle(image, (int(round(c_end)), int(round(r_end))), 5, END_BGR, 1, cv2.LINE_AA)
-        x = int(round(d.steering_x_px))
-        cv2.drawMarker(image, (x, middle), STEERING_BGR, cv2.MARKER_TRIANGLE_UP, 14, 2)
-        label = f"{d.steering_offset:+.2f} {'ok' if d.reliable else 'unreliable'}"
-        cv2.putText(image, label, (min(max(x - 40, 0), cols - 130), middle + 26),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.5, STEERING_BGR, 1, cv2.LINE_AA)
-    else:
-        cv2.putText(image, "no line", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, LINE_BGR, 1, cv2.LINE_AA)
-    return image
-
+from cabletrack.app.sinks.drawing import annotate
 
 class Latest:
     """The newest value for any number of asyncio readers, published from the event loop."""

@@ -35,8 +35,7 @@ from cabletrack.app.results import FrameResult
 from cabletrack.app.samples import SampleClips
 from cabletrack.app.settings import Settings
 from cabletrack.app.sinks.base import QueuedSink
-from cabletrack.app.sinks.rerun_sink import colormapped
-from cabletrack.app.sinks.stream import annotate
+from cabletrack.app.sinks.drawing import annotate, colormapped, hough_peak
 from cabletrack.app.sources import SourceNotFound, SourceSpec, resolve
 from cabletrack.detector import Detection
 from cabletrack.detector.params import FIELD_NAMES, DetectorParams, field_specs
@@ -140,9 +139,10 @@ def height_field_vertices(accumulator: np.ndarray, slopes_deg: np.ndarray, inter
 
 
 def peak_text(d: Detection) -> str:
-    if d.accumulator is None or not d.accumulator.size:
+    peak = hough_peak(d.accumulator)
+    if peak is None:
         return "**Hough peak** -"
-    i, j = np.unravel_index(int(np.argmax(d.accumulator)), d.accumulator.shape)
+    i, j = peak
     return (f"**Hough peak** {int(d.accumulator[i, j])} votes at {d.slopes_deg[i]:+.1f} deg, "
             f"intercept {d.intercepts_px[j]:.0f} px (the 3-D view's mountain)")
 
