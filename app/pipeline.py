@@ -20,6 +20,7 @@ it every frame is detected on its own.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -68,8 +69,9 @@ class SteeringStore:
 
 @dataclass
 class _Command:
-    action: str
-    args: dict[str, Any]
+    """A call for the worker to make between frames, and its outcome for the caller waiting on ``done``."""
+
+    run: Callable[[], Any]
     done: threading.Event = field(default_factory=threading.Event)
     result: Any = None
     error: Exception | None = None
@@ -205,7 +207,7 @@ class Pipeline:
         """Play ``spec`` instead of the current source; waits up to ``wait_s`` until it opened
         (or failed)."""
         deadline = time.monotonic() + wait_s
-        command = self._submit("switch", spec=spec)
+        command = self._submit(functools.partial(self._do_switch, spec))
         if not command.done.wait(wait_s):
             return
         if command.error is not None:
@@ -213,16 +215,19 @@ class Pipeline:
         command.result.taken.wait(max(0.0, deadline - time.monotonic()))
 
     def control(self, action: str, frame: int | None = None, wait_s: float = 3.0) -> None:
-        """pause | resume | step | seek. Raises ``RuntimeError`` (wrong state) or ``ValueError``."""
-        self._run_command(action, wait_s, frame=frame)
-
-    def _run_command(self, action: str, wait_s: float, **args: Any) -> None:
-        command = self._submit(action, **args)
+        """pause | resume | step | seek (to ``frame``). Raises ``RuntimeError`` (wrong state)
+        or ``ValueError``."""
+        commands = {"pause": self._do_pause, "resume": self._do_resume, "step": self._do_step,
+                    "seek": functools.partial(self._do_seek, frame)}
+        if action not in commands:
+            raise ValueError(f"unknown source action {action!r}; known: {', '.join(commands)}")
+        command = self._submit(commands[action])
         if command.done.wait(wait_s) and command.error is not None:
             raise command.error
 
-    def _submit(self, action: str, **args: Any) -> _Command:
-        command = _Command(action, args)
+    def _submit(self, run: Callable[[], Any]) -> _Command:
+        """Queue ``run`` for the worker, which calls it between frames (so it needs no lock)."""
+        command = _Command(run)
         self._commands.append(command)
         self._wake.set()
         return command
@@ -413,7 +418,7 @@ class Pipeline:
         while self._commands:
             command = self._commands.popleft()
             try:
-                command.result = getattr(self, f"_do_{command.action}")(**command.args)
+                command.result = command.run()
             except Exception as exc:
                 command.error = exc
             command.done.set()
@@ -427,12 +432,12 @@ class Pipeline:
         self._reset_track()
         return self._open(spec, reconnect=False)
 
-    def _do_pause(self, frame: int | None) -> None:
+    def _do_pause(self) -> None:
         self._require_source("pause")
         if self.state == "playing":
             self._set_state("paused", None)
 
-    def _do_resume(self, frame: int | None) -> None:
+    def _do_resume(self) -> None:
         self._require_source("resume")
         if self.state == "ended":
             self._source.seek(0)
@@ -440,7 +445,7 @@ class Pipeline:
             self._clock = None
             self._set_state("playing", None)
 
-    def _do_step(self, frame: int | None) -> None:
+    def _do_step(self) -> None:
         self._require_source("step")
         if self.state == "ended":
             self._source.seek(0)
