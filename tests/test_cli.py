@@ -1,15 +1,22 @@
-"""``cabletrack detect``: one JSON object per image, bad files reported, others kept."""
+"""The one command line: every command's ``--help``, ``cabletrack detect`` (one JSON object per
+image, bad files reported, others kept; params from a preset, a saved preset file and
+``--param``), and what ``serve`` loads."""
 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
+from cabletrack import DetectorParams
+from cabletrack.cli import COMMANDS
+from conftest import ServerProcess
 from test_detector import line_frame
 
 PROJECT = Path(__file__).resolve().parents[1]
@@ -52,3 +59,104 @@ def test_detect_text_output_and_success_exit(tmp_path):
     steering = float(first.split("steering_x_px=")[1].split()[0])
     assert abs(steering - 320.0) <= 8.0 and "reliable=True" in first  # one 8-px bin
     assert "no line found" in second
+
+
+def undocumented_options(help_text: str) -> list[str]:
+    """Arguments listed in an argparse ``--help`` with no explanation beside or below them."""
+    lines = help_text.splitlines()
+    missing = []
+    for index, line in enumerate(lines):
+        entry = re.match(r"^  (\S.*?)(?:\s{2,}(\S.*))?$", line)
+        if entry is None or line.startswith("   "):
+            continue
+        has_text = entry.group(2) is not None
+        follows = lines[index + 1] if index + 1 < len(lines) else ""
+        if not has_text and not re.match(r"^ {4,}\S", follows):
+            missing.append(entry.group(1))
+    return missing
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_every_command_explains_every_option(command):
+    result = run_cli(command, "--help")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(f"usage: cabletrack {command}")
+    sections = result.stdout.split("\n\n")
+    listed = [s for s in sections if s.startswith(("options:", "positional arguments:"))]
+    assert listed, result.stdout
+    for section in listed:
+        assert undocumented_options(section) == [], f"cabletrack {command} --help:\n{section}"
+
+
+def test_undocumented_option_check_finds_a_bare_option():
+    section = "options:\n  -h, --help  show this help\n  --warmup-s WARMUP_S\n  --json      machine-readable"
+    assert undocumented_options(section) == ["--warmup-s WARMUP_S"]
+
+
+def test_overview_lists_every_command_and_rejects_an_unknown_one():
+    overview = run_cli("--help")
+    assert overview.returncode == 0
+    for command in COMMANDS:
+        assert command in overview.stdout
+    unknown = run_cli("nonsense")
+    assert unknown.returncode == 2 and "invalid choice: 'nonsense'" in unknown.stderr
+
+
+def wide_pipe_frame(tmp_path) -> Path:
+    """A 70-px-wide dark target: wider than the default preset's width_max_px (40)."""
+    path = tmp_path / "pipe.png"
+    cv2.imwrite(str(path), line_frame(4.0, 300.0, width_px=70.0))
+    return path
+
+
+def test_detect_takes_single_params_and_a_saved_preset_file(tmp_path):
+    image = wide_pipe_frame(tmp_path)
+    plain = json.loads(run_cli("detect", str(image), "--json").stdout)
+    assert not plain["reliable"]
+    tuned = run_cli("detect", str(image), "--param", "width_max_px=110",
+                    "--param", "background_window_px=301", "--json")
+    assert tuned.returncode == 0, tuned.stderr
+    tuned = json.loads(tuned.stdout)
+    assert tuned["reliable"] and abs(tuned["steering_x_px"] - 300.0) <= 2.0
+    # The file the server writes for a saved preset: every field of DetectorParams.to_dict().
+    saved = DetectorParams.default(width_max_px=110, background_window_px=301)
+    preset_file = tmp_path / "pool.json"
+    preset_file.write_text(json.dumps(saved.to_dict(), indent=2))
+    from_file = json.loads(run_cli("detect", str(image), "--preset-file", str(preset_file), "--json").stdout)
+    assert from_file == {**tuned, "timings_ms": from_file["timings_ms"]}
+    # --param goes on top of the file.
+    narrowed = json.loads(run_cli("detect", str(image), "--preset-file", str(preset_file),
+                                  "--param", "width_max_px=40", "--json").stdout)
+    assert not narrowed["reliable"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--param", "width_max_px"], "expected NAME=VALUE"),
+    (["--param", "width_max=3"], "unknown parameter 'width_max'"),
+    (["--param", "width_max_px=wide"], "width_max_px: expected an integer"),
+    (["--param", "refine=maybe"], "refine: expected true or false"),
+    (["--param", "width_max_px=2000"], "width_max_px: must be <= 1024"),
+    (["--param", "noisy_row_max_points=none", "--param", "polarity=sideways"], "polarity: must be one of"),
+    (["--preset-file", "missing.json"], "cannot read preset file"),
+])
+def test_detect_bad_params_exit_2_with_what_to_fix(tmp_path, args, message):
+    image = wide_pipe_frame(tmp_path)
+    result = subprocess.run([sys.executable, "-m", "cabletrack", "detect", str(image), *args], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and message in result.stderr, result.stderr
+    assert result.stdout == ""
+
+
+def test_serve_loads_no_dev_tool(tmp_path):
+    """``-X importtime`` logs every module the server imports; the benchmarks and load tools
+    are not among them, even after frames have gone through every sink."""
+    server = ServerProcess(tmp_path / "data", program=(sys.executable, "-X", "importtime", "-m", "cabletrack"))
+    try:
+        first = server.steering()["frame_index"]
+        server.wait_for(lambda: server.steering()["frame_index"] > first + 10, what="frames")
+    finally:
+        server.stop()
+    imported = set(re.findall(r"\|\s+(cabletrack[\w.]*)\s*$", server.log(), re.MULTILINE))
+    assert "cabletrack.app.main" in imported and "cabletrack.detector.detect" in imported
+    assert not {m for m in imported if m.startswith(("cabletrack.devtools", "cabletrack.detector.bench",
+                                                     "cabletrack.detector.evaluate"))}

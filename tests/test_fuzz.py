@@ -6,6 +6,9 @@ from __future__ import annotations
 import json
 import math
 import re
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -141,21 +144,27 @@ DTYPES = [np.uint8, np.uint16, np.int8, np.int16, np.int32, np.int64, np.float16
           np.float64, np.bool_, np.complex64, np.complex128]
 
 
+def float_edges(dtype: np.dtype) -> list:
+    """Edge values of a float (or complex) dtype's parts, each exactly representable in it:
+    NaN, +-inf, the smallest subnormal, the smallest normal, the largest finite value, -0.0 and
+    gray levels at the rounding edges. Hypothesis refuses an element the array cannot hold
+    exactly (6e-8 becomes 5.96e-8 in float16), so the values are made in the dtype itself."""
+    info = np.finfo(dtype)
+    return [info.dtype.type(value) for value in (np.nan, np.inf, -np.inf, info.smallest_subnormal,
+                                                 info.tiny, info.max, -0.0, 255.49, 255.5, -1e-9)]
+
+
 @st.composite
 def images(draw):
-    """Arrays of any rank and dtype, including colour channels, NaN, inf, tiny and huge values,
-    and non-contiguous views."""
+    """Arrays of any rank and dtype, including colour channels, NaN, inf, subnormal and huge
+    values, and non-contiguous views."""
     dtype = np.dtype(draw(st.sampled_from(DTYPES)))
     rows, cols = draw(st.integers(0, 48)), draw(st.integers(0, 64))
     shape = draw(st.sampled_from([(rows, cols), (rows, cols, 3), (rows, cols, 4), (rows, cols, 1),
                                   (rows, cols, 2), (rows,), (), (rows, cols, 3, 2)]))
     if dtype.kind in "fc":
-        elements = st.one_of(st.floats(0, 255, width=min(dtype.itemsize * 8, 64)
-                                       if dtype.kind == "f" else 64),
-                             st.sampled_from([np.nan, np.inf, -np.inf, 1e-300, 5e-324, 1e300, -0.0,
-                                              255.49, 255.5, -1e-9]))
-        if dtype == np.float16:
-            elements = st.sampled_from([0.0, 1.0, 100.5, 255.0, 6e-8, np.nan, np.inf, 65504.0])
+        part_bits = np.finfo(dtype).bits
+        elements = st.one_of(st.floats(0, 255, width=part_bits), st.sampled_from(float_edges(dtype)))
         if dtype.kind == "c":
             elements = st.builds(complex, elements, st.sampled_from([0.0, 1.0]))
     else:
@@ -436,3 +445,49 @@ def test_a_home_of_no_such_user_is_a_clear_error_not_a_crash(fuzz_server):
 def test_report_inputs_tried():
     """Prints the counts (run with -s); the README's fuzzing figures come from here."""
     print("\nfuzz inputs tried:", json.dumps(CASES_TRIED, indent=1))
+
+
+SUBNORMAL_CHECK = """
+import math, numpy as np
+tiny = np.finfo(np.float64).tiny
+assert tiny / 2 > 0 and np.float64(tiny) / 2 > 0, "flush-to-zero is on"
+assert np.float32(np.finfo(np.float32).tiny) / np.float32(2) > 0, "flush-to-zero is on (float32)"
+assert math.ulp(0.0) * 3 / 3 > 0, "subnormals are read as zero"
+print("subnormals ok")
+"""
+
+
+def run_python(script: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+
+
+def test_no_dependency_turns_on_flush_to_zero():
+    """A shared library built with -ffast-math sets the CPU to flush subnormals to zero for the
+    whole process when it loads; hypothesis then refuses subnormal test values and float code
+    everywhere loses gradual underflow. Load everything the service and the tests load, use
+    the native parts once, and check that subnormal arithmetic still works."""
+    done = run_python("""
+import tempfile
+import cv2, numba, numpy as np, rerun as rr, viser, uvicorn, fastapi, httpx, websockets, psutil
+import playwright.sync_api, schemathesis, hypothesis
+from cabletrack import Detector, DetectorParams, Tracker
+from cabletrack.app.main import create_app
+from cabletrack.app.settings import Settings
+from cabletrack.detector.synthetic import render_scene, random_spec
+create_app(Settings(data_dir=tempfile.mkdtemp()))
+gray = render_scene(random_spec(np.random.default_rng(3)))[0]
+Detector(DetectorParams.default()).detect(gray, polarity="auto")
+rec = rr.RecordingStream("ftz-check"); rec.memory_recording(); rec.log("image", rr.Image(gray))
+cv2.imencode(".jpg", gray)
+""" + SUBNORMAL_CHECK)
+    assert done.returncode == 0 and "subnormals ok" in done.stdout, done.stderr[-3000:]
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc to build a -ffast-math library")
+def test_subnormal_check_catches_a_fast_math_library(tmp_path):
+    source = tmp_path / "fast.c"
+    source.write_text("int fast(void) { return 1; }\n")
+    library = tmp_path / "libfast.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-ffast-math", "-o", str(library), str(source)], check=True)
+    done = run_python(f"import ctypes; ctypes.CDLL({str(library)!r})\n" + SUBNORMAL_CHECK)
+    assert done.returncode != 0 and "flush-to-zero is on" in done.stderr

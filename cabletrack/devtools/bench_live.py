@@ -111,9 +111,12 @@ def report(result: dict, source_fps: float) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cabletrack bench-live", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--source", default="sway_drift", help="sample clip or any source spec")
-    parser.add_argument("--duration-s", type=float, default=60.0, help="measured time (300 for the RSS target)")
-    parser.add_argument("--warmup-s", type=float, default=5.0)
+    parser.add_argument("--source", default="sway_drift",
+                        help="sample clip or any source spec of cabletrack serve (default: %(default)s)")
+    parser.add_argument("--duration-s", type=float, default=60.0,
+                        help="measured time, s (default: %(default)s; 300 for the RSS target)")
+    parser.add_argument("--warmup-s", type=float, default=5.0,
+                        help="time with the load on before measuring, s (default: %(default)s)")
     parser.add_argument("--rerun-memory-limit", default="16MB",
                         help="Rerun's live gRPC buffer: RSS grows until it is full (by design), so keep it "
                              "small to see the plateau within the run")

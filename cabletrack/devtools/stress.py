@@ -240,14 +240,20 @@ def format_figures(f: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cabletrack stress", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--duration-s", type=float, default=60.0, help="loaded phase, and the control phase")
-    parser.add_argument("--baseline-s", type=float, default=15.0, help="unloaded phase, before them")
-    parser.add_argument("--ws-clients", type=int, default=Load.ws_clients)
-    parser.add_argument("--mjpeg-clients", type=int, default=Load.mjpeg_clients)
-    parser.add_argument("--steering-rate-hz", type=float, default=Load.steering_rate_hz)
+    parser.add_argument("--duration-s", type=float, default=60.0,
+                        help="length of the loaded phase, and of the control phase, s (default: %(default)s)")
+    parser.add_argument("--baseline-s", type=float, default=15.0,
+                        help="length of the unloaded phase before them, s (default: %(default)s)")
+    parser.add_argument("--ws-clients", type=int, default=Load.ws_clients,
+                        help="WebSocket readers of /api/ws (default: %(default)s)")
+    parser.add_argument("--mjpeg-clients", type=int, default=Load.mjpeg_clients,
+                        help="MJPEG readers of /api/stream.mjpg (default: %(default)s)")
+    parser.add_argument("--steering-rate-hz", type=float, default=Load.steering_rate_hz,
+                        help="open-loop GET /api/steering rate, requests/s (default: %(default)s)")
     parser.add_argument("--slow-clients", type=int, default=Load.slow_clients,
                         help="never-reading clients of each kind")
-    parser.add_argument("--source", default="sway_drift", help="sample clip or any source spec")
+    parser.add_argument("--source", default="sway_drift",
+                        help="sample clip or any source spec of cabletrack serve (default: %(default)s)")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     args = parser.parse_args(argv)
     load = Load(args.ws_clients, args.mjpeg_clients, args.steering_rate_hz, args.slow_clients)
