@@ -20,6 +20,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import cv2
+import httpx
 import numpy as np
 import pytest
 
@@ -275,6 +276,47 @@ def test_a_camera_that_never_answers_does_not_hold_the_server(player):
         assert status["state"] == "playing" and switch_s < 1.0, (status, switch_s)
         wait_fresh(player, None)
     report("camera that accepts but never answers, switched away", switch_s)
+
+
+def test_an_upload_switching_away_from_a_slow_camera_does_not_hold_steering(player):
+    """A switch waits (up to 3 s) until the worker is done with its read, and a camera that
+    sends a frame every 2 s holds that read for as long. An upload's switch meanwhile runs
+    beside the event loop: /api/steering, polled by the vehicle, keeps answering at once."""
+    camera = MjpegCamera(free_port(), clip_jpegs()[:1], fps=0.5)
+    camera.start()
+    try:
+        url = f"http://127.0.0.1:{camera.port}/video.mjpg"
+        player.client.put("/api/source", json={"source": url}).raise_for_status()
+        wait_state(player, "playing")
+        before = player.steering()["frame_index"]
+        # Just after a frame the worker is back in the camera's read, for about 2 s.
+        player.wait_for(lambda: player.steering()["frame_index"] != before, timeout_s=FAULT_TIMEOUT_S,
+                        interval_s=0.01, what="a frame from the slow camera")
+        upload: dict = {}
+
+        def post_upload() -> None:
+            with httpx.Client(base_url=player.url, timeout=10.0) as client:
+                started = time.monotonic()
+                upload["response"] = client.post("/api/source/upload", content=CLIP.read_bytes())
+                upload["s"] = time.monotonic() - started
+
+        uploader = threading.Thread(target=post_upload)
+        uploader.start()
+        slowest_s = 0.0
+        while uploader.is_alive():
+            started = time.monotonic()
+            player.steering()
+            slowest_s = max(slowest_s, time.monotonic() - started)
+            time.sleep(0.02)
+        uploader.join()
+    finally:
+        camera.stop()
+    response = upload["response"]
+    assert response.status_code == 200 and response.json()["state"] == "playing", response.text
+    assert upload["s"] > 1.0, upload  # the switch did wait for the camera's read
+    assert slowest_s < 0.5, f"/api/steering took {slowest_s:.2f} s during a {upload['s']:.2f} s upload"
+    print(f"\nupload switching away from a 0.5 fps camera: {upload['s']:.2f} s; "
+          f"slowest /api/steering meanwhile {slowest_s * 1e3:.0f} ms")
 
 
 # --- 3. corrupt frames ------------------------------------------------------------------------------------

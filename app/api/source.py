@@ -5,6 +5,7 @@ from __future__ import annotations
 import secrets
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -103,6 +104,13 @@ def _store_upload(data: bytes, uploads: Path, max_pixels: int) -> SourceSpec:
     return spec
 
 
+def _play_upload(service: Service, data: bytes) -> dict[str, Any]:
+    """Store the upload (as :func:`_store_upload`), switch to it and return the source status."""
+    spec = _store_upload(data, service.settings.data_dir / "uploads", service.settings.max_image_pixels)
+    service.pipeline.switch(spec)
+    return service.pipeline.status()
+
+
 @router.post("/source/upload", response_model=SourceStatus, dependencies=[Depends(require_token)],
              openapi_extra={"requestBody": UPLOAD_VIDEO_BODY},
              responses={413: {"description": "Larger than --max-video-upload-mb, or frames with more "
@@ -113,10 +121,9 @@ async def upload_source(request: Request, service: Service = Depends(get_service
     """Upload a video (or one image) and play it. It is kept in the data directory's uploads/."""
     limit = int(service.settings.max_video_upload_mb * 2**20)
     data = await read_upload(request, limit, "--max-video-upload-mb")
-    spec = await run_in_threadpool(_store_upload, data, service.settings.data_dir / "uploads",
-                                   service.settings.max_image_pixels)
-    service.pipeline.switch(spec)
-    return service.pipeline.status()
+    # Writing, decoding and the switch (up to 3 s while the worker finishes a slow read and
+    # the new source opens) block: the event loop that answers /api/steering must not wait.
+    return await run_in_threadpool(_play_upload, service, data)
 
 
 @router.put("/source", response_model=SourceStatus, dependencies=[Depends(require_token)],
