@@ -1,0 +1,205 @@
+"""The OpenCV baseline every method is measured against: blur, Canny, ``cv2.HoughLines``.
+
+:class:`OpenCVBaseline` answers like ``Detector`` (``detect(gray, polarity)``) with the
+fields the scoring reads; :func:`single_threaded_opencv` pins OpenCV to one core so that
+it is timed on the same terms as the single-threaded detector.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BaselineResult:
+    """What the scoring reads from a detection, as the baseline produces it.
+
+    Attributes
+    ----------
+    found, reliable : bool
+        Equal: a line is only returned above the vote threshold.
+    steering_x_px : float or None
+        Column of the line at the middle row, px.
+    angle_deg : float or None
+        Angle from vertical, degrees; positive when the lower end lies further right.
+    votes : int
+        Accumulator votes of the line (edge pixels on it).
+    timings_ms : dict
+        ``blur`` (including the median), ``canny``, ``hough`` and ``total``, ms.
+    """
+
+    found: bool
+    reliable: bool
+    steering_x_px: float | None
+    angle_deg: float | None
+    votes: int
+    timings_ms: dict[str, float]
+
+
+def rho_theta_to_line(rho_px: float, theta_rad: float) -> tuple[float, float]:
+    """Convert an OpenCV Hough line to the project's ``c = slope * r + intercept_px``.
+
+    OpenCV's line is ``x cos(theta) + y sin(theta) = rho`` with x the column and
+    y the row, so ``c = rho / cos(theta) - tan(theta) * r``.
+
+    Parameters
+    ----------
+    rho_px : float
+        Signed distance of the line from the top-left corner, px.
+    theta_rad : float
+        Angle of the line's normal from the column axis, radians; near 0 or pi
+        for a near-vertical line (never pi/2, which is horizontal).
+
+    Returns
+    -------
+    slope : float
+        Column px per row px.
+    intercept_px : float
+        Column of the line at row 0, px.
+    """
+    return -math.tan(theta_rad), rho_px / math.cos(theta_rad)
+
+
+CANNY_RULES: tuple[str, ...] = ("noise", "median")
+
+#: The "noise" rule's high Canny threshold, in multiples of the median gradient
+#: magnitude. Picked on scene_set seed 1, not on the evaluation's seed 0 (nor its
+#: extra negatives): 2.5-3 scored best; lower lets sensor noise through, higher
+#: loses faint targets.
+NOISE_RULE_FACTOR = 3.0
+
+#: Both rules take their statistic from one row in this many: a median barely
+#: changes, and the baseline should not pay for a full-frame pass it does not need.
+THRESHOLD_SAMPLE_ROW_STEP = 8
+
+
+class OpenCVBaseline:
+    """The textbook pipeline: 5x5 Gaussian blur, Canny, ``cv2.HoughLines``.
+
+    ``cv2.HoughLines`` (1 px, 1 deg) is called twice, for normals in [0, 25 deg]
+    and [155 deg, 180 deg), which is the +-25 deg band around vertical; the line
+    with more votes wins (OpenCV returns each call's strongest line first). The
+    vote threshold is a quarter of the frame height, so a returned line spans at
+    least a quarter of the frame in edge pixels and ``found`` and ``reliable``
+    mean the same.
+
+    Canny's thresholds follow one of two rules:
+
+    * ``"noise"`` (the baseline, "opencv"): high = ``NOISE_RULE_FACTOR`` times
+      the median L1 gradient magnitude (the sensor-noise level on a mostly
+      empty frame), low = half of it. The factor was chosen on scene_set seed
+      1, not on the evaluation's frames.
+    * ``"median"`` (a reference, "opencv_median"): the common rule, 0.66 and
+      1.33 times the median gray level of the blurred frame. It scales with the
+      background's brightness, not with the target's contrast: on a background
+      of gray level 130 the high threshold is 172, which a target needs about
+      85 gray levels of contrast to reach, so at underwater contrasts it finds
+      almost no edges. It is faster only because it then has almost nothing
+      to vote for.
+
+    Canny marks both edges of a cable, so the line is usually one of its edges:
+    the steering is off by about half the target's width, which is within the
+    hit tolerance for thin targets but not for wide ones.
+
+    Parameters
+    ----------
+    canny_rule : {"noise", "median"}
+    angle_max_deg : float
+        Largest line angle from vertical searched, degrees.
+    votes_fraction : float
+        Vote threshold as a fraction of the frame height.
+    """
+
+    def __init__(self, canny_rule: str = "noise", angle_max_deg: float = 25.0,
+                 votes_fraction: float = 0.25):
+        if canny_rule not in CANNY_RULES:
+            raise ValueError(f"canny_rule must be one of {', '.join(CANNY_RULES)}, got {canny_rule!r}")
+        self.canny_rule = canny_rule
+        step = math.radians(1.0)
+        self._theta_step_rad = step
+        # OpenCV includes max_theta when the span is a whole number of steps; the second
+        # band stops half a step short of pi, whose line is theta = 0's, already searched.
+        self._theta_bands_rad = ((0.0, math.radians(angle_max_deg)),
+                                 (math.pi - math.radians(angle_max_deg), math.pi - step / 2))
+        self._votes_fraction = votes_fraction
+
+    def detect(self, gray: np.ndarray, polarity: str | None = None) -> BaselineResult:
+        """Find the strongest near-vertical edge line.
+
+        Parameters
+        ----------
+        gray : (rows, cols) uint8 array
+        polarity : ignored; edges have no polarity. Accepted so every method is
+            called the same way.
+
+        Returns
+        -------
+        BaselineResult
+        """
+        start = time.perf_counter()
+        rows = gray.shape[0]
+        blurred = cv2.GaussianBlur(gray, (5, 5), 0)
+        lower, upper = (_median_rule(blurred) if self.canny_rule == "median"
+                        else _noise_rule(blurred))
+        after_blur = time.perf_counter()
+        edges = cv2.Canny(blurred, lower, upper)
+        after_canny = time.perf_counter()
+        best = None
+        for low, high in self._theta_bands_rad:
+            lines = cv2.HoughLinesWithAccumulator(edges, 1.0, self._theta_step_rad,
+                                                  int(rows * self._votes_fraction),
+                                                  min_theta=low, max_theta=high)
+            if lines is not None and len(lines):
+                rho, theta, votes = (float(v) for v in lines.reshape(-1, 3)[0])
+                if best is None or votes > best[2]:
+                    best = (rho, theta, votes)
+        end = time.perf_counter()
+        timings = {"blur": (after_blur - start) * 1e3, "canny": (after_canny - after_blur) * 1e3,
+                   "hough": (end - after_canny) * 1e3, "total": (end - start) * 1e3}
+        if best is None:
+            return BaselineResult(False, False, None, None, 0, timings)
+        slope, intercept = rho_theta_to_line(best[0], best[1])
+        return BaselineResult(True, True, slope * rows / 2 + intercept,
+                              math.degrees(math.atan(slope)), int(best[2]), timings)
+
+
+def _median_rule(blurred: np.ndarray) -> tuple[float, float]:
+    """Canny thresholds 0.66 and 1.33 times the median gray level, on a subsample of rows."""
+    sample = blurred[::THRESHOLD_SAMPLE_ROW_STEP]
+    cumulative = cv2.calcHist([sample], [0], None, [256], [0, 256]).ravel().cumsum()
+    median = float(np.searchsorted(cumulative, cumulative[-1] / 2))
+    return max(0.0, 0.66 * median), min(255.0, 1.33 * median)
+
+
+def _noise_rule(blurred: np.ndarray) -> tuple[float, float]:
+    """Canny thresholds from the median L1 gradient magnitude, on a subsample of rows.
+
+    The magnitude is Canny's own (3x3 Sobel, |gx| + |gy|), so the scales match. It
+    saturates at 255 in uint8, which leaves the median (a noise level of a few
+    gray levels) exact.
+    """
+    sample = blurred[::THRESHOLD_SAMPLE_ROW_STEP]
+    magnitude = cv2.add(cv2.convertScaleAbs(cv2.Sobel(sample, cv2.CV_16S, 1, 0)),
+                        cv2.convertScaleAbs(cv2.Sobel(sample, cv2.CV_16S, 0, 1)))
+    cumulative = cv2.calcHist([magnitude], [0], None, [256], [0, 256]).ravel().cumsum()
+    median = float(np.searchsorted(cumulative, cumulative[-1] / 2))
+    upper = NOISE_RULE_FACTOR * max(median, 1.0)
+    return upper / 2, upper
+
+
+@contextlib.contextmanager
+def single_threaded_opencv() -> Iterator[None]:
+    """Run OpenCV on one thread inside the block (fair timing on one core), then restore."""
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(previous)
