@@ -19,6 +19,9 @@ else
     .venv/bin/python -m pip install --quiet -e .
 fi
 # Compile the detector's kernels into numba's disk cache now (about 20 s, once), rather than
-# in the first server or test that runs them.
+# in the first server or test that runs them. The old cache goes first: numba checks a cached
+# kernel against its source file only, so entries made under another package layout (the
+# kernels were once the top-level 'detector') would load and fail to import.
+find detector -name '*.nb[ci]' -delete
 .venv/bin/python -c "from cabletrack import Detector; Detector().warmup()"
 echo "$want" > ".venv/.installed-$kind"
