@@ -10,6 +10,12 @@ numba cannot cache a function that calls a ctypes function it sees as a global,
 and passing the ctypes object itself costs microseconds per call. So the
 kernel takes the function's address as a plain integer, ``CLOCK_GETTIME``, and
 calls it through ``monotonic_ns``.
+
+Where the C library has no ``clock_gettime`` (Windows), or its ``struct timespec``
+is not two 64-bit integers, ``CLOCK_GETTIME`` is instead the address of a ctypes
+callback with the same signature that reads ``time.perf_counter_ns``: the kernel
+is the same, so it compiles and caches alike, and each read costs a few us (it
+takes the GIL) instead of about 20 ns. ``CLOCK_SOURCE`` says which one is used.
 """
 
 from __future__ import annotations
@@ -22,22 +28,35 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-CLOCK_ID = time.CLOCK_MONOTONIC
+#: ``int clock_gettime(clockid_t, struct timespec *)``, the timespec as ``monotonic_ns`` reads it.
+_CLOCK_FUNCTION = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int, ctypes.POINTER(ctypes.c_int64))
 
 
-def _clock_gettime_address() -> int:
-    if ctypes.sizeof(ctypes.c_long) != 8 or ctypes.sizeof(ctypes.c_void_p) != 8:
-        raise ImportError("cabletrack's detector needs a 64-bit platform")
+@_CLOCK_FUNCTION
+def _perf_counter_clock(clock_id, timespec):
+    """``clock_gettime``'s signature over ``time.perf_counter_ns`` (``clock_id`` is ignored)."""
+    timespec[0], timespec[1] = divmod(time.perf_counter_ns(), 1_000_000_000)
+    return 0
+
+
+def _clock() -> tuple[int, int, str]:
+    """``(address, clock_id, source)`` of the clock ``monotonic_ns`` calls."""
+    clock_id = getattr(time, "CLOCK_MONOTONIC", None)
     try:
         function = ctypes.CDLL(None).clock_gettime
-    except (AttributeError, OSError, TypeError) as error:
-        raise ImportError("cabletrack's detector needs the C library's clock_gettime "
-                          "(Linux or macOS)") from error
-    return ctypes.cast(function, ctypes.c_void_p).value
+    except (AttributeError, OSError, TypeError):  # TypeError: Windows loads no CDLL(None)
+        function = None
+    # timespec is (time_t, long): two 64-bit integers where long is (LP64: Linux, macOS).
+    if function is None or clock_id is None or ctypes.sizeof(ctypes.c_long) != 8:
+        function, clock_id, source = _perf_counter_clock, 0, "time.perf_counter_ns"
+    else:
+        source = "clock_gettime"
+    return ctypes.cast(function, ctypes.c_void_p).value, clock_id, source
 
 
-#: Address of ``int clock_gettime(clockid_t, struct timespec *)``, for ``monotonic_ns``.
-CLOCK_GETTIME = _clock_gettime_address()
+#: Address of ``int clock_gettime(clockid_t, struct timespec *)`` (or of the fallback with
+#: its signature), the clock to pass it, and which of the two it is.
+CLOCK_GETTIME, CLOCK_ID, CLOCK_SOURCE = _clock()
 
 
 @intrinsic
@@ -45,8 +64,8 @@ def monotonic_ns(typingctx, address, clock_id):
     """``clock_gettime(clock_id)`` in ns, calling the function at ``address`` (int64).
 
     Only for compiled code: pass ``CLOCK_GETTIME`` and ``CLOCK_ID``. ``struct
-    timespec`` is two 64-bit integers (seconds, nanoseconds) on the 64-bit
-    platforms supported.
+    timespec`` is read as two 64-bit integers (seconds, nanoseconds): the C
+    library's where ``CLOCK_SOURCE`` is ``"clock_gettime"``, else the fallback's.
     """
     if not (isinstance(address, types.Integer) and isinstance(clock_id, types.Integer)):
         return None
