@@ -9,10 +9,13 @@ workspace and builds the ``Detection``.
 
 from __future__ import annotations
 
+import functools
 import math
+import struct
 import time
+from collections import namedtuple
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -141,8 +144,8 @@ class Detection:
         return out
 
 
-#: The params and tables as the per-frame kernel reads them: one record per workspace.
-_SETTINGS = np.dtype([
+#: The params and tables as the per-frame kernel reads them.
+_SETTINGS_FIELDS = [
     ("threshold_row_step", np.int64), ("with_noise", np.bool_),
     ("contrast_min_gray", np.float64), ("contrast_noise_k", np.float64),
     ("background_window_px", np.int64),  # 0: the global (mean) threshold
@@ -155,14 +158,34 @@ _SETTINGS = np.dtype([
     ("min_peak_margin", np.float64), ("min_line_score", np.float64),
     ("angle_limit_deg", np.float64),  # a refined line beyond this is never reliable
     ("clock_gettime", np.int64), ("clock_id", np.int64),  # see clock.monotonic_ns
-], align=True)
+]
+
+#: What the per-frame kernel reports besides the arrays, by field name: the threshold, the
+#: chosen slot's scan and line under ``Detection``'s names (``votes`` to ``last_col`` are
+#: meaningless below ``MIN_LINE_POINTS`` votes), and the stage times, ns.
+_FRAME_FIELDS = [
+    ("mean_level", np.float64), ("contrast_offset", np.float64),
+    ("slot", np.int64),  # SLOT_POLARITIES index with "auto", else 0
+    ("total_points", np.int64), ("rows_used", np.int64), ("rows_bypassed", np.int64),
+    ("reliable", np.bool_), ("vote_fraction", np.float64), ("peak_margin", np.float64),
+    ("votes", np.int64), ("slope", np.float64), ("intercept_px", np.float64),
+    ("steering_x_px", np.float64), ("steering_offset", np.float64), ("angle_deg", np.float64),
+    ("first_row", np.float64), ("first_col", np.float64),  # ends_px, in scan order
+    ("last_row", np.float64), ("last_col", np.float64),
+    ("threshold_ns", np.int64), ("features_ns", np.int64), ("hough_ns", np.int64),
+]
+
+#: One (1,) record per workspace: ``_settings`` fills the settings, ``_detect_frame`` writes
+#: the frame's fields, ``detect`` reads them (``_FRAME_LAYOUT``, ``_frame_fields``). One
+#: argument for both: a second record argument costs the kernel's dispatch a few us cold.
+_KERNEL_RECORD = np.dtype(_SETTINGS_FIELDS + _FRAME_FIELDS, align=True)
 
 
 def _settings(params: DetectorParams, tables: hough.HoughTables) -> np.ndarray:
-    """``params`` and ``tables`` as a (1,) ``_SETTINGS`` record array."""
+    """A (1,) ``_KERNEL_RECORD`` array holding ``params`` and ``tables`` (frame fields 0)."""
     background = params.threshold_mode == "background"
-    settings = np.zeros(1, _SETTINGS)
-    settings[0] = (
+    settings = np.zeros(1, _KERNEL_RECORD)
+    settings[[name for name, _ in _SETTINGS_FIELDS]] = (
         1 if params.threshold_rows == "all" else params.row_step, background,
         params.contrast_min_gray, params.contrast_noise_k,
         params.background_window_px if background else 0,
@@ -174,6 +197,28 @@ def _settings(params: DetectorParams, tables: hough.HoughTables) -> np.ndarray:
         params.min_peak_margin, params.min_line_score,
         params.angle_max_deg + params.angle_step_deg, CLOCK_GETTIME, CLOCK_ID)
     return settings
+
+
+def _record_reader(dtype: np.dtype, names: list[str]) -> tuple[struct.Struct, Any]:
+    """``(layout, fields)``: ``fields(layout.unpack_from(buffer))`` reads ``names`` by name.
+
+    ``buffer`` is one ``dtype`` record's bytes (``array.view(np.uint8).data``, made once),
+    and ``fields`` makes a named tuple of them without the Python-level ``_make``.
+    Unlike indexing the record it gives Python's ``bool``, ``int`` and ``float``,
+    as a ``Detection`` holds, in about a third of the time of ``ndarray.item()``
+    alone. ``dtype`` may hold float64, int64 and bool fields.
+    """
+    codes = {np.dtype(np.float64): "d", np.dtype(np.int64): "q", np.dtype(np.bool_): "?"}
+    layout, end = "=", 0
+    for name in names:
+        field, offset = dtype.fields[name][:2]
+        pad = offset - end
+        layout += (f"{pad}x" if pad else "") + codes[field]
+        end = offset + field.itemsize
+    return struct.Struct(layout), functools.partial(tuple.__new__, namedtuple("_Frame", names))
+
+
+_FRAME_LAYOUT, _frame_fields = _record_reader(_KERNEL_RECORD, [name for name, _ in _FRAME_FIELDS])
 
 
 class _Workspace:
@@ -208,9 +253,10 @@ class _Workspace:
     def use(self, params: DetectorParams) -> None:
         """Take the thresholds of ``params`` (whose tables and buffers these are)."""
         # The kernel's arguments after the per-frame ones: one attribute for detect to read.
-        self.kernel_args = (_settings(params, self.tables), self.counts, self.levels,
-                            self.points, self.masks, self.accumulators, self.tables.row_bins,
-                            self.tables.slopes)
+        record = _settings(params, self.tables)
+        self.record_bytes = record.view(np.uint8).data  # for _FRAME_LAYOUT.unpack_from
+        self.kernel_args = (record, self.counts, self.levels, self.points, self.masks,
+                            self.accumulators, self.tables.row_bins, self.tables.slopes)
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
@@ -335,8 +381,36 @@ def _reliability(settings, votes, runner_up, slope, rows_scanned):
     return reliable, fraction, margin
 
 
+class _Candidate(NamedTuple):
+    """One polarity's scan and line, as ``_candidate`` makes it inside compiled code.
+
+    Attributes
+    ----------
+    slot : int
+        The workspace slot its points, voter flags and votes are in.
+    n_points, rows_used, rows_bypassed : int
+        ``Detection.total_points``, ``rows_used`` and ``rows_bypassed``.
+    reliable : bool
+    vote_fraction, peak_margin : float
+    line : hough.Link
+    features_ns, hough_ns : int
+        The stage times, ns.
+    """
+
+    slot: int
+    n_points: int
+    rows_used: int
+    rows_bypassed: int
+    reliable: bool
+    vote_fraction: float
+    peak_margin: float
+    line: hough.Link
+    features_ns: int
+    hough_ns: int
+
+
 @njit(cache=True, nogil=True)
-def _detect_frame(gray, polarity, prior, with_accumulator, settings, counts, levels, points,
+def _detect_frame(gray, polarity, prior, with_accumulator, record, counts, levels, points,
                   masks, accumulators, row_bins, slopes):
     """One frame, from the threshold to the chosen line.
 
@@ -349,28 +423,26 @@ def _detect_frame(gray, polarity, prior, with_accumulator, settings, counts, lev
         See ``_NO_PRIOR``.
     with_accumulator : bool
         Return a copy of the chosen line's accumulator.
-    settings, counts, levels, points, masks, accumulators, row_bins, slopes
-        ``_Workspace.kernel_args``: the (1,) ``_SETTINGS`` record, the workspace's
-        buffers and the ``HoughTables`` fields. ``points``, ``masks`` and
-        ``accumulators`` have a leading axis of one slot per polarity
-        (``accumulators`` one more, the runner-up's scratch).
+    record, counts, levels, points, masks, accumulators, row_bins, slopes
+        ``_Workspace.kernel_args``: the (1,) ``_KERNEL_RECORD`` (the settings,
+        and the frame's fields, written here), the workspace's buffers and the
+        ``HoughTables`` fields. ``points``, ``masks`` and ``accumulators``
+        have a leading axis of one slot per polarity (``accumulators`` one more,
+        the runner-up's scratch).
 
     Returns
     -------
-    tuple
-        ``(mean_level, contrast_offset, threshold_ns, slot, n_points, rows_used,
-        rows_bypassed, reliable, vote_fraction, peak_margin, votes, slope,
-        intercept_px, steering_x_px, steering_offset, angle_deg, r0, c0, r1, c1,
-        features_ns, hough_ns, histogram, accumulator, features, voter_mask)``:
-        the chosen slot (``SLOT_POLARITIES`` index with "auto", else 0), its scan,
-        its line (``hough.Link``'s fields and ``Detection``'s, with the ends
-        ``(r0, c0)`` and ``(r1, c1)``), the stage times, ns, and the arrays a
-        ``Detection`` owns, made here: the gray-level counts, the int32
-        accumulator ((0, 0) without ``with_accumulator``), the feature points
-        and their voter flags (all False when no line is found). Each numpy
-        call in Python costs microseconds when its code is out of the cache.
+    histogram : (256,) int64 array
+    accumulator : (n_slopes, n_intercepts) int32 array, or (0, 0) without ``with_accumulator``
+    features : (n, 2) float32 array
+    voter_mask : (n,) bool array
+        The arrays a ``Detection`` owns, made here (each numpy call in Python
+        costs microseconds when its code is out of the cache); the voter flags
+        are all False when no line is found. Everything else is in ``record``:
+        a returned named tuple costs more to box for Python than the whole
+        Hough stage at ``row_step=10``.
     """
-    s = settings[0]
+    s = record[0]
     start = monotonic_ns(s.clock_gettime, s.clock_id)
     histogram = np.empty(256, np.int64)
     mean_level, sigma = features.row_statistics(gray, s.threshold_row_step, s.with_noise,
@@ -387,28 +459,31 @@ def _detect_frame(gray, polarity, prior, with_accumulator, settings, counts, lev
 
     single_row = levels[:1]  # rewritten row by row
     if polarity != _AUTO:
-        result = _candidate(gray, s, polarity, 0, mean_level, offset, prior, single_row, False,
+        chosen = _candidate(gray, s, polarity, 0, mean_level, offset, prior, single_row, False,
                             points, masks, accumulators, row_bins, slopes)
+        features_ns, hough_ns = chosen.features_ns, chosen.hough_ns
     else:
         # The dark scan keeps each row's background, for the bright one to reuse.
         keep = s.background_window_px > 0
         kept = levels if keep else single_row
-        result = _candidate(gray, s, 0, 0, mean_level, offset, prior, kept, False, points, masks,
+        dark = _candidate(gray, s, 0, 0, mean_level, offset, prior, kept, False, points, masks,
+                          accumulators, row_bins, slopes)
+        bright = _candidate(gray, s, 1, 1, mean_level, offset, prior, kept, keep, points, masks,
                             accumulators, row_bins, slopes)
-        other = _candidate(gray, s, 1, 1, mean_level, offset, prior, kept, keep, points, masks,
-                           accumulators, row_bins, slopes)
         # Reliable first, then the prior's polarity, then votes x margin; a tie keeps dark.
-        preferred, other_preferred = prior[5] == 1, prior[5] == 2
-        if other[4] != result[4]:
-            better = other[4]
-        elif other_preferred != preferred:
-            better = other_preferred
+        dark_preferred, bright_preferred = prior[5] == 1, prior[5] == 2
+        if bright.reliable != dark.reliable:
+            better = bright.reliable
+        elif bright_preferred != dark_preferred:
+            better = bright_preferred
         else:
-            better = other[7].votes * other[6] > result[7].votes * result[6]
-        chosen = other if better else result
-        result = chosen[:8] + (result[8] + other[8], result[9] + other[9])  # both stage times
-    slot = result[0]
-    line = result[7]
+            better = (bright.line.votes * bright.peak_margin
+                      > dark.line.votes * dark.peak_margin)
+        chosen = bright if better else dark
+        features_ns = dark.features_ns + bright.features_ns  # both scans
+        hough_ns = dark.hough_ns + bright.hough_ns
+    slot = chosen.slot
+    line = chosen.line
     chosen_counts = accumulators[slot]
     accumulator = np.empty(chosen_counts.shape if with_accumulator else (0, 0), np.int32)
     if with_accumulator:
@@ -416,30 +491,37 @@ def _detect_frame(gray, polarity, prior, with_accumulator, settings, counts, lev
         for i in range(chosen_counts.shape[0]):
             for j in range(chosen_counts.shape[1]):
                 accumulator[i, j] = chosen_counts[i, j]
-    n = result[1]
+    n = chosen.n_points
     found_points = points[slot, :n].copy()
     voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
-    (r0, c0), (r1, c1) = line.ends_px
     rows, cols = gray.shape
     steering = line.slope * (rows / 2) + line.intercept_px
-    steering_offset = min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2)))
-    angle = math.degrees(math.atan(line.slope))
-    # Flat: a named tuple among the results would cost more to return to Python than
-    # the whole Hough stage.
-    return (mean_level, offset, threshold_end - start, slot, result[1], result[2], result[3],
-            result[4], result[5], result[6], line.votes, line.slope, line.intercept_px,
-            steering, steering_offset, angle, r0, c0, r1, c1, result[8], result[9],
-            histogram, accumulator, found_points, voters)
+    s.mean_level = mean_level
+    s.contrast_offset = offset
+    s.slot = slot
+    s.total_points = n
+    s.rows_used = chosen.rows_used
+    s.rows_bypassed = chosen.rows_bypassed
+    s.reliable = chosen.reliable
+    s.vote_fraction = chosen.vote_fraction
+    s.peak_margin = chosen.peak_margin
+    s.votes = line.votes
+    s.slope = line.slope
+    s.intercept_px = line.intercept_px
+    s.steering_x_px = steering
+    s.steering_offset = min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2)))
+    s.angle_deg = math.degrees(math.atan(line.slope))
+    (s.first_row, s.first_col), (s.last_row, s.last_col) = line.ends_px
+    s.threshold_ns = threshold_end - start
+    s.features_ns = features_ns
+    s.hough_ns = hough_ns
+    return histogram, accumulator, found_points, voters
 
 
 @njit(cache=True, nogil=True)
 def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, levels_ready, points,
                masks, accumulators, row_bins, slopes):
-    """Scan, band, link and judge one polarity (0 dark, 1 bright) into ``slot``.
-
-    Returns ``(slot, n_points, rows_used, rows_bypassed, reliable, vote_fraction,
-    peak_margin, link, features_ns, hough_ns)``.
-    """
+    """Scan, band, link and judge one polarity (0 dark, 1 bright) into ``slot``: a ``_Candidate``."""
     scan_start = monotonic_ns(s.clock_gettime, s.clock_id)
     n, rows_used, rows_bypassed = features.scan_rows(
         gray, s.row_step, features.DARK if candidate == 0 else features.BRIGHT, mean_level,
@@ -455,8 +537,8 @@ def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, leve
     reliable, fraction, margin = _reliability(s, line.votes, line.runner_up, line.slope,
                                               rows_used + rows_bypassed)
     hough_end = monotonic_ns(s.clock_gettime, s.clock_id)
-    return (slot, n, rows_used, rows_bypassed, reliable, fraction, margin, line,
-            hough_start - scan_start, hough_end - hough_start)
+    return _Candidate(slot, n, rows_used, rows_bypassed, reliable, fraction, margin, line,
+                      hough_start - scan_start, hough_end - hough_start)
 
 
 class Detector:
@@ -543,26 +625,29 @@ class Detector:
         if ws is None or params is not self._workspace_params or ws.shape != gray.shape:
             ws = self._workspace_for(params, *gray.shape)
         kernel_start = time.perf_counter()
-        (mean_level, offset, threshold_ns, slot, n, rows_used, rows_bypassed, reliable, fraction,
-         margin, votes, slope, intercept, steering, steering_offset, angle, r0, c0, r1, c1,
-         features_ns, hough_ns, histogram, accumulator, points, mask) = _detect_frame(
+        histogram, accumulator, points, mask = _detect_frame(
             gray, code, _prior_vector(prior), with_accumulator, *ws.kernel_args)
-        timings = {"threshold": (kernel_start - start) * 1e3 + threshold_ns * 1e-6,
-                   "features": features_ns * 1e-6, "hough": hough_ns * 1e-6}
+        r = _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes))
+        timings = {"threshold": (kernel_start - start) * 1e3 + r.threshold_ns * 1e-6,
+                   "features": r.features_ns * 1e-6, "hough": r.hough_ns * 1e-6}
         if code == _AUTO:
-            polarity = SLOT_POLARITIES[slot]
-        found = votes >= MIN_LINE_POINTS
+            polarity = SLOT_POLARITIES[r.slot]
+        found = r.votes >= MIN_LINE_POINTS
         if found:
-            ends = ((r0, c0), (r1, c1))
+            slope, intercept, steering = r.slope, r.intercept_px, r.steering_x_px
+            steering_offset, angle = r.steering_offset, r.angle_deg
+            ends = ((r.first_row, r.first_col), (r.last_row, r.last_col))
         else:
             slope = intercept = steering = steering_offset = angle = ends = None
         detection = _new_frozen(Detection, {
-            "found": found, "reliable": reliable, "steering_x_px": steering,
+            "found": found, "reliable": r.reliable, "steering_x_px": steering,
             "steering_offset": steering_offset, "angle_deg": angle, "slope": slope,
-            "intercept_px": intercept, "ends_px": ends, "votes": votes if found else 0,
-            "total_points": n, "threshold": mean_level - POLARITY_SIGNS[polarity] * offset,
-            "contrast_offset": offset, "polarity_used": polarity, "rows_used": rows_used,
-            "rows_bypassed": rows_bypassed, "vote_fraction": fraction, "peak_margin": margin,
+            "intercept_px": intercept, "ends_px": ends, "votes": r.votes if found else 0,
+            "total_points": r.total_points,
+            "threshold": r.mean_level - POLARITY_SIGNS[polarity] * r.contrast_offset,
+            "contrast_offset": r.contrast_offset, "polarity_used": polarity,
+            "rows_used": r.rows_used, "rows_bypassed": r.rows_bypassed,
+            "vote_fraction": r.vote_fraction, "peak_margin": r.peak_margin,
             "features": points, "voter_mask": mask,
             "accumulator": accumulator if with_accumulator else None, "slopes_deg": ws.tables.slopes_deg,
             "intercepts_px": ws.tables.intercepts_px, "histogram": histogram,
