@@ -451,7 +451,7 @@ def test_every_state_changing_route_needs_the_token(token_server):
 
 def test_default_host_is_loopback(monkeypatch):
     monkeypatch.delenv("CABLETRACK_HOST", raising=False)
-    assert build_parser().parse_args(["serve"]).host is None  # so the setting's default applies
+    assert build_parser().parse_args([]).host is None  # so the setting's default applies
     assert Settings(_env_file=None).host == "127.0.0.1" and Settings(_env_file=None).host_is_loopback
 
 

@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-from cabletrack.app import stress
+from cabletrack.devtools import stress
 from conftest import ROOT
 
 WS_CLIENTS, MJPEG_CLIENTS, STEERING_RATE_HZ = 6, 3, 50.0
