@@ -9,19 +9,18 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from cabletrack.app.names import SAFE_NAME
 from cabletrack.resources import bundled_clips_dir
 
 log = logging.getLogger("cabletrack.samples")
 
 #: Clips played by default, the first one present wins; the first is generated when none is.
 DEFAULT_SAMPLES = ("sway_drift", "lighting_switch", "lost_found", "turbid", "chain_seafloor")
-CLIP_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
 @dataclass(frozen=True)
@@ -39,7 +38,7 @@ class SampleClips:
 
     def path(self, name: str) -> Path | None:
         """The clip called ``name``, or None."""
-        if not CLIP_NAME.match(name):
+        if not SAFE_NAME.match(name):
             return None
         for folder in self.dirs:
             clip = folder / f"{name}.mp4"
@@ -50,7 +49,7 @@ class SampleClips:
     def names(self) -> list[str]:
         """Every clip's name, once each, sorted."""
         return sorted({clip.stem for folder in self.dirs for clip in folder.glob("*.mp4")
-                       if CLIP_NAME.match(clip.stem)})
+                       if SAFE_NAME.match(clip.stem)})
 
     def info(self, name: str) -> dict[str, Any]:
         """The clip's sidecar (description, fps, per-frame truth), or {} without a readable one."""
