@@ -23,6 +23,8 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+import rerun as rr
+from rerun_bindings import check_for_rrd_footer
 
 from conftest import ROOT, SAMPLE_CLIP, ServerProcess, free_port
 from test_app_rerun import read_rrd
@@ -512,19 +514,50 @@ def test_sigkill_while_recording_leaves_a_readable_file_and_a_clean_restart(star
     server.process.wait()
 
     path = data_dir / "recordings" / "killed.rrd"
-    images = read_rrd(path)["/camera/image"]
-    # Flushed every second: at most ~1.5 s of frames (30 fps) are lost, and nothing after the kill.
-    assert len(images) >= active["frames"] - 45, (len(images), active["frames"])
-    assert max(images) <= last_frame + 5
-    print(f"\nFAULT SIGKILL while recording: {len(images)} of >= {active['frames']} recorded frames read back")
+    assert path.stat().st_size > 0 and not check_for_rrd_footer(str(path))
 
     restarted_at = time.monotonic()
     again = start_server("--source", SAMPLE_CLIP, data_dir=data_dir)
     wait_fresh(again, None)
     report("SIGKILL while recording, restart on the same data dir", time.monotonic() - restarted_at)
+    # The kill may cut the last message in half, which RrdReader refuses; the restart repairs it.
+    again.wait_for(lambda: check_for_rrd_footer(str(path)), timeout_s=30, what="the killed recording repaired")
+    images = read_rrd(path)["/camera/image"]
+    # Flushed every second: at most ~1.5 s of frames (30 fps) are lost, and nothing after the kill.
+    assert len(images) >= active["frames"] - 45, (len(images), active["frames"])
+    assert max(images) <= last_frame + 5
+    print(f"\nFAULT SIGKILL while recording: {len(images)} of >= {active['frames']} recorded frames read back")
     listing = recordings(again)
     assert [r["id"] for r in listing["recordings"]] == ["killed"] and listing["recordings"][0]["bytes"] > 0
     assert again.client.get("/api/recordings/killed").content == path.read_bytes()
     assert start_recording(again, "killed").status_code == 409  # not overwritten
     started = start_recording(again, "after")
     assert started.status_code == 200 and started.json()["active"], started.text
+
+
+def test_a_recording_cut_mid_message_is_repaired_on_the_next_start(start_server, tmp_path):
+    """What a SIGKILL during a write leaves: a file whose last message is cut off. RrdReader
+    refuses it; the next server start drops the cut message and adds the footer."""
+    recordings_dir = tmp_path / "data" / "recordings"
+    recordings_dir.mkdir(parents=True)
+    whole = tmp_path / "whole.rrd"
+    stream = rr.RecordingStream("cabletrack", recording_id="cut-test")
+    stream.set_sinks(rr.FileSink(str(whole), write_footer=False))
+    rng = np.random.default_rng(0)
+    for frame in range(40):
+        stream.set_time("frame", sequence=frame)
+        stream.log("camera/image", rr.Image(rng.integers(0, 255, (96, 128), dtype=np.uint8)))
+        stream.flush()
+    stream.disconnect()
+    data = whole.read_bytes()
+    cut = recordings_dir / "cut.rrd"
+    cut.write_bytes(data[: len(data) * 3 // 4 + 17])  # inside a message: images are 12 KB each
+    with pytest.raises(Exception, match="exceeds file size|unexpected end|EOF"):
+        read_rrd(cut)
+
+    server = start_server("--source", SAMPLE_CLIP, data_dir=tmp_path / "data")
+    server.wait_for(lambda: check_for_rrd_footer(str(cut)), timeout_s=30, what="the cut recording repaired")
+    images = read_rrd(cut)["/camera/image"]
+    assert sorted(images) == list(range(len(images))) and 25 <= len(images) < 40
+    assert [r["id"] for r in recordings(server)["recordings"]] == ["cut"]
+    assert not list(recordings_dir.glob(".*"))  # no temporary file left

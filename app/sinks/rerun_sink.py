@@ -15,7 +15,10 @@ written *without* a footer (``write_footer=False``; a killed server never wrote 
 and such a file is a valid RRD that the viewer and ``RrdReader.stream()`` read), with coarser
 chunks than the live stream (one batch per flush interval instead of every 200 ms). When a
 recording stops, ``rerun rrd optimize`` rewrites it with its footer in a separate process
-(and compacts its chunks), replacing the file atomically. That rewrite holds the whole file in
+(and compacts its chunks), replacing the file atomically. A server killed while recording can
+leave its last message half written, which ``RrdReader`` refuses; the next server start repairs
+such files (no footer) the same way, one at a time in the background, dropping the cut message
+(``--continue-on-error``). That rewrite holds the whole file in
 memory (~1.5x its size), so files above ``FINALIZE_MAX_BYTES`` keep no footer: they stay
 readable, only random access (``LazyStore``, ``rerun rrd verify``) needs ``rerun rrd optimize``
 run by hand. The live gRPC buffer is bounded by ``memory_limit``.
@@ -189,7 +192,9 @@ class Recording:
 
 class _Finalizer:
     """Adds the footer to a stopped recording: ``rerun rrd optimize`` into a temporary file in
-    the same folder, checked, then renamed over the original, so readers never see half a file."""
+    the same folder, checked, then renamed over the original, so readers never see half a file.
+    A message cut off by a killed server is dropped (``--continue-on-error``); complete files
+    lose nothing."""
 
     def __init__(self, rec: Recording, on_done: Future | None):
         self.rec = rec
@@ -206,7 +211,7 @@ class _Finalizer:
         rec, started = self.rec, time.monotonic()
         try:
             self._process = subprocess.Popen(
-                [rerun_executable(), "rrd", "optimize", str(rec.path), "-o", str(self.tmp)],
+                [rerun_executable(), "rrd", "optimize", "--continue-on-error", str(rec.path), "-o", str(self.tmp)],
                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
             try:  # the rewrite must not take CPU from the detector
                 os.setpriority(os.PRIO_PROCESS, self._process.pid, 10)
@@ -282,6 +287,9 @@ class RerunSink(QueuedSink):
         self._last_rate: tuple[int, float] | None = None  # (frame_index, captured_monotonic)
         self.last_recording_error: str | None = None
         self._last_params: ParamsState | None = None
+        self._closing = False
+        self._repair_lock = threading.Lock()  # no repair starts once shutdown has begun
+        threading.Thread(target=self._repair_interrupted, name="rerun-repair", daemon=True).start()
 
     # --- API side (other threads) --------------------------------------------------------------
     def start_recording(self, path: Path, timeout_s: float = 10.0) -> dict[str, Any]:
@@ -313,6 +321,28 @@ class RerunSink(QueuedSink):
     def active_recording(self) -> dict[str, Any] | None:
         rec = self._active
         return rec.to_dict() if rec is not None else None
+
+    def _repair_interrupted(self) -> None:
+        """Give every recording a killed server left behind (no footer) its footer, one at a time."""
+        for path in sorted(self.recordings_dir.glob("*.rrd")) if self.recordings_dir.is_dir() else []:
+            try:
+                interrupted = (SAFE_NAME.match(path.stem) is not None and path.stem not in self._recordings
+                               and path.stat().st_size <= FINALIZE_MAX_BYTES
+                               and not check_for_rrd_footer(str(path)))
+            except Exception as exc:  # unreadable: leave it as it is
+                log.warning("recording %s: cannot check for a footer: %s", path.stem, exc)
+                continue
+            if not interrupted:
+                continue
+            with self._repair_lock:
+                if self._closing:
+                    return
+                log.info("recording %s has no footer (a server stopped while writing it): repairing", path.stem)
+                modified = path.stat().st_mtime
+                rec = Recording(path.stem, path, modified, modified)
+                rec.finalizer = _Finalizer(rec, None)
+                self._recordings[rec.id] = rec
+            rec.finalizer.done.wait()
 
     # --- the sink thread ---------------------------------------------------------------------------
     def handle_frame(self, r: FrameResult) -> None:
@@ -381,7 +411,9 @@ class RerunSink(QueuedSink):
             self._stop()
         self.live.flush(timeout_sec=1.0)
         self.live.disconnect()
-        for rec in self._recordings.values():
+        with self._repair_lock:
+            self._closing = True
+        for rec in list(self._recordings.values()):
             if rec.finalizer is not None:
                 rec.finalizer.wait_or_abandon(SHUTDOWN_FINALIZE_S)
 
@@ -401,7 +433,7 @@ class RerunSink(QueuedSink):
     def _start(self, path: Path) -> dict[str, Any]:
         if self._active is not None:
             raise RuntimeError(f"recording {self._active.id!r} is running; stop it first")
-        for old in self._recordings.values():  # the file is overwritten: an old rewrite must not land on it
+        for old in list(self._recordings.values()):  # the file is overwritten: an old rewrite must not land on it
             if old.path == path and old.finalizer is not None:
                 old.finalizer.wait_or_abandon(0.0)
         rec = Recording(path.stem, path, time.time())
