@@ -7,10 +7,12 @@ Sources are opened (and reopened after a drop) in a thread of their own, so a ca
 stream slow to answer never holds the worker; a read that hangs is bounded by the
 stream's read timeout (app/sources.py).
 
-After each detection a :class:`detector.track.Tracker` is updated with ``dt`` from the
-capture times and the gray frame (for the line's look). It is reset when the source
-switches, on a seek, after a gap of more than ``TRACK_MAX_GAP_S`` (pause, reconnect),
-when the frame shape changes and when a params change alters the polarity. With
+After each detection a :class:`detector.track.Tracker` is updated with ``dt`` in scene time
+and the gray frame (for the line's look). Scene time is the media time for files (so the
+track's motion model holds whatever the pace of playback: real time, as fast as possible, or
+a slow worker) and the capture time for live sources. It is reset when the source switches,
+on a seek, after a gap of more than ``TRACK_MAX_GAP_S`` (reconnect, a long stall), when the
+frame shape changes and when a params change alters the polarity. With
 ``track_priors`` (the default) its prediction goes into the next detection: the band
 around the predicted line, the polarity (only when the params say ``auto``) and the
 line's contrast. On the generator's hard streams that cut false-reliable frames from
@@ -43,7 +45,7 @@ log = logging.getLogger("cabletrack.pipeline")
 
 SourceState = Literal["idle", "opening", "playing", "paused", "reconnecting", "ended", "error"]
 RECONNECT_MAX_DELAY_S = 10.0
-TRACK_MAX_GAP_S = 1.0   # a longer gap between frames (pause, reconnect) restarts the track
+TRACK_MAX_GAP_S = 1.0   # a longer gap in scene time between frames (reconnect, stall) restarts the track
 _TRACK_RESET_PARAMS = ("polarity",)  # params whose change invalidates the track
 
 
@@ -163,7 +165,7 @@ class Pipeline:
         self.detector_errors = 0
         self.corrupt_frames = 0  # frames of the current source that did not decode and were skipped
         self._tracker = Tracker()
-        self._last_capture: float | None = None  # perf_counter s of the last tracked frame
+        self._last_scene_s: float | None = None  # scene time of the last tracked frame (_track_step)
         self._track_shape: tuple[int, ...] | None = None
 
     # --- sinks -------------------------------------------------------------------------------
@@ -367,7 +369,7 @@ class Pipeline:
         try:
             gray = as_gray(frame.image)
             t_gray = time.perf_counter()
-            dt_s = self._track_step(t_read, gray.shape)
+            dt_s = self._track_step(t_read if frame.video_time_s is None else frame.video_time_s, gray.shape)
             prior = self._tracker.prior() if self._track_priors else None
             detection = self._detector.detect(gray, prior=prior)
         except Exception as exc:
@@ -400,18 +402,20 @@ class Pipeline:
         self._latency_ms.append(stage_ms["total"])
         self._detect_ms.append(stage_ms["detect"])
 
-    def _track_step(self, t_read: float, shape: tuple[int, ...]) -> float:
-        """Seconds since the last tracked frame; resets the tracker first when the track
-        cannot carry over (first frame, a gap, a new frame shape), before its prior is used."""
-        last, self._last_capture = self._last_capture, t_read
+    def _track_step(self, scene_s: float, shape: tuple[int, ...]) -> float:
+        """Seconds of scene time since the last tracked frame; resets the tracker first when the
+        track cannot carry over (first frame, a gap, time going back: a loop or a seek back, a
+        switch between a file's media time and a camera's clock, a new frame shape), before its
+        prior is used."""
+        last, self._last_scene_s = self._last_scene_s, scene_s
         previous_shape, self._track_shape = self._track_shape, tuple(shape)
-        if last is None or t_read - last > TRACK_MAX_GAP_S or previous_shape != self._track_shape:
+        if last is None or not 0.0 < scene_s - last <= TRACK_MAX_GAP_S or previous_shape != self._track_shape:
             self._tracker.reset()
             return 0.0
-        return max(0.0, t_read - last)
+        return scene_s - last
 
     def _reset_track(self) -> None:
-        self._last_capture = None  # the next frame resets the tracker, in the worker
+        self._last_scene_s = None  # the next frame resets the tracker, in the worker
 
     # --- commands, in the worker -------------------------------------------------------------------------
     def _run_commands(self) -> None:

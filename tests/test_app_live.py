@@ -49,7 +49,9 @@ def test_steering_tracks_the_clip_truth(live_server):
         assert s["stale"] is False and s["age_ms"] < 500
         t = truth[s["source_frame"]]
         if t["has_target"]:
-            assert s["found"], s
+            assert s["found"], {k: s.get(k) for k in ("frame_index", "source_frame", "state", "votes", "total_points",
+                                                     "rows_used", "rows_bypassed", "threshold", "polarity_used",
+                                                     "params_version", "age_ms")}
             errors.append(abs(s["steering_x_px"] - t["steering_x_px"]))
     assert len(errors) >= 30
     assert np.median(errors) < 4.0 and max(errors) < 10.0, errors

@@ -269,3 +269,46 @@ def test_worker_feeds_the_track_back_only_when_asked(track_priors):
         assert max(far) < 150.0, far
     else:
         assert sum(f > 150.0 for f in far) >= len(far) // 4, far
+
+
+class _UnevenSource:
+    """A real source whose reads arrive unevenly: back-to-back, then after a stall, as a
+    worker that falls behind or a loaded machine delivers them."""
+
+    PAUSES_S = (0.0, 0.3, 0.0, 0.0, 0.12, 0.0, 0.25, 0.0, 0.0, 0.0)
+
+    def __init__(self, source):
+        self._source = source
+        self._reads = 0
+
+    def __getattr__(self, name):
+        return getattr(self._source, name)
+
+    def read(self):
+        time.sleep(self.PAUSES_S[self._reads % len(self.PAUSES_S)])
+        self._reads += 1
+        return self._source.read()
+
+
+def test_a_file_tracks_in_media_time_whatever_the_pace_of_its_reads():
+    """The tracker's motion model runs on the clip's own time: reads that come unevenly (here
+    back-to-back and after stalls of up to 0.3 s) must not throw its band off the cable.
+    On wall-clock time, the first stall made the track's speed absurd and its band missed."""
+    from cabletrack.app.pipeline import Pipeline
+    from conftest import sample_truth
+    truth = sample_truth()
+    pipeline = Pipeline(ParamsStore(DetectorParams.default()), as_fast_as_possible=True,
+                        open_source_fn=lambda spec, **kwargs: _UnevenSource(open_source(spec, **kwargs)))
+    sink = _Collect(wanted=40)
+    sink.start()
+    pipeline.add_sink(sink)
+    pipeline.start(resolve("sway_drift"))
+    try:
+        assert sink.done.wait(60), pipeline.status()
+    finally:
+        pipeline.stop()
+        sink.close()
+    errors = [abs(r.detection.steering_x_px - truth[r.source_frame]["steering_x_px"])
+              if r.detection.found else float("inf") for r in sink.results[:40]]
+    assert max(errors) < 10.0, errors
+    assert sum(r.track.state == "tracking" for r in sink.results[:40]) >= 35
