@@ -366,9 +366,10 @@ def test_corrupt_frames_are_skipped_and_counted(fast_player, container):
     positions: set[int] = set()
     server.wait_for(lambda: positions.add(assert_serving(server)["source_frame"]) or max(positions) > 170,
                     timeout_s=FAULT_TIMEOUT_S, what="the good frames after the corrupt ones")
-    # two more loops: the same frames are skipped each time, the others keep playing
+    # two more loops: the same frames are skipped each time, the others keep playing (a check of
+    # which frames, not of speed: 540 unpaced frames take a few seconds, more on a busy machine)
     server.wait_for(lambda: server.client.get("/api/metrics").json()["frames"] > frames_before + 3 * 180,
-                    timeout_s=10, what="two more loops")
+                    timeout_s=40, what="two more loops")
     looped, metrics = source(server), server.client.get("/api/metrics").json()
     assert looped["state"] == "playing" and looped["corrupt_frames"] >= 2 * first["corrupt_frames"], looped
     assert metrics["detector_errors"] == 0 and not assert_serving(server)["stale"]
