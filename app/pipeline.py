@@ -10,7 +10,9 @@ stream's read timeout (app/sources.py).
 After each detection a :class:`detector.track.Tracker` is updated with ``dt`` in scene time
 and the gray frame (for the line's look). Scene time is the media time for files (so the
 track's motion model holds whatever the pace of playback: real time, as fast as possible, or
-a slow worker) and the capture time for live sources. It is reset when the source switches,
+a slow worker). For live sources it is the read time, but at least one frame interval (at the
+source's fps) after the previous frame: frames read in a burst, as a network stream catching
+up delivers them, were captured a frame apart, not microseconds. It is reset when the source switches,
 on a seek, after a gap of more than ``TRACK_MAX_GAP_S`` (reconnect, a long stall), when the
 frame shape changes and when a params change alters the polarity. With
 ``track_priors`` (the default) its prediction goes into the next detection: the band
@@ -369,7 +371,7 @@ class Pipeline:
         try:
             gray = as_gray(frame.image)
             t_gray = time.perf_counter()
-            dt_s = self._track_step(t_read if frame.video_time_s is None else frame.video_time_s, gray.shape)
+            dt_s = self._track_step(self._scene_time(frame, t_read), gray.shape)
             prior = self._tracker.prior() if self._track_priors else None
             detection = self._detector.detect(gray, prior=prior)
         except Exception as exc:
@@ -401,6 +403,17 @@ class Pipeline:
         self._frame_times.append(t_read)
         self._latency_ms.append(stage_ms["total"])
         self._detect_ms.append(stage_ms["detect"])
+
+    def _scene_time(self, frame: SourceFrame, t_read: float) -> float:
+        """The frame's scene time, s (see the module docstring)."""
+        if frame.video_time_s is not None:
+            return frame.video_time_s
+        last, fps = self._last_scene_s, self._source.fps
+        if last is None or not fps or t_read - last > TRACK_MAX_GAP_S:
+            return t_read  # the first frame, or after a gap: _track_step resets
+        # A source whose fps is set too low runs this clock ahead of the reads; the track's
+        # motion is then per frame at that fps, which is still self-consistent.
+        return max(t_read, last + 1.0 / fps)
 
     def _track_step(self, scene_s: float, shape: tuple[int, ...]) -> float:
         """Seconds of scene time since the last tracked frame; resets the tracker first when the

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import threading
 import time
 
@@ -272,33 +273,39 @@ def test_worker_feeds_the_track_back_only_when_asked(track_priors):
 
 
 class _UnevenSource:
-    """A real source whose reads arrive unevenly: back-to-back, then after a stall, as a
-    worker that falls behind or a loaded machine delivers them."""
+    """A real source whose reads arrive unevenly, as a worker that falls behind, a loaded
+    machine or a network stream catching up delivers them; ``live`` drops the media time, as
+    a camera or stream gives none."""
 
-    PAUSES_S = (0.0, 0.3, 0.0, 0.0, 0.12, 0.0, 0.25, 0.0, 0.0, 0.0)
-
-    def __init__(self, source):
-        self._source = source
+    def __init__(self, source, pauses_s: tuple[float, ...], live: bool):
+        self._source, self._pauses_s, self._live = source, pauses_s, live
         self._reads = 0
 
     def __getattr__(self, name):
         return getattr(self._source, name)
 
     def read(self):
-        time.sleep(self.PAUSES_S[self._reads % len(self.PAUSES_S)])
+        time.sleep(self._pauses_s[self._reads % len(self._pauses_s)])
         self._reads += 1
-        return self._source.read()
+        frame = self._source.read()
+        return dataclasses.replace(frame, video_time_s=None) if self._live and frame is not None else frame
 
 
-def test_a_file_tracks_in_media_time_whatever_the_pace_of_its_reads():
-    """The tracker's motion model runs on the clip's own time: reads that come unevenly (here
-    back-to-back and after stalls of up to 0.3 s) must not throw its band off the cable.
-    On wall-clock time, the first stall made the track's speed absurd and its band missed."""
+@pytest.mark.parametrize("pauses_s, live", [
+    ((0.0, 0.3, 0.0, 0.0, 0.12, 0.0, 0.25, 0.0, 0.0, 0.0), False),  # a file read back-to-back and after stalls
+    ((0.16, 0.001, 0.002, 0.001, 0.002), True),                    # a live stream arriving in bursts of five
+], ids=["file, stalls", "live, bursts"])
+def test_the_track_runs_on_scene_time_whatever_the_pace_of_the_reads(pauses_s, live):
+    """A file's track runs on its media time; a live source's on its read times, but its frames
+    at least a frame interval apart: bursts were captured a frame apart, not microseconds.
+    On read times alone, the first stall or burst made the track's speed absurd and its band
+    missed the cable."""
     from cabletrack.app.pipeline import Pipeline
     from conftest import sample_truth
     truth = sample_truth()
     pipeline = Pipeline(ParamsStore(DetectorParams.default()), as_fast_as_possible=True,
-                        open_source_fn=lambda spec, **kwargs: _UnevenSource(open_source(spec, **kwargs)))
+                        open_source_fn=lambda spec, **kwargs: _UnevenSource(open_source(spec, **kwargs),
+                                                                            pauses_s, live))
     sink = _Collect(wanted=40)
     sink.start()
     pipeline.add_sink(sink)
