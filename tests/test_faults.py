@@ -536,6 +536,7 @@ def test_sigkill_while_recording_leaves_a_readable_file_and_a_clean_restart(star
     assert started.status_code == 200 and started.json()["active"], started.text
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the cut file, read on purpose
 def test_a_recording_cut_mid_message_is_repaired_on_the_next_start(start_server, tmp_path):
     """What a SIGKILL during a write leaves: a file whose last message is cut off. RrdReader
     refuses it; the next server start drops the cut message and adds the footer."""
