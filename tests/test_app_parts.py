@@ -245,21 +245,25 @@ def _far_from_line_px(result) -> float:
     return float(np.abs(cols - (d.slope * rows + d.intercept_px)).max())
 
 
-@pytest.mark.parametrize("track_priors", [True, False])
-def test_worker_feeds_the_track_back_only_when_asked(track_priors):
+def _first_results(source: str, n: int, **pipeline_args) -> list:
+    """The first ``n`` results of a real, unpaced pipeline on ``source`` with default params."""
     from cabletrack.app.pipeline import Pipeline
-    pipeline = Pipeline(ParamsStore(DetectorParams.default()), as_fast_as_possible=True,
-                        track_priors=track_priors)
-    sink = _Collect(wanted=120)
+    pipeline = Pipeline(ParamsStore(DetectorParams.default()), as_fast_as_possible=True, **pipeline_args)
+    sink = _Collect(wanted=n)
     sink.start()
     pipeline.add_sink(sink)
-    pipeline.start(resolve("synthetic:crossing_rope"))
+    pipeline.start(resolve(source))
     try:
         assert sink.done.wait(60), pipeline.status()
     finally:
         pipeline.stop()
         sink.close()
-    results = sink.results[:120]
+    return sink.results[:n]
+
+
+@pytest.mark.parametrize("track_priors", [True, False])
+def test_worker_feeds_the_track_back_only_when_asked(track_priors):
+    results = _first_results("synthetic:crossing_rope", 120, track_priors=track_priors)
     # Frames detected while a track already stood (its prior existed when they were detected).
     tracked = [r for before, r in zip(results, results[1:])
                if before.track.state == "tracking" and r.track.state == "tracking"]
@@ -300,22 +304,11 @@ def test_the_track_runs_on_scene_time_whatever_the_pace_of_the_reads(pauses_s, l
     at least a frame interval apart: bursts were captured a frame apart, not microseconds.
     On read times alone, the first stall or burst made the track's speed absurd and its band
     missed the cable."""
-    from cabletrack.app.pipeline import Pipeline
     from conftest import sample_truth
     truth = sample_truth()
-    pipeline = Pipeline(ParamsStore(DetectorParams.default()), as_fast_as_possible=True,
-                        open_source_fn=lambda spec, **kwargs: _UnevenSource(open_source(spec, **kwargs),
-                                                                            pauses_s, live))
-    sink = _Collect(wanted=40)
-    sink.start()
-    pipeline.add_sink(sink)
-    pipeline.start(resolve("sway_drift"))
-    try:
-        assert sink.done.wait(60), pipeline.status()
-    finally:
-        pipeline.stop()
-        sink.close()
+    results = _first_results("sway_drift", 40, open_source_fn=lambda spec, **kwargs: _UnevenSource(
+        open_source(spec, **kwargs), pauses_s, live))
     errors = [abs(r.detection.steering_x_px - truth[r.source_frame]["steering_x_px"])
-              if r.detection.found else float("inf") for r in sink.results[:40]]
+              if r.detection.found else float("inf") for r in results]
     assert max(errors) < 10.0, errors
-    assert sum(r.track.state == "tracking" for r in sink.results[:40]) >= 35
+    assert sum(r.track.state == "tracking" for r in results) >= 35
