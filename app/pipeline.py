@@ -409,10 +409,11 @@ class Pipeline:
         if frame.video_time_s is not None:
             return frame.video_time_s
         last, fps = self._last_scene_s, self._source.fps
-        if last is None or not fps or t_read - last > TRACK_MAX_GAP_S:
-            return t_read  # the first frame, or after a gap: _track_step resets
-        # A source whose fps is set too low runs this clock ahead of the reads; the track's
-        # motion is then per frame at that fps, which is still self-consistent.
+        if last is None or not fps:
+            return t_read
+        # After a gap the read time wins, and _track_step resets. A source whose fps is set
+        # too low runs this clock ahead of the reads; the track's motion is then per frame at
+        # that fps, which is still self-consistent.
         return max(t_read, last + 1.0 / fps)
 
     def _track_step(self, scene_s: float, shape: tuple[int, ...]) -> float:

@@ -26,7 +26,7 @@ from cabletrack.app.sinks.stream import StreamHub
 from cabletrack.app.sinks.udp import UdpSink
 from cabletrack.app.sinks.viser_panel import PanelParts, start_panel
 from cabletrack.app.samples import SampleClips
-from cabletrack.app.sources import SourceNotFound, resolve
+from cabletrack.app.sources import resolve
 from cabletrack.detector import DetectorParams
 
 log = logging.getLogger("cabletrack")
@@ -87,7 +87,7 @@ class Service:
         try:
             spec = s.source or f"sample:{self.samples.default_name()}"
             self.pipeline.start(resolve(spec, samples=self.samples))
-        except (SourceNotFound, LookupError, OSError) as exc:
+        except (LookupError, OSError) as exc:  # SourceNotFound is a LookupError; OSError: no clip rendered
             # Stay up, so a client can read the error and switch source.
             self.pipeline.start(None, error=str(exc))
 
