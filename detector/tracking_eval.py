@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from itertools import islice
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -109,7 +109,8 @@ class TrackingMethod:
 
 
 def tracking_methods() -> list[TrackingMethod]:
-    """Per-frame detection and the tracker with each prior added in turn."""
+    """Per-frame detection, the tracker with each prior added in turn, and the tracker
+    whose prediction keeps its rates while coasting (``coast_half_life_s=0``)."""
     plain = TrackerParams(roi=False, adaptive_polarity=False, threshold_prior=False,
                           contrast_gate_ratio=0.0)
     roi = plain.replace(roi=True)
@@ -120,6 +121,7 @@ def tracking_methods() -> list[TrackingMethod]:
             TrackingMethod("track+roi", roi),
             TrackingMethod("track+roi+look", look),
             TrackingMethod("track+priors", priors),
+            TrackingMethod("track+priors(undamped)", priors.replace(coast_half_life_s=0.0)),
             TrackingMethod("detect(auto)", None, controller_polarity=False),
             TrackingMethod("track+priors(auto)", priors.replace(adaptive_polarity=True),
                            controller_polarity=False)]
@@ -147,6 +149,12 @@ class TrackingScores:
     n_jitter_pairs : int
     n_false_reliable : int
         Reported frames without a target.
+    n_coasted : int
+        Positives the tracker coasted through with a steering column predicted (0 for
+        per-frame detection).
+    median_coast_error_px, p90_coast_error_px : float or None
+        ``|predicted steering - truth|`` over those frames, px: how far the prediction
+        (and the band it hands the detector) drifts from the target while coasting.
     reacquire_frames : list of int
         For each return of the target after frames without one, the frames from
         its return to the first reported frame (0: reported on the first frame
@@ -164,6 +172,9 @@ class TrackingScores:
     median_jitter_px: float | None
     n_jitter_pairs: int
     n_false_reliable: int
+    n_coasted: int
+    median_coast_error_px: float | None
+    p90_coast_error_px: float | None
     reacquire_frames: list[int]
 
     @property
@@ -171,49 +182,64 @@ class TrackingScores:
         return float(np.median(self.reacquire_frames)) if self.reacquire_frames else None
 
 
+class FrameOutcome(NamedTuple):
+    """One frame of a tracked stream, as :func:`summarise_tracking` scores it."""
+
+    has_target: bool
+    reported: bool
+    error_px: float | None               # reported steering - truth, px (None unless both)
+    coast_error_px: float | None = None  # predicted steering - truth while coasting, px
+
+
 def _track_stream(method: TrackingMethod, detector: Detector, frames: Any, fps: float
-                  ) -> list[tuple[bool, bool, float | None]]:
-    """``(has_target, reported, signed error px)`` per frame of one stream."""
+                  ) -> list[FrameOutcome]:
+    """The outcome of every frame of one stream."""
     tracker = Tracker(method.tracker) if method.tracker is not None else None
     out = []
     for gray, truth in frames:
         prior = tracker.prior() if tracker is not None else None
         polarity = controller_polarity(truth) if method.controller_polarity else "auto"
         d = detector.detect(gray, polarity=polarity, with_accumulator=False, prior=prior)
+        coasting = False
         if tracker is None:
             reported, steering = bool(d.found and d.reliable), d.steering_x_px
         else:
             state = tracker.update(d, 1.0 / fps, gray=gray)
             reported, steering = state.reliable, state.steering_x_px
-        error = (steering - truth.steering_x_px
-                 if reported and truth.has_target and steering is not None else None)
-        out.append((bool(truth.has_target), reported, error))
+            coasting = state.state == "coasting"
+        known = truth.has_target and steering is not None and truth.steering_x_px is not None
+        error = steering - truth.steering_x_px if known else None
+        out.append(FrameOutcome(bool(truth.has_target), reported, error if reported else None,
+                                error if coasting else None))
     return out
 
 
-def summarise_tracking(streams: Sequence[list[tuple[bool, bool, float | None]]]
-                       ) -> TrackingScores:
-    """Tracking scores over per-frame ``(has_target, reported, signed error)`` streams.
+def summarise_tracking(streams: Sequence[Sequence[FrameOutcome | tuple]]) -> TrackingScores:
+    """Tracking scores over per-frame outcome streams.
 
     Parameters
     ----------
-    streams : sequence of list of (bool, bool, float or None)
-        Per stream, per frame: a target is there, a steering was reported, and the
-        reported steering minus the true one, px (None unless both).
+    streams : sequence of sequences of FrameOutcome (or tuples of its fields)
+        Per stream, per frame: a target is there, a steering was reported, the
+        reported steering minus the true one, px (None unless both), and the
+        coasting prediction's steering minus the true one (None unless coasting).
 
     Returns
     -------
     TrackingScores
         Jitter and re-acquisition are taken within a stream, never across two.
     """
-    errors, jitter, reacquire = [], [], []
+    errors, jitter, reacquire, coast_errors = [], [], [], []
     n = n_pos = n_neg = n_false = n_reported = 0
     for frames in streams:
         previous = None
         waiting_since = None  # index where the target reappeared after a loss, until reported
         had_target = None     # None before the first frame: the start is no loss
-        for i, (has_target, reported, error) in enumerate(frames):
+        for i, outcome in enumerate(frames):
+            has_target, reported, error, coast_error = FrameOutcome(*outcome)
             n += 1
+            if coast_error is not None:
+                coast_errors.append(abs(coast_error))
             if has_target:
                 n_pos += 1
                 if had_target is False:
@@ -245,7 +271,9 @@ def summarise_tracking(streams: Sequence[list[tuple[bool, bool, float | None]]]
         p90_steering_error_px=percentile(errors, 90),
         rms_jitter_px=float(np.sqrt(np.mean(jitter_px ** 2))) if jitter else None,
         median_jitter_px=percentile(np.abs(jitter_px), 50), n_jitter_pairs=len(jitter),
-        n_false_reliable=n_false, reacquire_frames=reacquire)
+        n_false_reliable=n_false, n_coasted=len(coast_errors),
+        median_coast_error_px=percentile(coast_errors, 50),
+        p90_coast_error_px=percentile(coast_errors, 90), reacquire_frames=reacquire)
 
 
 def tracking_targets(tracked: TrackingScores, baseline: TrackingScores) -> dict[str, bool | None]:

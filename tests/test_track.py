@@ -3,6 +3,7 @@ prior hook and ``evaluate --tracking``."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -13,27 +14,37 @@ from cabletrack.detector import evaluate
 from cabletrack.detector.detect import PRIOR_CONTRAST_SHARE, Detection, Detector
 from cabletrack.detector.params import DetectorParams
 from cabletrack.detector.synthetic import SceneSpec, render_scene
-from cabletrack.detector.track import STATES, Tracker, TrackerParams, TrackPrior, line_look
+from cabletrack.detector.track import (STATES, Tracker, TrackerParams, TrackPrior, aligned, line_look,
+                                       steering_column, wrap_angle_deg)
 
 ROWS, COLS = 480, 640
 DT_S = 1 / 30
 
 
 def fake(x_px: float | None, angle_deg: float = 0.0, reliable: bool = True,
-         polarity: str = "dark", votes: int = 300) -> Detection:
-    """A Detection with only what the tracker reads filled in."""
-    found = x_px is not None
-    slope = math.tan(math.radians(angle_deg)) if found else None
-    return Detection(
-        found=found, reliable=reliable and found, steering_x_px=x_px,
-        steering_offset=None if not found else (x_px - COLS / 2) / (COLS / 2),
-        angle_deg=angle_deg if found else None, slope=slope,
-        intercept_px=None if not found else x_px - slope * ROWS / 2, ends_px=None,
+         polarity: str = "dark", votes: int = 300, cross_track_px: float | None = None,
+         shape: tuple[int, int] = (ROWS, COLS)) -> Detection:
+    """A Detection with only what the tracker reads filled in (every other field None).
+
+    The line crosses the middle row at ``x_px`` at ``angle_deg``; or, with ``x_px``
+    None and ``cross_track_px`` given, lies ``cross_track_px`` from the centre (any
+    orientation, the middle row crossed or not); with both None nothing is found.
+    """
+    rows, cols = shape
+    found = x_px is not None or cross_track_px is not None
+    if x_px is not None:
+        cross_track_px = (x_px - cols / 2) * math.cos(math.radians(angle_deg))
+    steering = steering_column(angle_deg, cross_track_px, shape) if found else None
+    values = dict(
+        found=found, reliable=reliable and found, steering_x_px=steering,
+        steering_offset=None if steering is None else (steering - cols / 2) / (cols / 2),
+        angle_deg=angle_deg if found else None, cross_track_px=cross_track_px,
         votes=votes if found else 0, total_points=votes, threshold=100.0, contrast_offset=6.0,
-        polarity_used=polarity, rows_used=ROWS, rows_bypassed=0, vote_fraction=0.6,
+        polarity_used=polarity, rows_used=rows, rows_bypassed=0, vote_fraction=0.6,
         peak_margin=0.8, features=np.zeros((0, 2), np.float32), voter_mask=np.zeros(0, bool),
-        accumulator=None, slopes_deg=np.zeros(1), intercepts_px=np.zeros(1),
-        histogram=np.zeros(256, np.int64), frame_shape=(ROWS, COLS), timings_ms={})
+        histogram=np.zeros(256, np.int64), frame_shape=shape, processing_shape=shape,
+        timings_ms={})
+    return Detection(**{name: values.get(name) for name in Detection.__dataclass_fields__})
 
 
 def states(tracker: Tracker, detections) -> list[str]:
@@ -76,10 +87,10 @@ def test_coasting_then_lost_then_searching():
 
 
 def test_coasting_predicts_and_confidence_decays():
-    tracker = Tracker(TrackerParams(coast_frames=10))
+    tracker = Tracker(TrackerParams(coast_frames=10, coast_half_life_s=0.0))  # undamped
     for k in range(20):  # moving right at 60 px/s
         s = tracker.update(fake(300.0 + 2.0 * k), DT_S)
-    assert s.state == "tracking" and s.steering_rate_px_s == pytest.approx(60.0, rel=0.05)
+    assert s.state == "tracking" and s.cross_track_rate_px_s == pytest.approx(60.0, rel=0.05)
     coast = [tracker.update(fake(None), DT_S) for _ in range(5)]
     assert [c.state for c in coast] == ["coasting"] * 5
     assert coast[-1].steering_x_px == pytest.approx(338.0 + 2.0 * 5, abs=1.0)
@@ -129,7 +140,7 @@ def test_reacquisition_after_a_gap():
     assert states(tracker, [fake(None)] * 20)[-1] == "lost"
     back = states(tracker, [fake(500.0)] * 4)
     assert back.index("tracking") == 2  # confirm_frames frames after the target returns
-    assert tracker.prior().steering_x_px == pytest.approx(500.0, abs=1.0)
+    assert tracker.prior().cross_track_px == pytest.approx(500.0 - COLS / 2, abs=1.0)
 
 
 def test_prior_only_while_tracking_with_polarity_and_band():
@@ -138,8 +149,9 @@ def test_prior_only_while_tracking_with_polarity_and_band():
     states(tracker, [fake(300.0, angle_deg=5.0, polarity="bright")] * 4)
     prior = tracker.prior()
     assert isinstance(prior, TrackPrior) and prior.polarity == "bright"
-    assert prior.steering_x_px == pytest.approx(300.0, abs=0.5)
-    assert prior.slope * ROWS / 2 + prior.intercept_px == pytest.approx(prior.steering_x_px)
+    assert prior.angle_deg == pytest.approx(5.0, abs=0.1)
+    assert steering_column(prior.angle_deg, prior.cross_track_px, (ROWS, COLS)) \
+        == pytest.approx(300.0, abs=0.5)
     assert prior.half_width_px >= TrackerParams().roi_min_half_width_px
     plain = Tracker(TrackerParams(roi=False, adaptive_polarity=False))
     states(plain, [fake(300.0)] * 4)
@@ -156,6 +168,136 @@ def test_tracker_params_are_validated():
     assert set(STATES) == {"searching", "tracking", "coasting", "lost"}
 
 
+
+# --- any orientation: the angle wraps at +-90, the offset with it ------------------------------
+
+def test_angles_wrap_and_lines_align_across_90_degrees():
+    assert wrap_angle_deg(91.0) == pytest.approx(-89.0) and wrap_angle_deg(-90.0) == 90.0
+    assert wrap_angle_deg(270.0) == 90.0 and wrap_angle_deg(-181.0) == pytest.approx(-1.0)
+    # -89 deg at offset 10 is the line at 91 deg with offset -10: 2 deg from 89.
+    assert aligned(-89.0, 10.0, 89.0) == (pytest.approx(91.0), -10.0)
+    assert aligned(30.0, 10.0, 20.0) == (30.0, 10.0)
+    shape = (ROWS, COLS)
+    assert steering_column(0.0, 50.0, shape) == pytest.approx(COLS / 2 + 50.0)
+    assert steering_column(60.0, 50.0, shape) == pytest.approx(COLS / 2 + 100.0)
+    assert steering_column(90.0, 0.0, shape) is None      # along the middle row
+    assert steering_column(89.0, 100.0, shape) is None    # crosses it far outside the frame
+    assert steering_column(-60.0, -170.0, shape) is None
+
+
+def rotating(angles_deg, cross_track_px: float) -> list:
+    """Detections of a line ``cross_track_px`` from the centre at each (unwrapped) angle,
+    reported as the detector does: angle in (-90, 90], the offset of that representation."""
+    out = []
+    for a in angles_deg:
+        wrapped = wrap_angle_deg(a)
+        out.append(fake(None, angle_deg=wrapped,
+                        cross_track_px=aligned(a, cross_track_px, wrapped)[1]))
+    return out
+
+
+def test_a_line_turning_through_horizontal_stays_tracked_across_the_wrap():
+    truth = np.arange(60.0, 120.0, 1.0)  # 30 deg/s, through 90 (= -90) deg
+    tracker = Tracker()
+    got = [tracker.update(d, DT_S) for d in rotating(truth, 40.0)]
+    after_confirm = got[2:]
+    assert all(s.state == "tracking" and not s.gated_out for s in after_confirm)
+    assert any(s.angle_deg > 85.0 for s in after_confirm) and any(s.angle_deg < -85.0 for s in after_confirm)
+    for a, s in zip(truth[5:], got[5:]):
+        angle, offset = aligned(s.angle_deg, s.cross_track_px, a)
+        assert angle == pytest.approx(a, abs=0.5) and offset == pytest.approx(40.0, abs=1.0)
+        assert -90.0 < s.angle_deg <= 90.0
+        assert s.angle_rate_deg_s == pytest.approx(30.0, rel=0.1)
+    # The offset flips sign with the angle: the same line, written the other way.
+    before, after = next((p, q) for p, q in zip(got, got[1:]) if p.angle_deg > 0 > q.angle_deg)
+    assert before.cross_track_px == pytest.approx(40.0, abs=1.0)
+    assert after.cross_track_px == pytest.approx(-40.0, abs=1.0)
+    # The prior follows the wrap too.
+    prior = tracker.prior()
+    assert aligned(prior.angle_deg, prior.cross_track_px, 120.0) \
+        == (pytest.approx(120.0, abs=1.0), pytest.approx(40.0, abs=1.0))
+
+
+def test_a_horizontal_line_is_tracked_with_no_steering_column():
+    # Row 140 of 480: 100 px above the centre, drifting down at 30 px/s.
+    offsets = 100.0 - np.arange(30) * 1.0
+    tracker = Tracker()
+    got = [tracker.update(fake(None, angle_deg=90.0, cross_track_px=float(d)), DT_S)
+           for d in offsets]
+    assert [s.state for s in got[2:]] == ["tracking"] * 28
+    last = got[-1]
+    assert last.steering_x_px is None and last.steering_offset is None
+    assert last.raw_steering_x_px is None
+    assert last.cross_track_px == pytest.approx(offsets[-1], abs=0.5)
+    assert last.cross_track_rate_px_s == pytest.approx(-30.0, rel=0.1)
+    prior = tracker.prior()
+    assert abs(prior.angle_deg) == pytest.approx(90.0, abs=0.5)
+    assert aligned(prior.angle_deg, prior.cross_track_px, 90.0)[1] == pytest.approx(offsets[-1] - 1.0, abs=0.5)
+    assert prior.half_width_px >= TrackerParams().roi_min_half_width_px
+    # Tilted off horizontal it crosses the middle row inside the frame again.
+    tilted = Tracker()
+    for _ in range(4):
+        s = tilted.update(fake(None, angle_deg=85.0, cross_track_px=10.0), DT_S)
+    assert s.steering_x_px == pytest.approx(COLS / 2 + 10.0 / math.cos(math.radians(85.0)), abs=0.5)
+    assert -1.0 <= s.steering_offset <= 1.0
+
+
+def test_coasting_damps_the_prediction_instead_of_extrapolating_it():
+    """A target moving at 200 px/s that vanishes where it is (the vehicle stopped with it
+    out of sight): the undamped track runs on at full speed until it is lost."""
+    def coast(half_life_s: float) -> list:
+        tracker = Tracker(TrackerParams(coast_frames=15, coast_half_life_s=half_life_s))
+        for k in range(30):
+            tracker.update(fake(200.0 + 200.0 * DT_S * k), DT_S)
+        last = tracker.update(fake(200.0 + 200.0 * DT_S * 30), DT_S).cross_track_px
+        out = []
+        for _ in range(14):
+            s = tracker.update(fake(None), DT_S)
+            assert s.state == "coasting"
+            out.append((s.cross_track_px - last, tracker.prior()))
+        return out
+
+    undamped, damped = coast(0.0), coast(TrackerParams().coast_half_life_s)
+    assert undamped[-1][0] == pytest.approx(200.0 * DT_S * 14, rel=0.05)
+    assert damped[-1][0] < 0.65 * undamped[-1][0]
+    steps = np.diff([0.0] + [drift for drift, _ in damped])
+    assert steps[-1] < 0.25 * steps[0]  # slowing to a halt, not running on
+    # The band stays on the damped prediction and still widens while coasting.
+    widths = [prior.half_width_px for _, prior in damped]
+    assert all(a <= b for a, b in zip(widths, widths[1:])) and widths[-1] > 4 * widths[0]
+    for (_, prior), (drift, _) in zip(damped, damped[1:]):  # the prior is the next prediction
+        assert prior.cross_track_px - damped[0][1].cross_track_px \
+            == pytest.approx(drift - damped[1][0], abs=1e-6)
+
+
+def test_px_params_scale_with_the_frame_width():
+    big = (3 * ROWS, 3 * COLS)
+    for shape, jump_px, gated in (((ROWS, COLS), 30.0, True), (big, 30.0, False), (big, 90.0, True)):
+        tracker = Tracker()
+        for _ in range(5):
+            tracker.update(fake(None, cross_track_px=0.0, shape=shape), DT_S)
+        s = tracker.update(fake(None, cross_track_px=jump_px, shape=shape), DT_S)
+        assert s.gated_out is gated, (shape, jump_px)
+
+
+def test_line_look_measures_across_the_line_at_any_orientation():
+    """A dark 8-px band, 40 gray levels below the water, measured the same upright, lying
+    flat and at 45 degrees."""
+    rng = np.random.default_rng(0)
+    r, c = np.mgrid[0:ROWS, 0:COLS].astype(float)
+    for angle in (0.0, 90.0, 45.0, -30.0):
+        a = math.radians(angle)
+        distance = (c - COLS / 2) * math.cos(a) - (r - ROWS / 2) * math.sin(a) - 30.0
+        gray = np.clip(120.0 - 40.0 * (np.abs(distance) < 4.0) + rng.normal(0, 2, r.shape), 0, 255)
+        t = np.linspace(-150.0, 150.0, 40)  # voters on the axis, along u = (sin a, cos a)
+        points = np.stack([ROWS / 2 - 30.0 * math.sin(a) + t * math.cos(a),
+                           COLS / 2 + 30.0 * math.cos(a) + t * math.sin(a)], axis=1)
+        d = dataclasses.replace(fake(None, angle_deg=angle, cross_track_px=30.0),
+                                features=points.astype(np.float32), voter_mask=np.ones(40, bool))
+        look = line_look(gray.astype(np.uint8), d)
+        assert look.contrast_gray == pytest.approx(40.0, abs=4.0), angle
+        assert look.width_px == pytest.approx(8.0, abs=1.5), angle
+
 def two_cables() -> np.ndarray:
     gray, _ = render_scene(SceneSpec(steering_x_px=200.0, contrast=60.0, noise_sigma=1.0))
     other, _ = render_scene(SceneSpec(steering_x_px=450.0, contrast=30.0, noise_sigma=1.0))
@@ -167,8 +309,8 @@ def test_detect_prior_restricts_the_votes_to_the_band():
     gray = two_cables()
     free = det.detect(gray)
     assert free.steering_x_px == pytest.approx(200.0, abs=3.0)
-    band = TrackPrior(slope=0.0, intercept_px=450.0, half_width_px=30.0, polarity="dark",
-                      steering_x_px=450.0, angle_deg=0.0)
+    band = TrackPrior(angle_deg=0.0, cross_track_px=450.0 - COLS / 2, half_width_px=30.0,
+                      polarity="dark")
     near = det.detect(gray, prior=band)
     assert near.found and near.steering_x_px == pytest.approx(450.0, abs=3.0)
     assert near.total_points < free.total_points
@@ -180,7 +322,7 @@ def test_detect_without_a_prior_is_unchanged():
     gray = two_cables()
     a = det.detect(gray).to_dict(arrays=True)
     b = det.detect(gray, prior=None).to_dict(arrays=True)
-    c = det.detect(gray, prior=TrackPrior(0.0, 0.0, None, None, 0.0, 0.0)).to_dict(arrays=True)
+    c = det.detect(gray, prior=TrackPrior(0.0, 0.0, None, None)).to_dict(arrays=True)
     for d in (b, c):
         assert {k: v for k, v in d.items() if k != "timings_ms"} \
             == {k: v for k, v in a.items() if k != "timings_ms"}
@@ -207,7 +349,8 @@ def test_summarise_tracking_counts_jitter_false_reliable_and_reacquisition():
 
 def test_tracking_targets_pass_and_miss():
     def scores(rms, false, median, reacq):
-        return evaluate.TrackingScores(10, 8, 2, 1.0, median, median, rms, rms, 5, false, reacq)
+        return evaluate.TrackingScores(10, 8, 2, 1.0, median, median, rms, rms, 5, false, 0, None,
+                                       None, reacq)
 
     base = scores(1.0, 4, 0.10, [0, 1])
     good = evaluate.tracking_targets(scores(0.5, 2, 0.10, [2, 3]), base)
@@ -337,8 +480,8 @@ def test_polarity_prior_keeps_auto_from_flipping_to_a_bright_distractor():
     gray = frame(250.0, gaps=((0.3, 0.6),), rope_x_px=450.0, rope_contrast=30.0, rope_width_px=14.0)
     free = det.detect(gray, polarity="auto")
     assert free.polarity_used == "bright" and free.steering_x_px == pytest.approx(450.0, abs=3.0)
-    dark = TrackPrior(slope=0.0, intercept_px=250.0, half_width_px=None, polarity="dark",
-                      steering_x_px=250.0, angle_deg=0.0)
+    dark = TrackPrior(angle_deg=0.0, cross_track_px=250.0 - COLS / 2, half_width_px=None,
+                      polarity="dark")
     kept = det.detect(gray, polarity="auto", prior=dark)
     assert kept.polarity_used == "dark" and kept.reliable
     assert kept.steering_x_px == pytest.approx(250.0, abs=3.0)
@@ -357,8 +500,8 @@ def test_threshold_prior_raises_the_contrast_offset_to_a_share_of_the_track_cont
     det = Detector(DetectorParams.default())
     gray = frame(300.0, marine_snow=600, noise_sigma=3.0)
     free = det.detect(gray)
-    prior = TrackPrior(slope=0.0, intercept_px=300.0, half_width_px=None, polarity=None,
-                       steering_x_px=300.0, angle_deg=0.0, contrast_gray=40.0)
+    prior = TrackPrior(angle_deg=0.0, cross_track_px=300.0 - COLS / 2, half_width_px=None,
+                       polarity=None, contrast_gray=40.0)
     informed = det.detect(gray, prior=prior)
     assert informed.contrast_offset == pytest.approx(max(free.contrast_offset,
                                                          PRIOR_CONTRAST_SHARE * 40.0))
