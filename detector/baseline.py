@@ -26,13 +26,20 @@ class BaselineResult:
     found, reliable : bool
         Equal: a line is only returned above the vote threshold.
     steering_x_px : float or None
-        Column of the line at the middle row, px.
+        Column of the line at the middle row, px; None when it crosses that row
+        outside the frame (or is horizontal).
     angle_deg : float or None
-        Angle from vertical, degrees; positive when the lower end lies further right.
+        Angle from vertical in (-90, 90], degrees; positive when the lower end lies
+        further right.
     votes : int
         Accumulator votes of the line (edge pixels on it).
     timings_ms : dict
         ``blur`` (including the median), ``canny``, ``hough`` and ``total``, ms.
+    cross_track_px : float or None
+        Signed distance from the frame centre to the line along ``n = (cos a, -sin a)``
+        in (col, row), px.
+    ends_px : None
+        Always: ``cv2.HoughLines`` returns whole lines, not segments.
     """
 
     found: bool
@@ -41,6 +48,8 @@ class BaselineResult:
     angle_deg: float | None
     votes: int
     timings_ms: dict[str, float]
+    cross_track_px: float | None = None
+    ends_px: None = None
 
 
 def rho_theta_to_line(rho_px: float, theta_rad: float) -> tuple[float, float]:
@@ -67,6 +76,34 @@ def rho_theta_to_line(rho_px: float, theta_rad: float) -> tuple[float, float]:
     return -math.tan(theta_rad), rho_px / math.cos(theta_rad)
 
 
+def rho_theta_to_contract(rho_px: float, theta_rad: float,
+                          shape: tuple[int, int]) -> tuple[float, float]:
+    """Convert an OpenCV Hough line to the contract's ``(angle_deg, cross_track_px)``.
+
+    OpenCV's normal ``(cos theta, sin theta)`` in (col, row) is the contract's
+    ``n = (cos a, -sin a)`` with ``a = -theta`` for theta below 90 deg, and its
+    opposite with ``a = 180 deg - theta`` from 90 deg on (so that a lies in (-90, 90]).
+
+    Parameters
+    ----------
+    rho_px, theta_rad : float
+        OpenCV's line ``x cos(theta) + y sin(theta) = rho``, theta in [0, pi).
+    shape : (rows, cols) of the frame.
+
+    Returns
+    -------
+    angle_deg : float
+        In (-90, 90].
+    cross_track_px : float
+        Signed distance from the frame centre ``(cols / 2, rows / 2)``, px.
+    """
+    rows, cols = shape
+    from_centre = rho_px - (cols / 2) * math.cos(theta_rad) - (rows / 2) * math.sin(theta_rad)
+    if theta_rad < math.pi / 2:
+        return -math.degrees(theta_rad), from_centre
+    return 180.0 - math.degrees(theta_rad), -from_centre
+
+
 CANNY_RULES: tuple[str, ...] = ("noise", "median")
 
 #: The "noise" rule's high Canny threshold, in multiples of the median gradient
@@ -84,7 +121,8 @@ class OpenCVBaseline:
     """The textbook pipeline: 5x5 Gaussian blur, Canny, ``cv2.HoughLines``.
 
     ``cv2.HoughLines`` (1 px, 1 deg) is called twice, for normals in [0, 25 deg]
-    and [155 deg, 180 deg), which is the +-25 deg band around vertical; the line
+    and [155 deg, 180 deg), which is the +-25 deg band around vertical (with
+    ``angle_max_deg`` 90: once, over every orientation); the line
     with more votes wins (OpenCV returns each call's strongest line first). The
     vote threshold is a quarter of the frame height, so a returned line spans at
     least a quarter of the frame in edge pixels and ``found`` and ``reliable``
@@ -112,7 +150,7 @@ class OpenCVBaseline:
     ----------
     canny_rule : {"noise", "median"}
     angle_max_deg : float
-        Largest line angle from vertical searched, degrees.
+        Largest line angle from vertical searched, degrees; 90 for any orientation.
     votes_fraction : float
         Vote threshold as a fraction of the frame height.
     """
@@ -126,12 +164,15 @@ class OpenCVBaseline:
         self._theta_step_rad = step
         # OpenCV includes max_theta when the span is a whole number of steps; the second
         # band stops half a step short of pi, whose line is theta = 0's, already searched.
-        self._theta_bands_rad = ((0.0, math.radians(angle_max_deg)),
-                                 (math.pi - math.radians(angle_max_deg), math.pi - step / 2))
+        if angle_max_deg >= 90.0:
+            self._theta_bands_rad = ((0.0, math.pi - step / 2),)
+        else:
+            self._theta_bands_rad = ((0.0, math.radians(angle_max_deg)),
+                                     (math.pi - math.radians(angle_max_deg), math.pi - step / 2))
         self._votes_fraction = votes_fraction
 
     def detect(self, gray: np.ndarray, polarity: str | None = None) -> BaselineResult:
-        """Find the strongest near-vertical edge line.
+        """Find the strongest edge line within the angle range.
 
         Parameters
         ----------
@@ -144,7 +185,7 @@ class OpenCVBaseline:
         BaselineResult
         """
         start = time.perf_counter()
-        rows = gray.shape[0]
+        rows, cols = gray.shape[:2]
         blurred = cv2.GaussianBlur(gray, (5, 5), 0)
         lower, upper = (_median_rule(blurred) if self.canny_rule == "median"
                         else _noise_rule(blurred))
@@ -165,9 +206,13 @@ class OpenCVBaseline:
                    "hough": (end - after_canny) * 1e3, "total": (end - start) * 1e3}
         if best is None:
             return BaselineResult(False, False, None, None, 0, timings)
-        slope, intercept = rho_theta_to_line(best[0], best[1])
-        return BaselineResult(True, True, slope * rows / 2 + intercept,
-                              math.degrees(math.atan(slope)), int(best[2]), timings)
+        angle_deg, cross_track = rho_theta_to_contract(best[0], best[1], (rows, cols))
+        steering = None
+        cos_a = math.cos(math.radians(angle_deg))
+        if abs(cos_a) > 1e-9 and 0 <= cols / 2 + cross_track / cos_a <= cols - 1:
+            steering = cols / 2 + cross_track / cos_a
+        return BaselineResult(True, True, steering, angle_deg, int(best[2]), timings,
+                              cross_track_px=cross_track)
 
 
 def _median_rule(blurred: np.ndarray) -> tuple[float, float]:

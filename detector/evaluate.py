@@ -16,6 +16,13 @@ only, "opencv_median": the same pipeline with the common median rule for
 Canny's thresholds. The median rule is not the named baseline because it finds
 almost no edges at underwater contrasts (see the class).
 
+``--field`` runs the field set of issue 12 instead (``run_field_evaluation``):
+native frame sizes from 640x480 to 1920x1080 (and 4K on request), targets in tilt
+bands of +-25, +-60 deg and any orientation, cables, ropes, chains and pipes over
+open water, seafloor, sand ripples and patchy floors, and negatives of each
+background alone; scored by segment, by condition; ``--split tuning`` draws the
+seeds to choose parameters on, ``--split report`` (default) the ones to quote.
+
 Every frame is scored by one rule for every method (``scoring``: positive,
 negative or tilt_out). The condition-balanced set holds only one negative in
 ``len(CONDITIONS)``, too few to resolve a false-reliable rate of 0.02, hence the
@@ -44,14 +51,17 @@ from .baseline import (CANNY_RULES, NOISE_RULE_FACTOR, THRESHOLD_SAMPLE_ROW_STEP
 from .clips import (CLIP_FRAME_STEP, GENERATED_ORIGIN, SAMPLE_VIDEOS_DIR, ClipSource, clip_frames,
                     clip_sources, read_sample_clip, truth_from_dict)
 from .detect import Detector
-from .params import DetectorParams
-from .report import TARGET_FALSE_RELIABLE, TARGET_HIT_RATE, format_table, format_tracking
-from .sampling import NEGATIVES_STREAM, extra_negative_specs, scene_set
+from .params import DetectorParams, parse_assignment
+from .report import (TARGET_FALSE_RELIABLE, TARGET_HIT_RATE, format_field_table, format_table,
+                     format_tracking)
+from .sampling import (DEFAULT_FIELD_RESOLUTIONS, FIELD_SHAPES, NEGATIVES_STREAM, SEED_SPLITS,
+                       extra_negative_specs, field_cases, field_negative_cases, scene_set)
 from .scenarios import VIDEO_SCENARIOS
 from .scene import CONDITIONS, SceneTruth, render_scene
 from .scoring import (HIT_TOLERANCE_FRACTION, NEGATIVE, NEGATIVES_SOURCE, POSITIVE, SCENES_SOURCE,
-                      TILT_OUT, EvaluationReport, FrameOutcome, LineMethod, MethodReport, Scores,
-                      controller_polarity, frame_kind, score_frame, summarise)
+                      TILT_OUT, EvaluationReport, FieldReport, FrameOutcome, LineMethod, MethodReport,
+                      Scores, controller_polarity, field_method_report, frame_kind, score_field_frame,
+                      score_frame, summarise)
 from .stats import CONFIDENCE, binomial_cdf, clopper_pearson_upper
 from .tracking_eval import (DEFAULT_FPS, TARGET_PAIRS, TARGET_REACQUIRE_SLACK_FRAMES,
                             TARGET_TRACKING_RATIO, TrackingMethod, TrackingReport, TrackingScores,
@@ -62,6 +72,8 @@ __all__ = [
     # this module
     "SCENE_SHAPE", "ABLATIONS", "evaluation_methods", "ablation_methods", "scene_frames",
     "negative_frames", "run_evaluation", "main",
+    "FIELD_SOURCE", "FIELD_NEGATIVES_SOURCE", "FIELD_CASES", "FIELD_NEGATIVES", "QUICK_FIELD_CASES",
+    "QUICK_FIELD_NEGATIVES", "field_methods", "run_field_evaluation",
     # baseline
     "CANNY_RULES", "NOISE_RULE_FACTOR", "THRESHOLD_SAMPLE_ROW_STEP", "BaselineResult",
     "OpenCVBaseline", "rho_theta_to_line", "single_threaded_opencv",
@@ -195,16 +207,97 @@ def run_evaluation(n: int = 400, seed: int = 0, include_clips: bool = True,
         outcomes=outcomes)
 
 
+# --- the field set (issue 12) ---------------------------------------------------------------
+
+#: ``FrameOutcome.source`` of the field set's positives and negatives.
+FIELD_SOURCE = "field"
+FIELD_NEGATIVES_SOURCE = "field_negatives"
+#: The field set's cases and negatives unless told otherwise, and with ``--quick``.
+FIELD_CASES, FIELD_NEGATIVES = 720, 240
+QUICK_FIELD_CASES, QUICK_FIELD_NEGATIVES = 72, 24
+
+
+def field_methods(candidates: dict[str, dict[str, Any]] | None = None,
+                  baseline: bool = True) -> dict[str, LineMethod]:
+    """The field run's rows: the default preset, each candidate (the default preset with
+    those overrides, by name) and the OpenCV baseline searching every orientation."""
+    methods: dict[str, LineMethod] = {"default": Detector(DetectorParams.default())}
+    for name, overrides in (candidates or {}).items():
+        methods[name] = Detector(DetectorParams.default(**overrides))
+    if baseline:
+        methods["opencv"] = OpenCVBaseline("noise", angle_max_deg=90.0)
+    return methods
+
+
+def run_field_evaluation(split: str = "report", n: int = FIELD_CASES, n_negatives: int = FIELD_NEGATIVES,
+                         resolutions: Sequence[str] = DEFAULT_FIELD_RESOLUTIONS,
+                         methods: dict[str, LineMethod] | None = None) -> FieldReport:
+    """Score every method on the same field-set frames (``sampling.field_cases`` and
+    ``field_negative_cases``), each rendered once, by segment (``score_field_frame``).
+
+    Parameters
+    ----------
+    split : "tuning" or "report"
+        The seed split: choose parameters on "tuning", quote figures from "report".
+    n, n_negatives : int
+        Cases with a target, cycling through every (resolution, tilt band, target,
+        background); target-free cases, cycling through (resolution, background).
+    resolutions : names of ``FIELD_SHAPES``.
+    methods : dict or None
+        The rows, by name; None means ``field_methods()``.
+
+    Returns
+    -------
+    FieldReport
+    """
+    methods = field_methods() if methods is None else methods
+    cases = [(FIELD_SOURCE, c) for c in field_cases(n, split, resolutions)]
+    cases += [(FIELD_NEGATIVES_SOURCE, c) for c in field_negative_cases(n_negatives, split, resolutions)]
+    outcomes: dict[str, list[FrameOutcome]] = {name: [] for name in methods}
+    with single_threaded_opencv():
+        for method in methods.values():
+            if isinstance(method, Detector):
+                method.warmup()
+        for source, case in cases:
+            gray, truth = render_scene(case.spec)
+            for name, method in methods.items():
+                outcomes[name].append(score_field_frame(method, gray, truth, source, case.groups()))
+    return FieldReport(split=split, n_cases=n, n_negatives=n_negatives, resolutions=list(resolutions),
+                       methods=[field_method_report(name, o) for name, o in outcomes.items()],
+                       outcomes=outcomes)
+
+
 def main(argv: list[str] | None = None) -> int:
     """``cabletrack evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--ablation]
-    [--json]``, or ``evaluate --tracking [--streams NAME...] [--frames N] [--seed S]
-    [--no-clips] [--no-generated] [--json]``."""
+    [--json]``, ``evaluate --field [--split tuning|report] [--quick] [--n N] [--negatives N]
+    [--resolutions NAME...] [--candidate NAME:PARAM=VALUE,...]... [--no-baseline] [--json]``
+    or ``evaluate --tracking [--streams NAME...] [--frames N] [--seed S] [--no-clips]
+    [--no-generated] [--json]``."""
     parser = argparse.ArgumentParser(prog="cabletrack evaluate",
                                      description="Accuracy on generated scenes and the bundled clips.")
-    parser.add_argument("--n", type=int, default=400, help="number of generated scenes (400)")
+    parser.add_argument("--n", type=int, default=None,
+                        help=f"number of generated scenes (400; with --field: cases with a target, "
+                             f"{FIELD_CASES})")
     parser.add_argument("--negatives", type=int, default=None, metavar="N",
                         help="number of extra negative scenes, from their own seed stream "
-                             "(default: the same as --n; 0 for none)")
+                             f"(default: the same as --n; with --field {FIELD_NEGATIVES}; 0 for none)")
+    parser.add_argument("--field", action="store_true",
+                        help="the field set (issue 12): native sizes, any tilt, cables, ropes, chains "
+                             "and pipes over water, seafloor, ripples and patchy floors, scored by "
+                             "segment, by resolution, tilt band, target and background")
+    parser.add_argument("--split", choices=tuple(SEED_SPLITS), default="report",
+                        help="with --field: the seed split; tune on 'tuning', report on 'report' (report)")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"with --field: a smoke run of {QUICK_FIELD_CASES} cases and "
+                             f"{QUICK_FIELD_NEGATIVES} negatives")
+    parser.add_argument("--resolutions", nargs="+", default=list(DEFAULT_FIELD_RESOLUTIONS),
+                        choices=tuple(FIELD_SHAPES), metavar="NAME",
+                        help=f"with --field: frame sizes, of {', '.join(FIELD_SHAPES)} "
+                             f"(default: {' '.join(DEFAULT_FIELD_RESOLUTIONS)})")
+    parser.add_argument("--candidate", action="append", default=[], metavar="NAME:PARAM=VALUE,...",
+                        help="with --field: an extra row, the default preset with these overrides "
+                             "(repeatable), e.g. w80:width_max_px=80,background_window_px=241")
+    parser.add_argument("--no-baseline", action="store_true", help="with --field: no OpenCV row")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the scene set and the extra negatives; with --tracking "
                              "the layout seed of the generated streams (0)")
@@ -236,15 +329,40 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(tracking.to_dict(), indent=2) if args.json
               else format_tracking(tracking))
         return 0
-    if args.n < 1:
+    if args.n is not None and args.n < 1:
         parser.error("--n must be at least 1")
     if args.negatives is not None and args.negatives < 0:
         parser.error("--negatives must be at least 0")
-    report = run_evaluation(n=args.n, seed=args.seed, include_clips=not args.no_clips,
+    if args.field:
+        try:
+            candidates = dict(_parse_candidate(text) for text in args.candidate)
+            methods = field_methods(candidates, baseline=not args.no_baseline)
+        except ValueError as error:
+            parser.error(str(error))
+        n = args.n or (QUICK_FIELD_CASES if args.quick else FIELD_CASES)
+        negatives = args.negatives if args.negatives is not None else (
+            QUICK_FIELD_NEGATIVES if args.quick else FIELD_NEGATIVES)
+        field = run_field_evaluation(split=args.split, n=n, n_negatives=negatives,
+                                     resolutions=args.resolutions, methods=methods)
+        print(json.dumps(field.to_dict(), indent=2) if args.json else format_field_table(field))
+        return 0
+    report = run_evaluation(n=400 if args.n is None else args.n, seed=args.seed,
+                            include_clips=not args.no_clips,
                             n_negatives=args.negatives,
                             methods=ablation_methods() if args.ablation else None)
     print(json.dumps(report.to_dict(), indent=2) if args.json else format_table(report))
     return 0
+
+
+def _parse_candidate(text: str) -> tuple[str, dict[str, Any]]:
+    """``"NAME:PARAM=VALUE,PARAM=VALUE"`` as ``(NAME, {PARAM: value})``, checked against
+    ``DetectorParams`` (ValueError naming the problem)."""
+    name, sep, assignments = text.partition(":")
+    if not sep or not name.strip() or not assignments.strip():
+        raise ValueError(f"--candidate: expected NAME:PARAM=VALUE[,PARAM=VALUE...], got {text!r}")
+    overrides = dict(parse_assignment(part) for part in assignments.split(","))
+    DetectorParams.default(**overrides)
+    return name.strip(), overrides
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
-"""The evaluation's plain-text tables: accuracy (:func:`format_table`) and tracking
-(:func:`format_tracking`), with the verdicts on their targets. Formatting only; the
+"""The evaluation's plain-text tables: accuracy (:func:`format_table`), the field set of
+issue 12 (:func:`format_field_table`) and tracking (:func:`format_tracking`), with the
+verdicts on their targets. Formatting only; the
 numbers come from ``scoring`` and ``tracking_eval``.
 """
 
@@ -7,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from .scoring import NEGATIVES_SOURCE, SCENES_SOURCE, EvaluationReport
+from .scoring import NEGATIVES_SOURCE, SCENES_SOURCE, EvaluationReport, FieldReport, Scores
 from .stats import CONFIDENCE
 from .tracking_eval import TARGET_REACQUIRE_SLACK_FRAMES, TrackingReport, TrackingScores
 
@@ -104,6 +105,101 @@ def format_table(report: EvaluationReport) -> str:
     lines += ["", *_format_breakdown(report, "condition", report.conditions, "by_condition")]
     lines += ["", *_format_breakdown(report, "source", list(report.frames_by_source),
                                      "by_source")]
+    return "\n".join(lines)
+
+
+#: Issue 12's field-set targets for the default preset, on report seeds: the least hit
+#: rate per tilt band, at each of ``TARGET_FIELD_RESOLUTIONS``; false reliable as above.
+TARGET_FIELD_HIT_RATE: dict[str, float] = {"+-25": 0.95, "+-60": 0.95, "any": 0.90}
+TARGET_FIELD_RESOLUTIONS: tuple[str, ...] = ("640x480", "1280x720", "1920x1080")
+
+
+def _false_reliable_cell(s: Scores) -> str:
+    """``k/N (ub)`` of a set's negatives, or ``-`` without any."""
+    if not s.n_negatives:
+        return "-"
+    return f"{s.n_false_reliable}/{s.n_negatives} ({s.false_reliable_upper95:.3f})"
+
+
+def _field_rows(report: FieldReport, title: str, rows: Sequence[tuple[str, list[Scores]]],
+                negatives: bool) -> list[str]:
+    """One table: a row per key, a column per method (hit rate, or false reliable k/N (ub))."""
+    names = [m.name for m in report.methods]
+    widths = [max(len(n), 17 if negatives else 6) for n in names]
+    key_width = max(len(title), *(len(k) for k, _ in rows)) if rows else len(title)
+    count = "neg" if negatives else "pos"
+    lines = [f"{title:<{key_width}} {count:>5} " + " ".join(f"{n:>{w}}" for n, w in zip(names, widths))]
+    for key, scores in rows:
+        n = scores[0].n_negatives if negatives else scores[0].n_positives
+        if not n:
+            continue
+        cells = [_false_reliable_cell(sc) if negatives else _fmt(sc.hit_rate, ".3f") for sc in scores]
+        lines.append(f"{key:<{key_width}} {n:>5} " + " ".join(f"{c:>{w}}" for c, w in zip(cells, widths)))
+    return lines
+
+
+def field_targets(report: FieldReport, method: str = "default") -> dict[str, bool | None]:
+    """Issue 12's targets for one method: ``{"<resolution> <band>": met, ...,
+    "false_reliable": met, "false_reliable_upper95": met}``; None where no frame covers it."""
+    m = next(x for x in report.methods if x.name == method)
+    verdicts: dict[str, bool | None] = {}
+    for res in TARGET_FIELD_RESOLUTIONS:
+        for band, least in TARGET_FIELD_HIT_RATE.items():
+            s = m.by_resolution_band.get(res, {}).get(band)
+            verdicts[f"{res} {band}"] = None if s is None or s.hit_rate is None else s.hit_rate >= least
+    o = m.overall
+    verdicts["false_reliable"] = None if o.false_reliable_rate is None \
+        else o.false_reliable_rate <= TARGET_FALSE_RELIABLE
+    verdicts["false_reliable_upper95"] = None if o.false_reliable_upper95 is None \
+        else o.false_reliable_upper95 <= TARGET_FALSE_RELIABLE
+    return verdicts
+
+
+def format_field_table(report: FieldReport) -> str:
+    """The field run as plain-text tables: headline, hit rate by resolution and tilt band,
+    by target and by background, false reliable by background and by resolution, and
+    the verdicts on issue 12's targets for the default preset."""
+    tolerance = report.hit_tolerance_fraction * 100
+    lines = [f"field set, {report.split} seeds: {report.n_cases} frames with a target, "
+             f"{report.n_negatives} without; {', '.join(report.resolutions)}", ""]
+    width = max(6, *(len(m.name) for m in report.methods))
+    lines.append(f"{'method':<{width}} {'hit':>6} {'steer25':>7} {'med line':>9} {'med ang':>8} "
+                 f"{'false rel':>9} {'k/N':>8} {'95% ub':>6} {'ms/frame':>8}")
+    for m in report.methods:
+        s = m.overall
+        steer = m.by_group["tilt_band"].get("+-25")
+        lines.append(f"{m.name:<{width}} {_fmt(s.hit_rate, '.3f'):>6} "
+                     f"{_fmt(steer.steering_hit_rate if steer else None, '.3f'):>7} "
+                     f"{_fmt(s.median_line_error_px, '.1f'):>7}px {_fmt(s.median_angle_error_deg, '.2f'):>5}deg "
+                     f"{_fmt(s.false_reliable_rate, '.3f'):>9} {s.n_false_reliable:>3}/{s.n_negatives:<4} "
+                     f"{_fmt(s.false_reliable_upper95, '.3f'):>6} {_fmt(s.mean_ms, '.2f'):>8}")
+    lines.append(f"hit = found, reliable, both ends of the true visible segment within {tolerance:g}% of the "
+                 f"frame width of the detected line and at least {report.min_segment_overlap:.0%} of it "
+                 f"covered by the detected segment (angles wrap at +-90 deg); steer25 = the paper-band rule "
+                 f"(steering column at the middle row within {tolerance:g}%) on the +-25 band; errors over "
+                 f"found positives; false rel = reliable lines on frames without a target, 95% ub its "
+                 f"one-sided {CONFIDENCE:.0%} Clopper-Pearson upper bound. opencv: Canny + cv2.HoughLines "
+                 f"over every orientation, a whole line (no segment ends: its overlap counts as full).")
+    methods = report.methods
+    pairs = [(f"{res} {band}", [m.by_resolution_band[res][band] for m in methods])
+             for res in methods[0].by_resolution_band for band in methods[0].by_resolution_band[res]]
+    lines += ["", "hit rate by resolution and tilt band"]
+    lines += _field_rows(report, "resolution band", pairs, negatives=False)
+    for dimension in ("target", "background", "resolution"):
+        rows = [(v, [m.by_group[dimension][v] for m in methods]) for v in methods[0].by_group[dimension]]
+        lines += ["", f"hit rate by {dimension}"]
+        lines += _field_rows(report, dimension, rows, negatives=False)
+    for dimension in ("background", "resolution"):
+        rows = [(v, [m.by_group[dimension][v] for m in methods]) for v in methods[0].by_group[dimension]]
+        lines += ["", f"false reliable by {dimension}: k/N (95% upper bound)"]
+        lines += _field_rows(report, dimension, rows, negatives=True)
+    if any(m.name == "default" for m in methods):
+        verdicts = field_targets(report)
+        wanted = ", ".join(f"{b} >= {v:g}" for b, v in TARGET_FIELD_HIT_RATE.items())
+        lines += ["", f"targets, default preset ({report.split} seeds; hit {wanted} at each of "
+                      f"{', '.join(TARGET_FIELD_RESOLUTIONS)}; false reliable <= {TARGET_FALSE_RELIABLE:g}):"]
+        lines.append("  " + "; ".join(f"{k} {'-' if v is None else 'met' if v else 'MISSED'}"
+                                      for k, v in verdicts.items()))
     return "\n".join(lines)
 
 

@@ -1,5 +1,8 @@
 """Random scenes: plausible :class:`~.scene.SceneSpec` draws per condition, and the fixed
-sets drawn from them for the evaluation (condition-balanced scenes, extra negatives).
+sets drawn from them for the evaluation: the paper-range set (condition-balanced 640x480
+scenes near vertical, extra negatives) and the field set of issue 12 (native sizes up to
+1920x1080 and 4K, tilt bands out to any orientation, cables, ropes, chains and pipes over
+open water, seafloor, sand ripples and patchy floors, with tuning and report seed splits).
 
 Every draw takes its randomness from the ``numpy`` generator it is given, so a spec depends
 only on that generator's seed; rendering is ``scene.render_scene``'s.
@@ -9,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -227,3 +232,222 @@ def extra_negative_specs(n: int, seed: int = 0,
     """
     return [random_spec(np.random.default_rng([seed, NEGATIVES_STREAM, i]), shape,
                         condition="negative") for i in range(n)]
+
+
+# --- the field set (issue 12): native HD sizes, any tilt, pipes and textured seabeds -------
+
+#: Frame sizes of the field set, by name: (rows, cols).
+FIELD_SHAPES: dict[str, tuple[int, int]] = {
+    "640x480": (480, 640), "1280x720": (720, 1280), "1920x1080": (1080, 1920),
+    "3840x2160": (2160, 3840)}
+#: The sizes a field run uses unless told otherwise (4K is optional: slow to render).
+DEFAULT_FIELD_RESOLUTIONS: tuple[str, ...] = ("640x480", "1280x720", "1920x1080")
+#: Tilt bands, by name: targets are drawn uniformly within +-this many degrees of vertical.
+TILT_BANDS: dict[str, float] = {"+-25": 25.0, "+-60": 60.0, "any": 90.0}
+FIELD_TARGETS: tuple[str, ...] = ("cable", "rope", "chain", "pipe")
+#: water: open water (gradient, texture); seafloor: the oblique or top-down floor with
+#: its own ripples; ripples: a field of sand ripples of any direction and period;
+#: patchy: a patchy, low-frequency seafloor.
+BACKGROUNDS: tuple[str, ...] = ("water", "seafloor", "ripples", "patchy")
+#: Target widths, as fractions of the frame width: (least, most), drawn log-uniformly.
+WIDTH_FRACTIONS: dict[str, tuple[float, float]] = {
+    "cable": (0.006, 0.025), "rope": (0.01, 0.03), "chain": (0.015, 0.04), "pipe": (0.04, 0.12)}
+#: Seed splits: tune on one, report on the other; a case's generator is
+#: ``default_rng([FIELD_STREAM, SEED_SPLITS[split], i])`` (negatives add NEGATIVES_STREAM).
+SEED_SPLITS: dict[str, int] = {"tuning": 1, "report": 2}
+FIELD_STREAM = 0x6669656C64  # "field"
+
+
+@dataclass(frozen=True)
+class FieldCase:
+    """One scene of the field set and the design cell it was drawn for.
+
+    Attributes
+    ----------
+    spec : SceneSpec
+    resolution : a ``FIELD_SHAPES`` name.
+    tilt_band : a ``TILT_BANDS`` name; None for a negative.
+    target : a ``FIELD_TARGETS`` entry, or "none" for a negative.
+    background : a ``BACKGROUNDS`` entry.
+    """
+
+    spec: SceneSpec
+    resolution: str
+    tilt_band: str | None
+    target: str
+    background: str
+
+    def groups(self) -> dict[str, str]:
+        """The case's value on each reporting dimension (a negative has no tilt band)."""
+        groups = {"resolution": self.resolution, "target": self.target, "background": self.background}
+        if self.tilt_band is not None:
+            groups["tilt_band"] = self.tilt_band
+        return groups
+
+
+def _field_sea_state(rng: np.random.Generator, shape: tuple[int, int]) -> dict:
+    """Mild optics and water, with every size scaled to the frame (a wider frame of the
+    same view: blur, grain, specks and drift in proportion to cols / 640)."""
+    k = shape[1] / 640
+    p: dict = dict(noise_sigma=rng.uniform(1.5, 4.0), noise_grain_px=k * rng.uniform(0.0, 0.6),
+                   blur_px=k * rng.uniform(0.3, 1.4), brightness=rng.uniform(95.0, 165.0),
+                   gradient=rng.uniform(0.0, 12.0), gradient_angle_deg=rng.uniform(-180.0, 180.0))
+    if rng.random() < 0.6:
+        p.update(gradient=rng.uniform(12.0, 35.0))
+    if rng.random() < 0.5:
+        p["vignette"] = rng.uniform(0.1, 0.3)
+    if rng.random() < 0.6:
+        p["backscatter"] = rng.uniform(0.05, 0.3)
+    if rng.random() < 0.6:
+        p["marine_snow"] = int(rng.integers(5, 80) * k * k)
+    if rng.random() < 0.15:
+        p["jpeg_quality"] = int(rng.integers(55, 91))
+    if rng.random() < 0.15:
+        p["fish"] = int(rng.integers(1, 3))
+    return p
+
+
+def _background_params(rng: np.random.Generator, shape: tuple[int, int], background: str) -> dict:
+    """The background's own knobs (sizes scaled to the frame)."""
+    k = shape[1] / 640
+    if background == "water":
+        return {}
+    if background == "seafloor":
+        return dict(seafloor=True, seafloor_top=rng.uniform(0.0, 0.6) if rng.random() < 0.6 else 0.0)
+    if background == "ripples":
+        return dict(ripples=rng.uniform(5.0, 16.0), ripple_period_px=k * rng.uniform(12.0, 60.0),
+                    ripple_angle_deg=rng.uniform(-90.0, 90.0))
+    if background == "patchy":
+        return dict(patches=rng.uniform(8.0, 25.0), patch_size_px=k * rng.uniform(60.0, 250.0))
+    raise ValueError(f"background must be one of {BACKGROUNDS}, not {background!r}")
+
+
+def _band_angle(rng: np.random.Generator, band: str) -> float:
+    """An angle from vertical drawn uniformly in the band, in (-90, 90] degrees."""
+    half = TILT_BANDS[band]
+    angle = rng.uniform(-half, half)
+    return 90.0 if angle <= -90.0 else float(angle)
+
+
+def field_spec(rng: np.random.Generator, shape: tuple[int, int], tilt_band: str | None,
+               target: str, background: str) -> SceneSpec:
+    """Draw one scene of the field set.
+
+    Parameters
+    ----------
+    rng : the generator drawn from (the spec's own seeds come from it as well).
+    shape : (rows, cols) of the frame; every size scales with cols / 640.
+    tilt_band : a ``TILT_BANDS`` name (ignored for ``target="none"``).
+    target : a ``FIELD_TARGETS`` entry, or "none" for a negative.
+    background : a ``BACKGROUNDS`` entry.
+
+    Returns
+    -------
+    A :class:`SceneSpec` placed by ``cross_track_px`` (any angle), whose target (if any)
+    a human can clearly see: it stands out by at least ``max(15, 4 noise sigmas)`` and
+    by 1.5 times the ripples' height.
+    """
+    rows, cols = shape
+    k = cols / 640
+    p = dict(shape=shape, target=target, seed=int(rng.integers(2 ** 31)),
+             lighting="spotlight" if rng.random() < 0.2 else "natural")
+    p.update(_field_sea_state(rng, shape))
+    p.update(_background_params(rng, shape, background))
+    if target == "none":
+        if background in ("water", "seafloor"):     # ripples and patchy floors come alone
+            p.update(dark_patches=int(rng.integers(1, 4)) if rng.random() < 0.6 else 0,
+                     fish=int(rng.integers(1, 5)) if rng.random() < 0.4 else p.get("fish", 0))
+        if p["lighting"] == "spotlight":
+            p.update(brightness=rng.uniform(80.0, 125.0),
+                     spot_center=(rng.uniform(0.35, 0.6), rng.uniform(0.3, 0.7)),
+                     spot_size=rng.uniform(0.28, 0.48))
+        return SceneSpec(**p)
+    if target not in FIELD_TARGETS:
+        raise ValueError(f"target must be one of {FIELD_TARGETS} or 'none', not {target!r}")
+    angle = _band_angle(rng, tilt_band)
+    a = math.radians(angle)
+    half_across = (cols * abs(math.cos(a)) + rows * abs(math.sin(a))) / 2   # frame's half extent along n
+    low, high = WIDTH_FRACTIONS[target]
+    p.update(angle_deg=angle, cross_track_px=rng.uniform(-0.55, 0.55) * half_across,
+             width_px=cols * math.exp(rng.uniform(math.log(low), math.log(high))),
+             contrast=max(rng.uniform(25.0, 65.0), 1.5 * p.get("ripples", 0.0)))
+    if rng.random() < 0.4:
+        p["taper"] = rng.uniform(0.2, 0.7)
+    if rng.random() < 0.25:
+        p["sag_px"] = k * rng.uniform(-3.0, 3.0)
+    if rng.random() < 0.1:
+        p["gaps"] = _gaps(rng)
+    if target == "pipe":
+        p.update(pipe_shading=rng.uniform(0.25, 0.6), pipe_lit_side=int(rng.choice([-1, 1])),
+                 pipe_growth=rng.uniform(0.05, 0.35) if rng.random() < 0.7 else 0.0,
+                 pipe_specular=rng.uniform(15.0, 45.0) if rng.random() < 0.7 else 0.0)
+    if p["lighting"] == "spotlight":
+        centre_r, centre_c = rows / 2 - p["cross_track_px"] * math.sin(a), cols / 2 + p["cross_track_px"] * math.cos(a)
+        p.update(brightness=rng.uniform(80.0, 125.0), spot_size=rng.uniform(0.28, 0.48),
+                 spot_center=(float(np.clip(centre_r / rows + rng.uniform(-0.1, 0.1), 0.2, 0.8)),
+                              float(np.clip(centre_c / cols + rng.uniform(-0.12, 0.12), 0.2, 0.8))))
+    return _make_visible(SceneSpec(**p))
+
+
+def _field_cell(i: int, resolutions: Sequence[str]) -> tuple[str, str, str, str]:
+    """The (resolution, tilt band, target, background) of case ``i``.
+
+    (resolution, tilt band) cycles with period ``len(resolutions) * 3`` and (target,
+    background) with period 16, so that any run of cases is balanced on each pair; with
+    3 resolutions the periods are coprime and every 144 cases hold every cell once.
+    """
+    bands = tuple(TILT_BANDS)
+    n_res, n_targets = len(resolutions), len(FIELD_TARGETS)
+    return (resolutions[i % n_res], bands[(i // n_res) % len(bands)],
+            FIELD_TARGETS[i % n_targets], BACKGROUNDS[(i // n_targets) % len(BACKGROUNDS)])
+
+
+def field_cases(n: int, split: str, resolutions: Sequence[str] = DEFAULT_FIELD_RESOLUTIONS) -> list[FieldCase]:
+    """The field set's positives: ``n`` cases cycling through every design cell.
+
+    Case ``i`` is drawn from ``default_rng([FIELD_STREAM, SEED_SPLITS[split], i])`` for
+    the cell :func:`_field_cell` gives it, so a longer set extends a shorter one, every
+    run of cases is balanced on each dimension, and the splits share no draw.
+
+    Parameters
+    ----------
+    n : int
+        Number of cases.
+    split : "tuning" or "report"
+    resolutions : names of ``FIELD_SHAPES``.
+
+    Returns
+    -------
+    list of FieldCase
+    """
+    salt = _split_salt(split)
+    cases = []
+    for i in range(n):
+        res, band, target, bg = _field_cell(i, resolutions)
+        spec = field_spec(np.random.default_rng([FIELD_STREAM, salt, i]), FIELD_SHAPES[res], band, target, bg)
+        cases.append(FieldCase(spec, res, band, target, bg))
+    return cases
+
+
+def field_negative_cases(n: int, split: str,
+                         resolutions: Sequence[str] = DEFAULT_FIELD_RESOLUTIONS) -> list[FieldCase]:
+    """The field set's negatives: ``n`` target-free cases, resolution and background
+    each cycling (every 12 cases hold each pair once with 3 resolutions); ripples and patchy floors alone, open water and seafloor with dark
+    patches and fish. Case ``i`` is drawn from
+    ``default_rng([FIELD_STREAM, SEED_SPLITS[split], NEGATIVES_STREAM, i])``.
+
+    Parameters and return as :func:`field_cases`.
+    """
+    salt = _split_salt(split)
+    cases = []
+    for i in range(n):
+        res, bg = resolutions[i % len(resolutions)], BACKGROUNDS[i % len(BACKGROUNDS)]
+        rng = np.random.default_rng([FIELD_STREAM, salt, NEGATIVES_STREAM, i])
+        cases.append(FieldCase(field_spec(rng, FIELD_SHAPES[res], None, "none", bg), res, None, "none", bg))
+    return cases
+
+
+def _split_salt(split: str) -> int:
+    if split not in SEED_SPLITS:
+        raise ValueError(f"split must be one of {tuple(SEED_SPLITS)}, not {split!r}")
+    return SEED_SPLITS[split]

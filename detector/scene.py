@@ -34,7 +34,7 @@ import numpy as np
 SEARCH_RANGE_DEG = 25.0
 """The paper's search range: targets with ``|angle_deg| <= 25`` are in range."""
 
-TARGETS: tuple[str, ...] = ("cable", "chain", "rope", "none")
+TARGETS: tuple[str, ...] = ("cable", "chain", "rope", "pipe", "none")
 LIGHTINGS: tuple[str, ...] = ("natural", "spotlight")
 CONDITIONS: tuple[str, ...] = (
     "clean", "gradient", "vignette", "spotlight", "turbid", "snow", "distractors", "seafloor",
@@ -65,16 +65,35 @@ class SceneSpec:
     target : "cable" | "chain" | "rope" | "none".
     lighting : "natural" (target darker than the scattered daylight of the water) or
         "spotlight" (dark water, target brighter where the cone of light reaches it).
-    angle_deg, steering_x_px : the target's straight line, see the module docstring.
-    width_px : apparent target width across its axis, px (a chain: the width of a
-        face-on link).
+    angle_deg, steering_x_px : the target's straight line, see the module docstring;
+        ``angle_deg`` in (-90, 90]. ``steering_x_px`` places the line unless
+        ``cross_track_px`` does (a horizontal line needs ``cross_track_px``).
+    cross_track_px : signed distance from the frame centre ``(cols / 2, rows / 2)`` to the
+        line along ``n = (cos a, -sin a)`` in (col, row), px; None: use ``steering_x_px``.
+    width_px : apparent target width across its axis where the line meets the middle
+        row (for a horizontal line: anywhere), px (a chain: the width of a face-on link;
+        a pipe: its diameter).
+    taper : perspective narrowing of a target receding from the camera: the width at
+        the line's point on row ``r`` is ``width_px * (1 + taper * (r - rows / 2) / rows)``
+        (at least 0.15 of it), so a positive taper narrows the target towards the top.
     contrast : gray-level difference between the target and its local background after
         the veil, before blur and noise. In spotlight it holds at full light; the target
         fades with the light towards ``contrast * 0.06`` far outside the cone.
-    sag_px : largest sideways bow of a slight catenary sag from the chord between the
-        ends of ``extent``, px, towards +c when positive. The truth line is the chord.
-    gaps : row-fraction intervals where the target is hidden (occluded, out of light).
-    extent : row-fraction span where the target exists (a cable ending mid-frame).
+    sag_px : largest bow of a slight catenary sag from the chord between the ends of
+        ``extent``, px, perpendicular to the line, towards +n (+c when near vertical)
+        when positive. The truth line is the chord.
+    gaps : intervals where the target is hidden (occluded, out of light), as fractions
+        of the frame's extent along the line (its projection on the line's direction,
+        ``rows |cos a| + cols |sin a|`` long; row fractions for a vertical line).
+    extent : the span where the target exists (a cable ending mid-frame), in the same
+        fractions.
+    pipe_shading : a pipe's lit half: 0 a flat tone, 1 its lit side as far beyond the
+        background as its shadowed side is short of it (natural light; in spotlight
+        the shadowed side sinks towards the dark water instead).
+    pipe_lit_side : +1 or -1, the side of the pipe (along +n or -n) that is lit.
+    pipe_growth : 0..1, fraction of a pipe's surface under marine growth (pale,
+        textured patches that roughen its outline and hide the specular stripe).
+    pipe_specular : gray-level height of the specular stripe along the lit side.
     gradient : background brightness change across the whole frame, gray levels, rising
         in the direction ``gradient_angle_deg`` (0: to the right, 90: downwards).
     vignette : 0..1, darkening of the corners (the corner keeps ``1 - vignette``).
@@ -84,10 +103,19 @@ class SceneSpec:
     marine_snow : number of small specks (1-3 px, mostly bright, some dark).
     noise_sigma : gaussian sensor noise, gray levels (plus row-correlated noise of a
         third of it).
+    noise_grain_px : the noise's grain: sigma of the blur that correlates it, px (0:
+        independent pixels); its standard deviation stays ``noise_sigma``.
     jpeg_quality : 1..100 for JPEG artefacts, None for none.
     dark_patches : number of wide dark blobs (rocks, shadows), 60-200 px wide at 640 cols.
     seafloor : draw a textured seafloor (sand ripples, low-frequency texture) from row
         fraction ``seafloor_top`` down; a top near 0 is a top-down view of the floor.
+    ripples : gray-level amplitude of a field of sand ripples over the whole frame
+        (a top-down view): periodic, sinuous, asymmetric bands; 0 for none.
+    ripple_period_px, ripple_angle_deg : their crest spacing, px, and the crests' angle
+        from vertical (the target's convention, so equal angles are parallel).
+    patches : gray-level amplitude of a patchy, low-frequency seafloor over the whole
+        frame (sand, gravel, weed in soft-edged patches); 0 for none.
+    patch_size_px : the patches' typical size, px.
     fish : number of small elongated blobs (20-60 px long at 640 cols), any orientation.
     seed : seeds the per-frame randomness (sensor noise) and, unless ``layout_seed`` is
         set, the layout too.
@@ -119,11 +147,17 @@ class SceneSpec:
     lighting: str = "natural"
     angle_deg: float = 0.0
     steering_x_px: float = 320.0
+    cross_track_px: float | None = None
     width_px: float = 8.0
+    taper: float = 0.0
     contrast: float = 50.0
     sag_px: float = 0.0
     gaps: tuple[tuple[float, float], ...] = ()
     extent: tuple[float, float] = (0.0, 1.0)
+    pipe_shading: float = 0.5
+    pipe_lit_side: int = 1
+    pipe_growth: float = 0.0
+    pipe_specular: float = 0.0
     gradient: float = 0.0
     gradient_angle_deg: float = 0.0
     vignette: float = 0.0
@@ -131,9 +165,15 @@ class SceneSpec:
     blur_px: float = 0.0
     marine_snow: int = 0
     noise_sigma: float = 2.0
+    noise_grain_px: float = 0.0
     jpeg_quality: int | None = None
     dark_patches: int = 0
     seafloor: bool = False
+    ripples: float = 0.0
+    ripple_period_px: float = 30.0
+    ripple_angle_deg: float = 90.0
+    patches: float = 0.0
+    patch_size_px: float = 150.0
     fish: int = 0
     seed: int = 0
     condition: str | None = None
@@ -168,8 +208,20 @@ class SceneSpec:
             problems.append(f"lighting: must be one of {LIGHTINGS}")
         if self.condition is not None and self.condition not in CONDITIONS:
             problems.append(f"condition: must be None or one of {CONDITIONS}")
-        if not abs(self.angle_deg) < 89.0:
-            problems.append("angle_deg: must lie in (-89, 89)")
+        if not -90.0 < self.angle_deg <= 90.0:
+            problems.append("angle_deg: must lie in (-90, 90]")
+        elif self.cross_track_px is None and abs(self.angle_deg) > 89.0:
+            problems.append("angle_deg: beyond +-89 the line needs cross_track_px, not steering_x_px")
+        if self.cross_track_px is not None and not math.isfinite(self.cross_track_px):
+            problems.append("cross_track_px: must be None or finite")
+        if not (-1.5 < self.taper < 1.5 and 0 <= self.pipe_shading <= 1 and 0 <= self.pipe_growth <= 1
+                and self.pipe_lit_side in (-1, 1) and self.pipe_specular >= 0):
+            problems.append("taper: must lie in (-1.5, 1.5); pipe_shading, pipe_growth in [0, 1]; "
+                            "pipe_lit_side -1 or 1; pipe_specular >= 0")
+        if not (self.ripples >= 0 and self.ripple_period_px >= 2 and self.patches >= 0
+                and self.patch_size_px >= 4 and self.noise_grain_px >= 0):
+            problems.append("ripples, patches, noise_grain_px: must be >= 0; ripple_period_px >= 2, "
+                            "patch_size_px >= 4")
         if not (abs(self.line_distractor_angle_deg) < 89.0 and self.line_distractor_width_px > 0):
             problems.append("line_distractor_angle_deg: must lie in (-89, 89); "
                             "line_distractor_width_px: must be > 0")
@@ -208,10 +260,18 @@ class SceneTruth:
     polarity : "dark" (natural) or "bright" (spotlight); None without a target.
     angle_deg, slope, intercept_px, steering_x_px : the straight line, degrees / px per
         row / px / px; None without a target.
-    width_px : apparent width across the axis, px; None without a target.
-    ends_px : ((r0, c0), (r1, c1)), the first and last visible rows on the line, px.
+    width_px : apparent width across the axis at the middle row, px; None without a target.
+    angle_deg : in (-90, 90], from vertical, positive when the lower end lies further right.
+    slope, intercept_px : the line ``c = slope * r + intercept_px``; None when it is horizontal.
+    steering_x_px : the column where the line crosses row ``rows / 2``; None when it
+        does not cross inside the frame (or without a target).
+    ends_px : ((r0, c0), (r1, c1)), the ends of the visible segment of the line, px, in
+        the order of ``u = (sin a, cos a)`` (top first when near vertical).
     conditions : tags of what the frame shows: the lighting, the condition drawn for,
         then every effect present (e.g. "gradient", "turbid"); "negative" without a target.
+    cross_track_px : signed distance from the frame centre ``(cols / 2, rows / 2)`` to the
+        line along ``n = (cos a, -sin a)`` in (col, row), px (positive: a near-vertical
+        line right of centre); None without a target, and in sidecars older than it.
     """
 
     has_target: bool
@@ -226,6 +286,7 @@ class SceneTruth:
     width_px: float | None
     ends_px: tuple[tuple[float, float], tuple[float, float]] | None
     conditions: tuple[str, ...]
+    cross_track_px: float | None = None
 
     def to_dict(self) -> dict:
         """The truth as a JSON-safe dict (tuples become lists)."""
@@ -411,7 +472,8 @@ def _background(spec: SceneSpec) -> np.ndarray:
     """
     rows, cols = spec.shape
     rr, cc = _coarse_grids(spec.shape)
-    texture = 4.0 * _coarse_noise(spec, 1, 110) + 1.5 * _coarse_noise(spec, 2, 36)
+    k = cols / 640                                # sizes are those of a 640-column view
+    texture = 4.0 * _coarse_noise(spec, 1, 110 * k) + 1.5 * _coarse_noise(spec, 2, 36 * k)
     phi = math.radians(spec.gradient_angle_deg)
     half_extent = abs(math.cos(phi)) * cols / 2 + abs(math.sin(phi)) * rows / 2
     gradient = (spec.gradient / 2) * ((cc - cols / 2) * math.cos(phi) + (rr - rows / 2) * math.sin(phi)) / half_extent
@@ -442,9 +504,11 @@ def _seafloor(spec: SceneSpec) -> np.ndarray:
     # in natural light the floor is a little darker or brighter than the water; a lamp lights it up
     level = rng.uniform(-0.22, 0.08) if spec.lighting == "natural" else rng.uniform(0.15, 0.5)
     level *= spec.brightness
-    smooth = _upsample(weight * (level + near * 9.0 * _coarse_noise(spec, 6, 70)), spec.shape)
-    ripple_amp = _upsample(weight * near * np.maximum(5.0 + 6.0 * _coarse_noise(spec, 5, 120), 0.0), spec.shape)
-    warp = _upsample(4.0 * _coarse_noise(spec, 4, 90), spec.shape)    # sinuous, forking crests
+    k = cols / 640                                # sizes are those of a 640-column view
+    smooth = _upsample(weight * (level + near * 9.0 * _coarse_noise(spec, 6, 70 * k)), spec.shape)
+    ripple_amp = _upsample(weight * near * np.maximum(5.0 + 6.0 * _coarse_noise(spec, 5, 120 * k), 0.0),
+                           spec.shape)
+    warp = _upsample(4.0 * _coarse_noise(spec, 4, 90 * k), spec.shape)    # sinuous, forking crests
     # ground coordinates: perspective compresses rows and cols towards the horizon
     depth = np.clip((np.arange(rows, dtype=np.float32) - top) / (rows - top), 0.0, 1.0)
     scale = 1.0 - 0.65 * min(1.0, spec.seafloor_top / 0.3) * (1.0 - depth)
@@ -459,9 +523,47 @@ def _seafloor(spec: SceneSpec) -> np.ndarray:
     phase += (k * math.sin(direction) * ground_r)[:, None]
     phase += warp
     ripples = np.sin(phase) + 0.3 * np.sin(2 * phase)          # steeper on one side, like sand ripples
-    grain = (3.0 * _value_noise(_layout_seed(spec) * 16 + 7, spec.scroll_px, spec.shape, 12)
-             + 3.0 * _value_noise(_layout_seed(spec) * 16 + 10, spec.scroll_px, spec.shape, 2.5))
-    return smooth + ripple_amp * ripples + _upsample(weight * near, spec.shape) * grain
+    return smooth + ripple_amp * ripples + _upsample(weight * near, spec.shape) * _sand_grain(spec)
+
+
+def _sand_grain(spec: SceneSpec) -> np.ndarray:
+    """Fine sand texture (float32, ``spec.shape``), gray levels: grains of 12 and 2.5 px
+    at 640 columns, fixed to the world."""
+    k = spec.shape[1] / 640
+    return (3.0 * _value_noise(_layout_seed(spec) * 16 + 7, spec.scroll_px, spec.shape, 12 * k)
+            + 3.0 * _value_noise(_layout_seed(spec) * 16 + 10, spec.scroll_px, spec.shape, 2.5 * k))
+
+
+def _textured_floor(spec: SceneSpec) -> np.ndarray:
+    """Gray-level offsets (float32, ``spec.shape``) of a seafloor seen from above over
+    the whole frame: a field of sand ripples (``ripples``) and soft-edged, low-frequency
+    patches (``patches``), with sand grain on either.
+
+    Ripples: crests at ``ripple_angle_deg`` every ``ripple_period_px``, steeper on one
+    side, sinuous (the phase wanders by about a third of a period over a few periods)
+    and of uneven height, so that crests fade, fork and restart. Patches: smooth noise
+    of feature size ``patch_size_px`` pushed towards two levels (sand and gravel or
+    weed), edges a tenth of a patch wide.
+    """
+    rows, cols = spec.shape
+    k = cols / 640
+    out = _sand_grain(spec)
+    if spec.ripples:
+        a = math.radians(spec.ripple_angle_deg)
+        dc = np.arange(cols, dtype=np.float32) - np.float32(cols / 2 - spec.scroll_px[1])
+        dr = np.arange(rows, dtype=np.float32) - np.float32(rows / 2 - spec.scroll_px[0])
+        across = dc[None, :] * np.float32(math.cos(a)) - dr[:, None] * np.float32(math.sin(a))
+        period = spec.ripple_period_px
+        warp = _upsample(2.2 * _coarse_noise(spec, 13, 2.5 * period), spec.shape)
+        phase = across * np.float32(2 * math.pi / period) + warp
+        height = _upsample(np.clip(0.75 + 0.45 * _coarse_noise(spec, 14, 4.0 * period), 0.1, 1.3), spec.shape)
+        out += spec.ripples * height * (np.sin(phase) + 0.3 * np.sin(2 * phase)) / 1.2
+    if spec.patches:
+        field = _upsample(_coarse_noise(spec, 15, spec.patch_size_px)
+                          + 0.35 * _coarse_noise(spec, 16, 0.3 * spec.patch_size_px), spec.shape)
+        out += spec.patches * np.tanh(2.5 * field) + 2.0 * _value_noise(
+            _layout_seed(spec) * 16 + 17, spec.scroll_px, spec.shape, 6 * k) * (field > 0)
+    return out
 
 
 def _dark_patches(spec: SceneSpec) -> np.ndarray:
@@ -493,60 +595,105 @@ def _dark_patches(spec: SceneSpec) -> np.ndarray:
 
 # --- the target -------------------------------------------------------------------------
 
-def _line(spec: SceneSpec) -> tuple[float, float]:
-    """(slope, intercept_px) of the target's straight line (the truth line)."""
-    slope = math.tan(math.radians(spec.angle_deg))
-    return slope, spec.steering_x_px - slope * spec.shape[0] / 2
+_MIN_TAPER_FACTOR = 0.15      # the far end of a tapering target keeps at least this much width
 
 
-def _centreline(spec: SceneSpec, r: np.ndarray) -> np.ndarray:
-    """Column of the drawn target's centre at rows ``r`` (float64, shape of ``r``): the
-    line plus the sag's bow over ``extent``."""
-    rows = spec.shape[0]
-    slope, intercept = _line(spec)
-    start, end = spec.extent[0] * rows, spec.extent[1] * rows
-    u = np.clip((r - start) / (end - start), 0.0, 1.0)
-    return slope * r + intercept + spec.sag_px * 4 * u * (1 - u)
+@dataclass(frozen=True)
+class _Line:
+    """A straight line of the frame in the contract's terms.
+
+    ``u = (sin a, cos a)`` and ``n = (cos a, -sin a)`` in (col, row) are its direction
+    (downwards for a near-vertical line, rightwards at 90 deg) and normal; every point
+    is ``C + cross_track_px * n + s * u`` with ``C = (cols / 2, rows / 2)`` and ``s``
+    its position along the line, px. ``extent_px`` is the length of the frame's
+    projection on ``u``, the unit of the spec's ``extent`` and ``gaps`` fractions.
+    """
+
+    cos_a: float
+    sin_a: float
+    cross_track_px: float
+    extent_px: float
 
 
-def _row_visibility(spec: SceneSpec) -> np.ndarray:
-    """How much of the target shows on each row, 0..1 (float32, (rows,)): the extent
-    minus the gaps, with soft edges except at the frame borders."""
-    rows = spec.shape[0]
-    r = np.arange(rows, dtype=np.float64)
+def _line(spec: SceneSpec) -> _Line:
+    """The target's straight line (the truth line)."""
+    rows, cols = spec.shape
+    a = math.radians(spec.angle_deg)
+    cos_a, sin_a = math.cos(a), math.sin(a)
+    cross = (spec.cross_track_px if spec.cross_track_px is not None
+             else (spec.steering_x_px - cols / 2) * cos_a)
+    return _Line(cos_a, sin_a, float(cross), rows * abs(cos_a) + cols * abs(sin_a))
+
+
+def _along_fraction(line: _Line, s: np.ndarray) -> np.ndarray:
+    """Position ``s`` along the line (px) as a fraction of the frame's extent along it, 0..1."""
+    return s / line.extent_px + 0.5
+
+
+def _visibility(spec: SceneSpec, line: _Line, t: np.ndarray) -> np.ndarray:
+    """How much of the target shows at along-fractions ``t``, 0..1 (float32, shape of
+    ``t``): the extent minus the gaps, with soft edges except at the frame borders."""
+    fade = _ROW_FADE_PX / line.extent_px
 
     def inside(a: float, b: float) -> np.ndarray:
-        lo = np.clip((r - a * rows) / _ROW_FADE_PX + 0.5, 0, 1) if a > 0 else 1.0
-        hi = np.clip((b * rows - r) / _ROW_FADE_PX + 0.5, 0, 1) if b < 1 else 1.0
-        return lo * hi * np.ones(rows)
+        lo = np.clip((t - a) / fade + 0.5, 0, 1) if a > 0 else 1.0
+        hi = np.clip((b - t) / fade + 0.5, 0, 1) if b < 1 else 1.0
+        return lo * hi * np.ones_like(t)
 
     vis = inside(*spec.extent)
     for gap in spec.gaps:
         vis = vis * (1 - inside(*gap))
-    return vis.astype(np.float32)
+    return np.asarray(vis, np.float32)
 
 
-def _band(spec: SceneSpec, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The pixels near the centreline that a cable or rope can cover.
+def _bow(spec: SceneSpec, line: _Line, s: np.ndarray) -> np.ndarray:
+    """The sag's perpendicular bow (px, along +n) at positions ``s`` along the line."""
+    start, end = spec.extent
+    u = np.clip((_along_fraction(line, s) - start) / (end - start), 0.0, 1.0)
+    return spec.sag_px * 4 * u * (1 - u)
 
-    Returns
-    -------
-    cols : int64 (rows, n) column of every band pixel (may lie outside the frame).
-    across : float32 (rows, n) signed distance of the pixel from the centreline across
-        the axis, px.
+
+def _width_factor(spec: SceneSpec, line: _Line, s: np.ndarray) -> np.ndarray:
+    """Perspective taper: the target's width at positions ``s`` along the line over
+    ``width_px`` (see ``SceneSpec.taper``)."""
+    row_offset = -line.cross_track_px * line.sin_a + s * line.cos_a      # row - rows / 2
+    return np.maximum(1.0 + spec.taper * row_offset / spec.shape[0], _MIN_TAPER_FACTOR)
+
+
+@dataclass(frozen=True)
+class _TargetAxes:
+    """Every pixel in the target's own coordinates (float32 arrays of ``spec.shape``).
+
+    across : signed distance from the drawn centreline (sag included) along +n, px.
+    along : position along the line, px (``s`` of :class:`_Line`).
+    half : the target's half width there (taper included), px.
+    visible : the visibility of that position, 0..1.
     """
-    cos_a = math.cos(math.radians(spec.angle_deg))
-    reach = math.ceil((0.55 * spec.width_px + 2 * _EDGE_PX) / cos_a) + 2
-    cols = np.round(centre).astype(np.int64)[:, None] + np.arange(-reach, reach + 1)[None, :]
-    return cols, ((cols - centre[:, None]) * cos_a).astype(np.float32)
+
+    across: np.ndarray
+    along: np.ndarray
+    half: np.ndarray
+    visible: np.ndarray
 
 
-def _paint_band(shape: tuple[int, int], cols: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Scatter band ``values`` (rows, n) at columns ``cols`` into a zero frame (float32 ``shape``)."""
-    pad = cols.shape[1]
-    canvas = np.zeros((shape[0], shape[1] + 2 * pad), np.float32)
-    np.put_along_axis(canvas, np.clip(cols + pad, 0, shape[1] + 2 * pad - 1), values, axis=1)
-    return canvas[:, pad:pad + shape[1]]
+def _target_axes(spec: SceneSpec, line: _Line) -> _TargetAxes:
+    """The target coordinates of every pixel (see :class:`_TargetAxes`)."""
+    rows, cols = spec.shape
+    dc = np.arange(cols, dtype=np.float32) - np.float32(cols / 2)
+    dr = np.arange(rows, dtype=np.float32) - np.float32(rows / 2)
+    cos_a, sin_a = np.float32(line.cos_a), np.float32(line.sin_a)
+    along = dc[None, :] * sin_a + dr[:, None] * cos_a
+    across = dc[None, :] * cos_a - dr[:, None] * sin_a - np.float32(line.cross_track_px)
+    if spec.sag_px:
+        across -= _bow(spec, line, along).astype(np.float32)
+    half = (np.float32(spec.width_px / 2) * _width_factor(spec, line, along)).astype(np.float32)
+    visible = _visibility(spec, line, _along_fraction(line, along))
+    return _TargetAxes(across, along, half, visible)
+
+
+def _scroll_along(spec: SceneSpec, line: _Line) -> float:
+    """How far the world has moved along the line under the camera, px."""
+    return spec.scroll_px[0] * line.cos_a + spec.scroll_px[1] * line.sin_a
 
 
 def _bar(across: np.ndarray, half_width: np.ndarray | float) -> np.ndarray:
@@ -554,72 +701,118 @@ def _bar(across: np.ndarray, half_width: np.ndarray | float) -> np.ndarray:
     return np.clip((half_width - np.abs(across)) / _EDGE_PX + 0.5, 0.0, 1.0)
 
 
-def _cable(spec: SceneSpec, centre: np.ndarray) -> np.ndarray:
+def _noise_along(seed: int, s: np.ndarray, cell: float) -> np.ndarray:
+    """Smooth 1-D noise in [-1, 1] at positions ``s`` (any shape, px), feature size ``cell`` px."""
+    lo, hi = math.floor(float(s.min())) - 1, math.ceil(float(s.max())) + 1
+    samples = _noise_1d(seed, lo, hi - lo + 1, cell)
+    return np.interp(s, np.arange(lo, hi + 1, dtype=np.float64), samples).astype(np.float32)
+
+
+def _cable(spec: SceneSpec, line: _Line, axes: _TargetAxes) -> np.ndarray:
     """Cable coverage x shading (float32 0..1, ``spec.shape``): a solid bar with rounder
     shading in spotlight and slow darkness changes along it (fouling)."""
-    cols, across = _band(spec, centre)
-    half = spec.width_px / 2
-    x2 = np.minimum((across / half) ** 2, 1.0)
+    x2 = np.minimum((axes.across / axes.half) ** 2, 1.0)
     shade = 0.55 + 0.45 * np.sqrt(1 - x2) if spec.lighting == "spotlight" else 1 - 0.2 * x2
-    fouling = 0.9 + 0.1 * _noise_1d(_layout_seed(spec) * 16 + 8, spec.scroll_px[0], spec.shape[0], 60.0)
-    return _paint_band(spec.shape, cols, _bar(across, half) * shade * fouling[:, None])
+    k = spec.shape[1] / 640
+    fouling = 0.9 + 0.1 * _noise_along(_layout_seed(spec) * 16 + 8, axes.along + _scroll_along(spec, line),
+                                       60.0 * k)
+    return _bar(axes.across, axes.half) * shade * fouling
 
 
-def _rope(spec: SceneSpec, centre: np.ndarray) -> np.ndarray:
+def _rope(spec: SceneSpec, line: _Line, axes: _TargetAxes) -> np.ndarray:
     """Rope coverage x shading (float32 0..1, ``spec.shape``): three twisted strands, i.e.
     diagonal grooves every 1.15 widths along the rope, each strand bulging slightly."""
-    angle = math.radians(spec.angle_deg)
-    cols, across = _band(spec, centre)
-    _, intercept = _line(spec)
-    rows = np.arange(spec.shape[0], dtype=np.float32)[:, None]
-    along = rows * math.cos(angle) + (cols - intercept) * math.sin(angle) + spec.scroll_px[0]
-    half = spec.width_px / 2
-    strand = 0.5 + 0.5 * np.cos((2 * math.pi / (1.15 * spec.width_px)) * (along - 0.9 * across))
-    x2 = np.minimum((across / half) ** 2, 1.0)
+    along = axes.along + np.float32(_scroll_along(spec, line))
+    width = 2 * axes.half
+    strand = 0.5 + 0.5 * np.cos((2 * math.pi / 1.15) * (along - 0.9 * axes.across) / width)
+    x2 = np.minimum((axes.across / axes.half) ** 2, 1.0)
     shade = (0.6 + 0.4 * np.sqrt(strand)) * (0.8 + 0.2 * np.sqrt(1 - x2))
-    return _paint_band(spec.shape, cols, _bar(across, half * (1 + 0.06 * strand)) * shade)
+    return _bar(axes.across, axes.half * (1 + 0.06 * strand)) * shade
 
 
-def _chain(spec: SceneSpec) -> np.ndarray:
+def _chain(spec: SceneSpec, line: _Line) -> np.ndarray:
     """Chain coverage (float32 0..1, ``spec.shape``): oval links alternately face-on (a
     ring with a hole) and edge-on (a narrow bar), proportioned like a studless chain
-    whose links are ``width_px`` wide; the links move along with ``scroll_px[0]``."""
-    rows = spec.shape[0]
+    whose links are ``width_px`` wide (tapering with the perspective); the links move
+    along the line with ``scroll_px``."""
     w = spec.width_px
-    wire = w / 3.6
-    half_len = 1.67 * w / 2
-    step_r = 1.11 * w * math.cos(math.radians(spec.angle_deg))     # link pitch, in rows
-    first = math.floor((spec.extent[0] * rows - half_len + spec.scroll_px[0]) / step_r)
-    last = math.ceil((spec.extent[1] * rows + half_len + spec.scroll_px[0]) / step_r)
+    step = 1.11 * w                                     # link pitch along the line
+    shift = _scroll_along(spec, line)
+    reach = line.extent_px / 2 + w
+    first, last = math.floor((-reach + shift) / step), math.ceil((reach + shift) / step)
     ks = np.arange(first, last + 1)
-    link_r = ks * step_r - spec.scroll_px[0]
-    link_c = _centreline(spec, link_r)
-    tangent = _centreline(spec, link_r + 0.5) - _centreline(spec, link_r - 0.5)
-    link_deg = 90.0 - np.degrees(np.arctan(tangent))
+    s = ks * step - shift
+    scale = _width_factor(spec, line, s)
+    offset = line.cross_track_px + _bow(spec, line, s)
+    link_c = spec.shape[1] / 2 + offset * line.cos_a + s * line.sin_a
+    link_r = spec.shape[0] / 2 - offset * line.sin_a + s * line.cos_a
+    slope_bow = _bow(spec, line, s + 0.5) - _bow(spec, line, s - 0.5)   # the bow turns the links
+    link_deg = np.degrees(np.arctan2(line.cos_a - slope_bow * line.sin_a, line.sin_a + slope_bow * line.cos_a))
     tone = 255 * (0.82 + 0.18 * _lattice(_layout_seed(spec) * 16 + 9, first, 0, ks.size, 1)[:, 0])
     mask = np.zeros(spec.shape, np.uint8)
 
     def oval(i: int, half_l: float, half_w: float, value: float) -> None:
         cv2.ellipse(mask, (round(link_c[i] * 16), round(link_r[i] * 16)),
-                    (round(half_l * 16), max(1, round(half_w * 16))), float(link_deg[i]),
+                    (max(1, round(half_l * 16)), max(1, round(half_w * 16))), float(link_deg[i]),
                     0, 360, value, -1, cv2.LINE_AA, 4)   # 4 fractional bits
 
-    for i in np.flatnonzero(ks % 2 == 0):          # face-on rings first, edge-on links through them
-        oval(i, half_len, w / 2, tone[i])
-        oval(i, half_len - wire, w / 2 - wire, 0)
-    for i in np.flatnonzero(ks % 2 == 1):
-        oval(i, half_len, 0.6 * wire, tone[i])
+    for parity, face_on in ((0, True), (1, False)):  # face-on rings first, edge-on links through them
+        for i in np.flatnonzero(ks % 2 == parity):
+            wi = w * scale[i]
+            wire, half_len = wi / 3.6, 1.67 * wi / 2
+            if face_on:
+                oval(i, half_len, wi / 2, tone[i])
+                oval(i, half_len - wire, wi / 2 - wire, 0)
+            else:
+                oval(i, half_len, 0.6 * wire, tone[i])
     return mask.astype(np.float32) * np.float32(1 / 255)
 
 
-def _target(spec: SceneSpec, centre: np.ndarray) -> np.ndarray:
-    """Target coverage x shading (float32 0..1, ``spec.shape``), hidden outside the
-    visible rows."""
-    if spec.target == "chain":
-        cover = _chain(spec)
+def _pipe(spec: SceneSpec, axes: _TargetAxes) -> np.ndarray:
+    """Pipe shading (float32, ``spec.shape``), in units of ``contrast`` towards the
+    target's polarity; it may be negative where the lit side passes the background.
+
+    A cylinder lit from one side at 45 deg (``pipe_lit_side``): natural light leaves
+    the shadowed half at full contrast and lifts the lit half by up to
+    ``2 * pipe_shading``; in spotlight the lit half is at full contrast and the
+    shadowed one sinks. Pale growth patches (``pipe_growth``) roughen the outline,
+    and a specular stripe runs along the lit side where there is no growth.
+    """
+    k = spec.shape[1] / 640
+    seed = _layout_seed(spec) * 16
+    growth = np.zeros(spec.shape, np.float32)
+    if spec.pipe_growth > 0:
+        cell = max(4.0, 0.5 * float(np.median(axes.half)))
+        field = _value_noise(seed + 11, spec.scroll_px, spec.shape, cell)
+        level = float(np.quantile(field[::4, ::4], 1 - spec.pipe_growth))   # covers about that fraction
+        growth = np.clip((field - level) * 2.5 + 0.5, 0.0, 1.0)
+    half = axes.half * (1 + 0.12 * growth)                          # growth sticks out a little
+    x = np.clip(axes.across / half, -1.0, 1.0) * np.float32(spec.pipe_lit_side)
+    lambert = np.maximum(0.0, 0.7071 * (x + np.sqrt(1 - x * x)))   # 1 at x = 0.71 on the lit side
+    if spec.lighting == "natural":
+        body = 1 - 2 * spec.pipe_shading * lambert
     else:
-        cover = (_cable if spec.target == "cable" else _rope)(spec, centre)
-    return cover * _row_visibility(spec)[:, None]
+        body = 1 - spec.pipe_shading * (1 - lambert)
+    texture = 0.12 * _value_noise(seed + 12, spec.scroll_px, spec.shape, 3.0 * k)
+    value = body * (1 - growth) + growth * (0.35 + texture)
+    if spec.pipe_specular > 0:
+        sign = -1.0 if spec.lighting == "natural" else 1.0
+        stripe = np.exp(-0.5 * ((x - 0.45) / 0.08) ** 2)
+        value += (sign * spec.pipe_specular / max(spec.contrast, 1e-6)) * stripe * (1 - growth)
+    return _bar(axes.across, half) * value
+
+
+def _target(spec: SceneSpec, line: _Line) -> np.ndarray:
+    """Target coverage x shading (float32, ``spec.shape``; 0..1 except a pipe's, see
+    :func:`_pipe`), hidden outside the visible part."""
+    axes = _target_axes(spec, line)
+    if spec.target == "chain":
+        cover = _chain(spec, line)
+    elif spec.target == "pipe":
+        cover = _pipe(spec, axes)
+    else:
+        cover = (_cable if spec.target == "cable" else _rope)(spec, line, axes)
+    return cover * axes.visible
 
 
 # --- distractors and water effects ------------------------------------------------------
@@ -656,7 +849,7 @@ def _fish(spec: SceneSpec) -> tuple[np.ndarray, np.ndarray]:
         side = np.array([-uy, ux]) * width * 0.55
         cv2.fillConvexPoly(canvas, np.round(np.stack([base, tip + side, tip - side]) * 16).astype(np.int32),
                            (amount, 1.0), cv2.LINE_8, 4)
-    canvas = cv2.GaussianBlur(canvas, (0, 0), 1.0)
+    canvas = cv2.GaussianBlur(canvas, (0, 0), scale)
     return canvas[..., 0], canvas[..., 1]
 
 
@@ -667,9 +860,9 @@ def _line_distractor(spec: SceneSpec) -> np.ndarray:
     other = dataclasses.replace(
         spec, target="cable", steering_x_px=spec.line_distractor_x_px,
         angle_deg=spec.line_distractor_angle_deg, width_px=spec.line_distractor_width_px,
-        sag_px=0.0, gaps=(), extent=spec.line_distractor_extent, line_distractor_x_px=None)
-    centre = _centreline(other, np.arange(spec.shape[0], dtype=np.float64))
-    return _target(other, centre) * np.float32(spec.line_distractor_contrast / _transmission(spec))
+        cross_track_px=None, taper=0.0, sag_px=0.0, gaps=(), extent=spec.line_distractor_extent,
+        line_distractor_x_px=None)
+    return _target(other, _line(other)) * np.float32(spec.line_distractor_contrast / _transmission(spec))
 
 
 def _haze(spec: SceneSpec) -> np.ndarray:
@@ -688,14 +881,15 @@ def _marine_snow(spec: SceneSpec) -> np.ndarray:
     rows, cols = spec.shape
     rng = _stream(_layout_seed(spec), 6)
     n = spec.marine_snow
-    y = (rng.uniform(0, rows, n) + rng.uniform(-4, 14, n) * spec.time_s) % (rows - 1)
-    x = (rng.uniform(0, cols, n) + rng.uniform(-8, 8, n) * spec.time_s) % (cols - 1)
-    sigma = 0.7
+    k = cols / 640
+    y = (rng.uniform(0, rows, n) + k * rng.uniform(-4, 14, n) * spec.time_s) % (rows - 1)
+    x = (rng.uniform(0, cols, n) + k * rng.uniform(-8, 8, n) * spec.time_s) % (cols - 1)
+    sigma = 0.7 * k                                # specks are 1-3 px at 640 columns
     amount = rng.uniform(12.0, 55.0, n) * np.where(rng.random(n) < 0.85, 1.0, -0.6) * (2 * math.pi * sigma ** 2)
     if spec.lighting == "spotlight":
         amount *= 0.3 + 1.5 * _spot_light(spec, y, x)
-    big = rng.random(n) < 0.3                      # larger specks: four splats 1.2 px apart
-    spread = np.array([[-0.6, -0.6], [-0.6, 0.6], [0.6, -0.6], [0.6, 0.6]])
+    big = rng.random(n) < 0.3                      # larger specks: four splats 1.2 px apart (at 640)
+    spread = 0.6 * k * np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]])
     y = np.concatenate([y[~big]] + [np.clip(y[big] + dy, 0, rows - 1.001) for dy, _ in spread])
     x = np.concatenate([x[~big]] + [np.clip(x[big] + dx, 0, cols - 1.001) for _, dx in spread])
     amount = np.concatenate([amount[~big]] + [amount[big] / 2.2] * 4)
@@ -709,7 +903,8 @@ def _marine_snow(spec: SceneSpec) -> np.ndarray:
 
 
 def _sensor_noise(spec: SceneSpec) -> np.ndarray:
-    """Gaussian sensor noise plus row-correlated noise of a third of it (float32, ``spec.shape``).
+    """Gaussian sensor noise (of grain ``noise_grain_px``) plus row-correlated noise of a
+    third of it (float32, ``spec.shape``).
 
     Drawn with OpenCV's generator for speed, which reseeds the calling thread's
     ``cv2.theRNG()`` from ``spec.seed``.
@@ -717,6 +912,9 @@ def _sensor_noise(spec: SceneSpec) -> np.ndarray:
     cv2.setRNGSeed(lattice_seed(spec.seed, 7, 0))
     noise = np.empty(spec.shape, np.float32)
     cv2.randn(noise, 0.0, float(spec.noise_sigma))
+    if spec.noise_grain_px > 0:
+        noise = cv2.GaussianBlur(noise, (0, 0), spec.noise_grain_px)
+        noise *= np.float32(spec.noise_sigma / max(float(noise.std()), 1e-6))   # the blur lowered it
     row = _stream(spec.seed, 7).standard_normal((spec.shape[0], 1), dtype=np.float32)
     return noise + row * np.float32(spec.noise_sigma / 3)
 
@@ -731,21 +929,28 @@ def _jpeg(gray: np.ndarray, quality: int) -> np.ndarray:
 
 # --- truth --------------------------------------------------------------------------------
 
+_TRUTH_STEP_PX = 0.5          # spacing of the points along the line that the truth is taken on
+
+
 def _conditions(spec: SceneSpec, has_target: bool) -> tuple[str, ...]:
     """Tags of what the frame shows: lighting, the drawn-for condition, present effects."""
     area = spec.shape[0] * spec.shape[1] / (480 * 640)
     present = {
         "gradient": spec.gradient >= 30,
         "vignette": spec.vignette >= 0.3,
-        "turbid": spec.backscatter >= 0.4 or spec.blur_px >= 2.0,
+        "turbid": spec.backscatter >= 0.4 or spec.blur_px >= 2.0 * spec.shape[1] / 640,
         "snow": spec.marine_snow >= 100 * area,
         "distractors": spec.dark_patches > 0 or spec.fish > 0 or spec.line_distractor_x_px is not None,
         "seafloor": spec.seafloor,
+        "ripples": spec.ripples > 0,
+        "patchy": spec.patches > 0,
         "jpeg": spec.jpeg_quality is not None,
         "gaps": has_target and (bool(spec.gaps) or spec.extent != (0.0, 1.0)),
         "sag": has_target and abs(spec.sag_px) >= 2.0,
         "chain": has_target and spec.target == "chain",
         "rope": has_target and spec.target == "rope",
+        "pipe": has_target and spec.target == "pipe",
+        "taper": has_target and abs(spec.taper) >= 0.1,
         "tilt_in": has_target and 10.0 <= abs(spec.angle_deg) <= SEARCH_RANGE_DEG,
         "tilt_out": has_target and abs(spec.angle_deg) > SEARCH_RANGE_DEG,
         "negative": not has_target,
@@ -754,20 +959,32 @@ def _conditions(spec: SceneSpec, has_target: bool) -> tuple[str, ...]:
     return tuple(dict.fromkeys(t for t in tags if t is not None))
 
 
-def _truth(spec: SceneSpec, centre: np.ndarray) -> SceneTruth:
-    """Ground truth. A row shows the target when it is visible there and its centre lies
-    inside the frame; the target is present when at least 5 % of the rows show it."""
+def _truth(spec: SceneSpec, line: _Line) -> SceneTruth:
+    """Ground truth, taken on points every 0.5 px along the straight line. A point shows
+    the target when it is visible there and lies inside the frame; the target is present
+    when at least 5 % of the frame's extent along the line shows it."""
     rows, cols = spec.shape
-    visible = np.zeros(rows, bool)
+    s = np.arange(-line.extent_px / 2, line.extent_px / 2 + _TRUTH_STEP_PX, _TRUTH_STEP_PX)
+    r = rows / 2 - line.cross_track_px * line.sin_a + s * line.cos_a
+    c = cols / 2 + line.cross_track_px * line.cos_a + s * line.sin_a
+    visible = np.zeros(s.size, bool)
     if spec.target != "none":
-        visible = (_row_visibility(spec) >= 0.5) & (centre >= 0) & (centre <= cols - 1)
-    has_target = bool(visible.sum() >= _MIN_VISIBLE_FRACTION * rows)
+        visible = ((_visibility(spec, line, _along_fraction(line, s)) >= 0.5)
+                   & (r >= 0) & (r <= rows - 1) & (c >= 0) & (c <= cols - 1))
+    has_target = bool(visible.sum() * _TRUTH_STEP_PX >= _MIN_VISIBLE_FRACTION * line.extent_px)
     conditions = _conditions(spec, has_target)
     if not has_target:
         return SceneTruth(False, False, spec.target, spec.lighting, None, None, None, None, None,
                           None, None, conditions)
-    slope, intercept = _line(spec)
-    r0, r1 = (float(r) for r in np.flatnonzero(visible)[[0, -1]])
+    horizontal = abs(line.cos_a) < 1e-9
+    slope = intercept = steering = None
+    if not horizontal:
+        slope = line.sin_a / line.cos_a
+        middle = (spec.steering_x_px if spec.cross_track_px is None
+                  else cols / 2 + line.cross_track_px / line.cos_a)
+        intercept = middle - slope * rows / 2
+        steering = float(middle) if 0 <= middle <= cols - 1 else None
+    first, last = np.flatnonzero(visible)[[0, -1]]
     return SceneTruth(
         has_target=True,
         in_range=abs(spec.angle_deg) <= SEARCH_RANGE_DEG,
@@ -777,10 +994,11 @@ def _truth(spec: SceneSpec, centre: np.ndarray) -> SceneTruth:
         angle_deg=float(spec.angle_deg),
         slope=slope,
         intercept_px=intercept,
-        steering_x_px=float(spec.steering_x_px),
+        steering_x_px=steering,
         width_px=float(spec.width_px),
-        ends_px=((r0, slope * r0 + intercept), (r1, slope * r1 + intercept)),
+        ends_px=((float(r[first]), float(c[first])), (float(r[last]), float(c[last]))),
         conditions=conditions,
+        cross_track_px=line.cross_track_px,
     )
 
 
@@ -802,16 +1020,18 @@ def render_scene(spec: SceneSpec) -> tuple[np.ndarray, SceneTruth]:
     image = _upsample(_background(spec), spec.shape)
     if spec.seafloor:
         image += _seafloor(spec) * illum
+    if spec.ripples or spec.patches:
+        image += _textured_floor(spec) * illum
     if spec.dark_patches:
         image += _dark_patches(spec) * illum
     if spec.line_distractor_x_px is not None:
         image += _line_distractor(spec) * illum
     fish, fish_cover = _fish(spec) if spec.fish else (0.0, 0.0)
-    centre = _centreline(spec, np.arange(spec.shape[0], dtype=np.float64))
+    line = _line(spec)
     t = _transmission(spec)
     if spec.target != "none":                 # drawn at contrast / t so that it is `contrast` after the veil
         sign = -1.0 if spec.lighting == "natural" else 1.0
-        image += _target(spec, centre) * (1.0 - fish_cover) * (illum * (sign * spec.contrast / t))
+        image += _target(spec, line) * (1.0 - fish_cover) * (illum * (sign * spec.contrast / t))
     image += fish * illum
     if t < 1.0:
         image = t * image + _upsample((1 - t) * _haze(spec), spec.shape)
@@ -824,14 +1044,14 @@ def render_scene(spec: SceneSpec) -> tuple[np.ndarray, SceneTruth]:
     gray = cv2.convertScaleAbs(np.maximum(image, 0.0, out=image))   # rounds and saturates to uint8
     if spec.jpeg_quality is not None:
         gray = _jpeg(gray, spec.jpeg_quality)
-    return gray, _truth(spec, centre)
+    return gray, _truth(spec, line)
 
 
 def peak_contrast(spec: SceneSpec) -> float:
     """Roughly how far the target's middle stands out after blur.
 
     The contrast of a bar of ``width_px`` under the total blur, less for a chain's open
-    links and a rope's grooves, times the light there in spotlight.
+    links, a rope's grooves and a pipe's lit half, times the light there in spotlight.
 
     Parameters
     ----------
@@ -844,8 +1064,10 @@ def peak_contrast(spec: SceneSpec) -> float:
     """
     sigma = math.hypot(_OPTICS_SIGMA_PX, spec.blur_px)
     peak = spec.contrast * math.erf(spec.width_px / (2 * math.sqrt(2) * sigma))
-    peak *= {"cable": 1.0, "chain": 0.7, "rope": 0.85, "none": 0.0}[spec.target]
+    peak *= {"cable": 1.0, "chain": 0.7, "rope": 0.85, "pipe": 0.9, "none": 0.0}[spec.target]
     if spec.lighting == "spotlight":
-        peak *= float(_spot_light(spec, np.float64(spec.shape[0] / 2), np.float64(spec.steering_x_px)))
+        line = _line(spec)
+        r = spec.shape[0] / 2 - line.cross_track_px * line.sin_a
+        c = spec.shape[1] / 2 + line.cross_track_px * line.cos_a
+        peak *= float(_spot_light(spec, np.float64(r), np.float64(c)))
     return peak
-

@@ -196,7 +196,7 @@ def test_json_round_trip():
 
 
 def test_bad_specs_are_rejected():
-    for bad in (dict(target="pipe"), dict(lighting="moon"), dict(extent=(0.6, 0.2)),
+    for bad in (dict(target="tube"), dict(lighting="moon"), dict(extent=(0.6, 0.2)),
                 dict(backscatter=1.5), dict(gaps=((0.5, 0.4),)), dict(shape=(8, 8))):
         with pytest.raises(ValueError):
             SceneSpec(**bad)
