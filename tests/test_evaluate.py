@@ -305,3 +305,153 @@ def test_clips_come_from_files_when_bundled_and_are_regenerated_otherwise(tmp_pa
     assert len(list(clip_frames(sources[bundled], tmp_path))) == 3
     first_gray, first_truth = next(iter(clip_frames(sources[missing], tmp_path)))
     assert first_gray.shape == (480, 640) and first_truth.has_target
+
+
+# --- the field set: segment scoring at any orientation, grouping, seed splits --------------
+
+from types import SimpleNamespace  # noqa: E402
+
+from cabletrack.detector.baseline import rho_theta_to_contract  # noqa: E402
+from cabletrack.detector.report import field_targets, format_field_table  # noqa: E402
+from cabletrack.detector.scoring import (MIN_SEGMENT_OVERLAP, FieldReport, LineGeometry,  # noqa: E402
+                                         angle_difference_deg, field_method_report, score_field_frame,
+                                         segment_errors, truth_line)
+
+
+def test_angle_difference_wraps_at_90():
+    assert angle_difference_deg(89.0, -89.0) == pytest.approx(-2.0)
+    assert angle_difference_deg(-89.0, 89.0) == pytest.approx(2.0)
+    assert angle_difference_deg(90.0, 0.0) == pytest.approx(-90.0)
+    assert angle_difference_deg(10.0, -20.0) == pytest.approx(30.0)
+
+
+def _answer(angle_deg, cross_track_px, ends_px=None, reliable=True):
+    """A detection with just the fields scoring reads."""
+    return SimpleNamespace(found=True, reliable=reliable, angle_deg=angle_deg, cross_track_px=cross_track_px,
+                           steering_x_px=None, ends_px=ends_px)
+
+
+class _Fixed:
+    def __init__(self, answer):
+        self.answer = answer
+
+    def detect(self, gray, polarity=None):
+        return self.answer
+
+
+def test_segment_scoring_follows_the_line_through_the_wrap_at_90():
+    shape = (480, 640)
+    gray, truth = render_scene(SceneSpec(angle_deg=89.0, cross_track_px=40.0, seed=1))
+    true = truth_line(truth, shape)
+    # the same line reported at -89.5 deg: its normal has flipped, so its cross track is about -40
+    same = segment_errors(LineGeometry(-89.5, -40.0, None), true, shape)
+    assert same.angle_error_deg == pytest.approx(1.5)
+    assert same.cross_track_error_px == pytest.approx(0.0, abs=1e-9)
+    assert same.line_error_px < 0.02 * 640 and same.overlap == 1.0
+    # +40 at -89.5 deg is the mirror image across the centre: 80 px away
+    mirror = segment_errors(LineGeometry(-89.5, 40.0, None), true, shape)
+    assert mirror.cross_track_error_px == pytest.approx(80.0) and mirror.line_error_px > 70
+    hit = score_field_frame(_Fixed(_answer(-89.5, -40.0)), gray, truth, "field", {"tilt_band": "any"})
+    assert hit.kind == POSITIVE and hit.hit and hit.segment_hit
+    miss = score_field_frame(_Fixed(_answer(-89.5, 40.0)), gray, truth, "field", {"tilt_band": "any"})
+    assert not miss.hit and miss.groups == {"tilt_band": "any"}
+
+
+def test_segment_hit_needs_reliable_close_and_overlapping():
+    gray, truth = render_scene(SceneSpec(angle_deg=30.0, cross_track_px=-20.0, seed=2))
+    (r0, c0), (r1, c1) = truth.ends_px
+    middle = ((r0 + r1) / 2, (c0 + c1) / 2)
+    tolerance = HIT_TOLERANCE_FRACTION * 640
+
+    def outcome(angle, cross, ends=truth.ends_px, reliable=True):
+        return score_field_frame(_Fixed(_answer(angle, cross, ends, reliable)), gray, truth, "field", {})
+    assert outcome(30.0, -20.0).hit
+    assert outcome(30.0, -20.0 + 0.8 * tolerance).hit
+    assert not outcome(30.0, -20.0 + 1.2 * tolerance).hit          # offset beyond the tolerance
+    assert not outcome(33.0, -20.0).hit                            # ends swing beyond it
+    assert not outcome(30.0, -20.0, reliable=False).hit
+    short = outcome(30.0, -20.0, ends=(truth.ends_px[0], middle))
+    assert short.overlap == pytest.approx(0.5, abs=0.01) and short.hit == (short.overlap >= MIN_SEGMENT_OVERLAP)
+    assert not outcome(30.0, -20.0, ends=(truth.ends_px[0], (r0 + 0.3 * (r1 - r0), c0 + 0.3 * (c1 - c0)))).hit
+    negative_gray, negative = render_scene(SceneSpec(target="none", seed=3))
+    false = score_field_frame(_Fixed(_answer(0.0, 0.0)), negative_gray, negative, "field_negatives", {})
+    assert false.kind == NEGATIVE and false.reliable and not false.hit
+
+
+@pytest.mark.parametrize("theta_deg", [0.0, 20.0, 89.0, 90.0, 91.0, 135.0, 179.0])
+def test_rho_theta_to_contract_puts_the_line_on_opencvs_line(theta_deg):
+    shape = (480, 640)
+    theta = math.radians(theta_deg)
+    rho = 150.0
+    angle, cross = rho_theta_to_contract(rho, theta, shape)
+    assert -90.0 < angle <= 90.0
+    a = math.radians(angle)
+    for s in (-100.0, 0.0, 100.0):   # points of the contract's line lie on OpenCV's
+        c = 320 + cross * math.cos(a) + s * math.sin(a)
+        r = 240 - cross * math.sin(a) + s * math.cos(a)
+        assert c * math.cos(theta) + r * math.sin(theta) == pytest.approx(rho, abs=1e-9)
+
+
+@pytest.mark.parametrize("angle, cross", [(90.0, 60.0), (-60.0, -40.0), (45.0, 30.0)])
+def test_any_orientation_baseline_finds_a_tilted_or_flat_line(angle, cross):
+    gray, truth = render_scene(SceneSpec(angle_deg=angle, cross_track_px=cross, width_px=6.0,
+                                         contrast=50.0, seed=3))
+    outcome = score_field_frame(OpenCVBaseline("noise", angle_max_deg=90.0), gray, truth, "field", {})
+    assert outcome.hit, outcome
+    narrow = OpenCVBaseline("noise").detect(gray)
+    assert not narrow.found or abs(narrow.angle_deg) <= 25.0 + 1e-6
+
+
+def _field_outcome(kind, hit, groups):
+    return FrameOutcome("field", ("natural",), kind, True, hit or kind == NEGATIVE, None, 1.0, 12.8, 1.0,
+                        segment_hit=hit if kind == POSITIVE else None, groups=groups)
+
+
+def test_field_report_groups_by_each_dimension_and_resolution_band():
+    outcomes = [
+        _field_outcome(POSITIVE, True, {"resolution": "640x480", "tilt_band": "+-25", "target": "pipe",
+                                        "background": "ripples"}),
+        _field_outcome(POSITIVE, False, {"resolution": "640x480", "tilt_band": "any", "target": "pipe",
+                                         "background": "water"}),
+        _field_outcome(POSITIVE, True, {"resolution": "1920x1080", "tilt_band": "any", "target": "cable",
+                                        "background": "ripples"}),
+        _field_outcome(NEGATIVE, None, {"resolution": "1920x1080", "target": "none", "background": "ripples"}),
+    ]
+    m = field_method_report("default", outcomes)
+    assert m.overall.n_positives == 3 and m.overall.hit_rate == pytest.approx(2 / 3)
+    assert m.by_group["target"]["pipe"].hit_rate == pytest.approx(0.5)
+    assert m.by_group["background"]["ripples"].n_positives == 2
+    assert m.by_group["background"]["ripples"].n_negatives == 1
+    assert m.by_group["background"]["ripples"].n_false_reliable == 1
+    assert set(m.by_group["tilt_band"]) == {"+-25", "any"}      # negatives have no band
+    assert m.by_resolution_band["640x480"]["any"].hit_rate == 0.0
+    assert m.by_resolution_band["1920x1080"]["any"].hit_rate == 1.0
+    assert m.by_resolution_band["1920x1080"]["+-25"].n_positives == 0
+    report = FieldReport("tuning", 3, 1, ["640x480", "1920x1080"], [m])
+    verdicts = field_targets(report)
+    assert verdicts["640x480 +-25"] is True and verdicts["640x480 any"] is False
+    assert verdicts["1280x720 any"] is None and verdicts["false_reliable"] is False
+    text = format_field_table(report)
+    for phrase in ("tuning seeds", "hit rate by resolution and tilt band", "640x480 any", "hit rate by target",
+                   "false reliable by background", "1/1 (1.000)", "MISSED"):
+        assert phrase in text
+
+
+def test_main_field_quick_json_reports_every_group_on_the_chosen_split(capsys):
+    assert evaluate.main(["--field", "--split", "tuning", "--n", "9", "--negatives", "4",
+                          "--resolutions", "640x480", "1280x720", "1920x1080",
+                          "--candidate", "wide:width_max_px=60,background_window_px=241", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["split"] == "tuning" and data["n_cases"] == 9 and data["n_negatives"] == 4
+    assert [m["name"] for m in data["methods"]] == ["default", "wide", "opencv"]
+    for m in data["methods"]:
+        assert m["n_positives"] == 9 and m["n_negatives"] == 4
+        bands = m["by_resolution_band"]
+        assert set(bands) == {"640x480", "1280x720", "1920x1080"}
+        assert all(set(b) == {"+-25", "+-60", "any"} and all(s["n_positives"] == 1 for s in b.values())
+                   for b in bands.values())
+        assert sum(s["n_negatives"] for s in m["by_group"]["background"].values()) == 4
+    with pytest.raises(SystemExit):
+        evaluate.main(["--field", "--candidate", "bad:no_such_param=1"])
+    with pytest.raises(SystemExit):
+        evaluate.main(["--field", "--split", "holdout"])

@@ -8,6 +8,7 @@ import math
 from collections import Counter
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -298,3 +299,193 @@ def test_sample_scenarios_are_the_bundled_clips():
     assert set(SAMPLE_SCENARIOS) < set(VIDEO_SCENARIOS)
     bundled = Path(__file__).resolve().parent.parent / "sample_videos"
     assert {p.stem for p in bundled.glob("*.mp4")} == set(SAMPLE_SCENARIOS)
+
+
+# --- any orientation, pipes, taper, textured floors (issue 12) ----------------------------
+
+def profile_across(gray: np.ndarray, truth, s: float, half_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gray levels sampled along the truth line's normal n = (cos a, -sin a), at position
+    ``s`` along the line from its point nearest the centre; returns (offsets, levels)."""
+    rows, cols = gray.shape
+    a = math.radians(truth.angle_deg)
+    offsets = np.arange(-half_px, half_px + 1, dtype=np.float64)
+    d = truth.cross_track_px + offsets
+    c = cols / 2 + d * math.cos(a) + s * math.sin(a)
+    r = rows / 2 - d * math.sin(a) + s * math.cos(a)
+    levels = cv2.remap(gray.astype(np.float32), c.astype(np.float32)[None, :], r.astype(np.float32)[None, :],
+                       cv2.INTER_LINEAR)[0]
+    return offsets, levels
+
+
+def dark_centre(offsets: np.ndarray, levels: np.ndarray) -> float:
+    """Middle of the outer edges of the dark body: offsets whose level lies 12 gray
+    levels below the profile's two ends."""
+    background = (np.median(levels[:8]) + np.median(levels[-8:])) / 2
+    inside = offsets[levels < background - 12]
+    return (inside.min() + inside.max()) / 2
+
+
+@pytest.mark.parametrize("angle, cross", [(0.0, 40.0), (35.0, -60.0), (-70.0, 25.0), (90.0, 50.0), (-89.5, -30.0)])
+@pytest.mark.parametrize("target", ["cable", "pipe"])
+def test_target_centre_line_is_where_the_truth_says_at_any_angle(target, angle, cross):
+    width = 48.0 if target == "pipe" else 8.0
+    spec = SceneSpec(target=target, angle_deg=angle, cross_track_px=cross, width_px=width, contrast=50.0,
+                     pipe_shading=0.3, pipe_specular=25.0, noise_sigma=1.0, seed=4)
+    gray, truth = render_scene(spec)
+    assert truth.angle_deg == angle and truth.cross_track_px == cross
+    for s in (-120.0, 0.0, 120.0):
+        offsets, levels = profile_across(gray, truth, s, int(width) + 20)
+        assert abs(dark_centre(offsets, levels)) <= 1.5, (s, levels)
+
+
+def test_pipe_is_half_lit_half_shadowed_with_a_specular_stripe():
+    spec = SceneSpec(target="pipe", angle_deg=20.0, cross_track_px=0.0, width_px=60.0, contrast=50.0,
+                     pipe_shading=0.5, pipe_lit_side=1, pipe_specular=30.0, noise_sigma=0.5, seed=1)
+    gray, truth = render_scene(spec)
+    offsets, levels = profile_across(gray, truth, 0.0, 50)
+    background = np.median(levels[:10])
+    depth = background - levels
+    lit, shadow = depth[(offsets > 5) & (offsets < 28)], depth[(offsets < -5) & (offsets > -28)]
+    assert shadow.mean() > 35 and lit.mean() < 0.5 * shadow.mean()
+    lit_side = (offsets > 0) & (offsets < 30)
+    stripe = offsets[lit_side][np.argmax(levels[lit_side])]
+    assert 8 <= stripe <= 22 and levels.max() > background     # the glint, on the lit half
+    flipped, t2 = render_scene(dataclasses.replace(spec, pipe_lit_side=-1))
+    _, levels2 = profile_across(flipped, t2, 0.0, 50)
+
+    def relief(values):   # less the background's own slope across the profile
+        return values - np.interp(offsets, [offsets[0], offsets[-1]], [values[:10].mean(), values[-10:].mean()])
+    assert np.abs(relief(levels2)[::-1] - relief(levels)).mean() < 1.5   # the other side lit: a mirror image
+
+
+def test_pipe_growth_roughens_it_and_covers_about_its_share():
+    plain = SceneSpec(target="pipe", width_px=60.0, contrast=50.0, pipe_shading=0.0, noise_sigma=0.5, seed=2)
+    grown = dataclasses.replace(plain, pipe_growth=0.3)
+    a, _ = render_scene(plain)
+    b, _ = render_scene(grown)
+    body = np.abs(np.arange(COLS) - 320) < 24
+    changed = np.abs(a[:, body].astype(float) - b[:, body]) > 10
+    assert 0.12 < changed.mean() < 0.5
+
+
+def test_taper_narrows_a_receding_target_towards_the_top():
+    spec = SceneSpec(target="cable", width_px=30.0, taper=0.6, contrast=60.0, noise_sigma=0.5, seed=3)
+    gray, truth = render_scene(spec)
+    level = np.median(gray[:, :100]) - 25
+    top = np.mean([sum(dark_runs(gray[r].astype(float), level)) for r in range(20, 40)])
+    bottom = np.mean([sum(dark_runs(gray[r].astype(float), level)) for r in range(440, 460)])
+    expect = lambda r: 30.0 * (1 + 0.6 * (r - ROWS / 2) / ROWS)       # noqa: E731
+    assert top == pytest.approx(expect(30), abs=2.5) and bottom == pytest.approx(expect(450), abs=2.5)
+    assert truth.width_px == 30.0 and "taper" in truth.conditions
+
+
+def test_truth_geometry_follows_the_contract():
+    # near vertical, right of centre: positive cross track; steering where it meets the middle row
+    _, t = render_scene(SceneSpec(angle_deg=10.0, cross_track_px=50.0))
+    assert t.steering_x_px == pytest.approx(COLS / 2 + 50 / math.cos(math.radians(10)))
+    assert t.slope == pytest.approx(math.tan(math.radians(10)))
+    assert t.slope * ROWS / 2 + t.intercept_px == pytest.approx(t.steering_x_px)
+    # the steering form gives the same line
+    _, same = render_scene(SceneSpec(angle_deg=10.0, steering_x_px=t.steering_x_px))
+    assert same.cross_track_px == pytest.approx(50.0)
+    assert np.allclose(same.ends_px, t.ends_px)
+    # horizontal: no slope, no steering; the segment spans the width at row rows/2 - d
+    _, flat = render_scene(SceneSpec(angle_deg=90.0, cross_track_px=80.0))
+    assert flat.slope is None and flat.intercept_px is None and flat.steering_x_px is None
+    (r0, c0), (r1, c1) = flat.ends_px
+    assert r0 == pytest.approx(ROWS / 2 - 80) and r1 == pytest.approx(ROWS / 2 - 80)
+    assert (c0, c1) == pytest.approx((0.0, COLS - 1), abs=0.6)
+    # steep, crossing the middle row outside the frame: steering None, still present
+    _, off = render_scene(SceneSpec(angle_deg=70.0, cross_track_px=150.0))
+    assert off.has_target and off.steering_x_px is None
+    for (r, c) in off.ends_px:
+        assert -0.01 <= r <= ROWS - 1 + 0.01 and -0.01 <= c <= COLS - 1 + 0.01
+        a = math.radians(70.0)
+        assert (c - COLS / 2) * math.cos(a) - (r - ROWS / 2) * math.sin(a) == pytest.approx(150.0)
+    # the visible segment stops at the extent and the gaps' outer edges along the line
+    _, cut = render_scene(SceneSpec(angle_deg=90.0, cross_track_px=0.0, extent=(0.25, 0.75)))
+    assert cut.ends_px[0][1] == pytest.approx(0.25 * COLS, abs=1.5)
+    assert cut.ends_px[1][1] == pytest.approx(0.75 * COLS, abs=1.5)
+    with pytest.raises(ValueError, match="cross_track_px"):
+        SceneSpec(angle_deg=90.0)
+    with pytest.raises(ValueError, match="angle_deg"):
+        SceneSpec(angle_deg=-90.0, cross_track_px=0.0)
+
+
+@pytest.mark.parametrize("angle, period", [(30.0, 32.0), (-75.0, 18.0), (90.0, 50.0)])
+def test_ripples_repeat_at_their_period_across_their_crests(angle, period):
+    gray, truth = render_scene(SceneSpec(target="none", ripples=15.0, ripple_period_px=period,
+                                         ripple_angle_deg=angle, noise_sigma=0.5, seed=6))
+    spectrum = np.abs(np.fft.fft2(gray.astype(float) - gray.mean()))
+    fy, fx = np.meshgrid(np.fft.fftfreq(ROWS), np.fft.fftfreq(COLS), indexing="ij")
+    spectrum[np.hypot(fx, fy) < 1 / 120] = 0                   # not the slow background
+    k = np.unravel_index(np.argmax(spectrum), spectrum.shape)
+    assert 1 / math.hypot(fx[k], fy[k]) == pytest.approx(period, rel=0.12)
+    # the wave vector points along the crests' normal n = (cos a, -sin a) in (col, row)
+    wave_deg = math.degrees(math.atan2(-fy[k], fx[k]))
+    assert abs((wave_deg - angle + 90) % 180 - 90) <= 6
+    assert "ripples" in truth.conditions and not truth.has_target
+
+
+def test_patchy_floor_is_low_frequency_and_strong():
+    gray, truth = render_scene(SceneSpec(target="none", patches=20.0, patch_size_px=150.0, seed=8))
+    smooth = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 12)
+    assert smooth.std() > 10                          # big patches survive a 12 px blur
+    assert not truth.has_target and {"patchy", "negative"} <= set(truth.conditions)
+
+
+def test_sizes_scale_with_the_frame_width():
+    """The same view at 1920 columns, area-averaged to 640, matches the 640 render."""
+    small = SceneSpec(target="rope", angle_deg=25.0, cross_track_px=30.0, width_px=10.0, blur_px=1.0,
+                      marine_snow=60, noise_sigma=0.0, seafloor=True, seafloor_top=0.0, layout_seed=5)
+    k = 3
+    big = dataclasses.replace(small, shape=(ROWS * k, COLS * k), cross_track_px=30.0 * k, width_px=10.0 * k,
+                              blur_px=1.0 * k, marine_snow=60)
+    a, _ = render_scene(small)
+    b, _ = render_scene(big)
+    b_small = cv2.resize(b, (COLS, ROWS), interpolation=cv2.INTER_AREA).astype(float)
+    # same layout, same sizes: the down-scaled frame correlates with the native one
+    assert np.corrcoef(a.ravel().astype(float), b_small.ravel())[0, 1] > 0.9
+    # the target's width at the middle row is the same fraction of the frame
+    level = np.median(a[ROWS // 2]) - 12
+    assert abs(sum(dark_runs(b_small[ROWS // 2], level)) - sum(dark_runs(a[ROWS // 2].astype(float), level))) <= 3
+
+
+# --- the field set -------------------------------------------------------------------------
+
+def test_field_cases_are_balanced_reproducible_and_split():
+    from cabletrack.detector.sampling import (BACKGROUNDS, FIELD_TARGETS, TILT_BANDS, WIDTH_FRACTIONS,
+                                              field_cases, field_negative_cases)
+    cases = field_cases(144, "tuning")
+    assert cases[:20] == field_cases(20, "tuning")
+    cells = Counter((c.resolution, c.tilt_band, c.target, c.background) for c in cases)
+    assert len(cells) == 3 * len(TILT_BANDS) * len(FIELD_TARGETS) * len(BACKGROUNDS) and set(cells.values()) == {1}
+    assert Counter(c.resolution for c in cases[:9]) == {"640x480": 3, "1280x720": 3, "1920x1080": 3}
+    report = field_cases(144, "report")
+    assert not {c.spec.seed for c in cases} & {c.spec.seed for c in report}
+    negatives = field_negative_cases(24, "tuning")
+    assert not {c.spec.seed for c in negatives} & {c.spec.seed for c in field_negative_cases(24, "report")}
+    assert all(c.spec.target == "none" and c.tilt_band is None and "tilt_band" not in c.groups() for c in negatives)
+    assert {c.background for c in negatives} == set(BACKGROUNDS)
+    alone = [c.spec for c in negatives if c.background in ("ripples", "patchy")]
+    assert alone and all(s.dark_patches == 0 and s.line_distractor_x_px is None for s in alone)
+    for c in cases:
+        s = c.spec
+        rows, cols = s.shape
+        assert f"{cols}x{rows}" == c.resolution
+        assert -TILT_BANDS[c.tilt_band] <= s.angle_deg <= TILT_BANDS[c.tilt_band] and -90 < s.angle_deg <= 90
+        low, high = WIDTH_FRACTIONS[c.target]
+        assert low * cols <= s.width_px <= high * cols
+        assert s.blur_px <= 1.4 * cols / 640 + 1e-9
+        if c.background == "ripples":
+            assert s.ripples > 0 and 12 * cols / 640 <= s.ripple_period_px <= 60 * cols / 640
+    with pytest.raises(ValueError, match="split"):
+        field_cases(3, "holdout")
+
+
+def test_every_field_case_shows_its_target():
+    from cabletrack.detector.sampling import field_cases
+    for c in field_cases(48, "report", resolutions=("640x480",)):
+        _, truth = render_scene(c.spec)
+        assert truth.has_target and truth.target == c.target
+        assert truth.cross_track_px == pytest.approx(c.spec.cross_track_px)
