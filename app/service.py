@@ -15,6 +15,7 @@ from urllib.parse import quote
 
 import psutil
 
+from cabletrack.app.calibration import LatestFrame, calibrate
 from cabletrack.app.limits import FALLBACK_FRAME_SHAPE, accumulator_errors, open_bounded
 from cabletrack.app.params_store import ParamsStore, PresetStore
 from cabletrack.app.pipeline import Pipeline
@@ -50,6 +51,7 @@ class Service:
                                                                   max_pixels=settings.max_image_pixels),
                                  track_priors=settings.track_priors)
         self.stream = StreamHub(settings.jpeg_quality)
+        self.latest_frame = LatestFrame()  # the frame a calibration click lands on
         self.rerun: RerunSink | None = None
         self.web_assets = WebViewerAssets(settings.data_dir / "cache")
         self.extra_urls: dict[str, str] = {}  # e.g. {"viser_url": ...}, set by UIs that start later
@@ -67,14 +69,15 @@ class Service:
                                recordings_dir=s.recordings_dir, min_free_mb=s.record_min_free_mb,
                                jpeg_quality=s.jpeg_quality, cors_origins=self._cors_origins(),
                                max_frames=s.sink_queue_frames)
-        for sink in (self.stream, self.rerun):
+        for sink in (self.stream, self.rerun, self.latest_frame):
             self.add_sink(sink)
         if s.udp_target is not None:
             self.add_sink(UdpSink(s.udp_target, max_frames=s.sink_queue_frames))
         self._unsubscribe = self.store.subscribe(self.rerun.notify)
         self.rerun.notify(self.store.state)
         panel = start_panel(PanelParts(settings=s, store=self.store, presets=self.presets, samples=self.samples,
-                                       source=self.pipeline, rerun=self.rerun, add_sink=self.add_sink))
+                                       source=self.pipeline, rerun=self.rerun, add_sink=self.add_sink,
+                                       params_errors=self.params_errors))
         if panel is not None:  # None (logged) on a host it cannot protect
             self.extra_urls["viser_url"] = panel.url
         if s.record is not None:
@@ -121,6 +124,11 @@ class Service:
         """Why ``params`` cannot run on the current source's frames, one ``(field, problem)`` each."""
         (rows, cols), whose = self.frame_shape()
         return accumulator_errors(params, rows, cols, whose)
+
+    def calibrate(self, x_px: float, y_px: float) -> dict[str, Any]:
+        """Params proposed from the target at ``(x_px, y_px)`` of the newest frame, with a preview,
+        as JSON (see ``app/calibration.py``); raises ``CalibrationError``."""
+        return calibrate(self.latest_frame.result, x_px, y_px, self.store.state, self.params_errors).to_dict()
 
     def _check_params(self, current: DetectorParams, proposed: DetectorParams) -> list[tuple[str, str]]:
         # A change that leaves the accumulator as it is (a lighting call, say) must go through

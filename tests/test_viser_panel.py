@@ -15,15 +15,16 @@ from collections.abc import Callable, Iterator
 from urllib.parse import urlparse
 
 import msgspec
+import numpy as np
 import pytest
 import viser
 import zstandard
 from websockets.sync.client import ClientConnection, connect
 
 from cabletrack.app.settings import Settings
-from cabletrack.app.sinks.viser_panel import refusal
+from cabletrack.app.sinks.viser_panel import FRAME_NODE, frame_click_px, frame_point_world, frame_rotation, refusal
 from cabletrack.detector.params import FIELD_NAMES
-from conftest import SAMPLE_CLIP, ServerProcess, free_port
+from conftest import SAMPLE_CLIP, ServerProcess, free_port, sample_truth
 
 HEADER_BYTES = 16
 CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -8.0, 5.0], "fov": 1.0,
@@ -201,3 +202,63 @@ def test_panel_refuses_hosts_it_cannot_protect():
     assert refusal(Settings(host="localhost")) is None
     assert "no authentication" in refusal(Settings(host="0.0.0.0"))
     assert "no authentication" in refusal(Settings(host="192.168.1.20", token="secret"))
+
+
+def test_a_click_on_the_frame_proposes_and_confirm_applies(server, client):
+    """Params set wrong; a click on the cable in the 3-D view's frame (a SceneNodeClickMessage whose
+    ray hits the frame node at the cable) proposes params and shows them; confirm applies them."""
+    server.client.post("/api/presets/default/apply").raise_for_status()  # earlier tests moved row_step
+    wrong = server.client.patch("/api/params", json={"polarity": "bright", "width_max_px": 4,
+                                                     "background_window_px": 9}).json()
+    server.wait_for(lambda: server.steering()["params_version"] == wrong["version"], what="a frame with them")
+    server.client.post("/api/source/control", json={"action": "pause"}).raise_for_status()
+    controls = client.controls()
+    steering = server.steering()
+    truth = sample_truth()[steering["source_frame"]]
+    shape = tuple(steering["frame_shape"])
+    time.sleep(0.3)  # the panel's next tick puts the held frame on the frame node
+    point = frame_point_world(truth["steering_x_px"], shape[0] / 2, shape)
+    toward = frame_rotation() @ np.array([0.0, 0.0, 1.0])  # the node's normal, away from its face
+    client.send({"type": "SceneNodeClickMessage", "name": FRAME_NODE, "instance_index": None,
+                 "ray_origin": [float(v) for v in point - 10 * toward], "ray_direction": [float(v) for v in toward],
+                 "screen_pos": [0.5, 0.5], "modifier": None, "owner": ""})
+    confirm_uuid = controls["confirm calibration"]["uuid"]
+    proposed = client.wait_for(lambda m: m["type"] == "GuiUpdateMessage"
+                               and "Proposal" in str(m["updates"].get("content", "")), what="the proposal text")
+    assert "| polarity | bright | **dark** |" in proposed["updates"]["content"], proposed["updates"]["content"]
+    assert "preview **reliable**" in proposed["updates"]["content"]
+    assert params(server)["version"] == wrong["version"], "applied before confirm"
+    client.wait_for(lambda m: m["type"] == "GuiUpdateMessage" and m["uuid"] == confirm_uuid
+                    and m["updates"].get("disabled") is False, what="the confirm button enabled")
+
+    client.set_value(controls["confirm calibration"], True)
+    state = server.wait_for(lambda: (p := params(server))["version"] > wrong["version"] and p,
+                            what="the confirmed calibration")
+    assert (state["source"], state["params"]["polarity"]) == ("viser", "dark")
+    assert state["params"]["width_max_px"] > 4
+    client.wait_for(pushed_value(controls["polarity"]["uuid"], "dark"), what="the polarity control at dark")
+    server.client.post("/api/source/control", json={"action": "resume"}).raise_for_status()
+    truths = sample_truth()
+    seen: dict[int, dict] = {}
+
+    def twenty_frames():
+        s = server.steering()
+        if s["params_version"] == state["version"]:
+            seen[s["frame_index"]] = s
+        return len(seen) >= 20
+    server.wait_for(twenty_frames, what="20 frames with the calibrated params")
+    right = [s["reliable"] and abs(s["steering_x_px"] - truths[s["source_frame"]]["steering_x_px"]) < 8
+             for s in seen.values()]
+    assert sum(right) >= 18, f"{sum(right)}/20 frames reliable and on the cable"
+    server.client.post("/api/presets/default/apply").raise_for_status()
+
+
+def test_a_frame_click_maps_to_the_frame_px_it_hit():
+    shape = (480, 640)
+    for x, y in ((0.5, 0.5), (320.0, 240.0), (639.0, 10.0)):
+        point = frame_point_world(x, y, shape)
+        toward = frame_rotation() @ np.array([0.0, 0.0, 1.0])
+        assert frame_click_px(tuple(point - 3 * toward), tuple(toward), shape) == pytest.approx((x, y))
+    toward = frame_rotation() @ np.array([0.0, 0.0, 1.0])
+    beside = frame_point_world(700.0, 240.0, shape)  # right of the frame
+    assert frame_click_px(tuple(beside - 3 * toward), tuple(toward), shape) is None

@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import pytest
 
-from conftest import ROOT, SAMPLE_CLIP, ServerProcess
+from conftest import ROOT, SAMPLE_CLIP, ServerProcess, sample_truth
 
 pytestmark = pytest.mark.browser
 CHROMIUM = Path("/usr/bin/chromium")
@@ -165,6 +165,77 @@ def test_screenshot(page):
     SCREENSHOT.parent.mkdir(exist_ok=True)
     page.screenshot(path=str(SCREENSHOT), full_page=True)
     assert SCREENSHOT.stat().st_size > 50_000
+
+
+def test_click_to_calibrate_makes_a_wrongly_tuned_line_reliable(page, server):
+    """Params set wrong (bright polarity, runs of at most 4 px): the operator clicks the cable in the
+    frame, reads the proposal and its preview, confirms, and the line is reliable again."""
+    wrong = server.client.patch("/api/params", json={"polarity": "bright", "width_max_px": 4,
+                                                     "background_window_px": 9}).json()
+    assert sum(s["reliable"] for s in frames_after(server, wrong["version"], 8)) <= 2
+    server.client.post("/api/source/control", json={"action": "pause"}).raise_for_status()
+    steering = server.steering()
+    truth = sample_truth()[steering["source_frame"]]
+    rows, cols = steering["frame_shape"]
+    page.wait_for_function(f"() => document.getElementById('video').naturalWidth === {cols}")
+    box = page.locator("#overlay").bounding_box()
+    scale = min(box["width"] / cols, box["height"] / rows)
+    left, top = (box["width"] - cols * scale) / 2, (box["height"] - rows * scale) / 2
+    page.locator("#overlay").click(position={"x": left + truth["steering_x_px"] * scale,
+                                             "y": top + rows / 2 * scale})
+
+    confirm = page.locator("#calibrate-confirm")
+    page.wait_for_function("() => !document.getElementById('calibrate-confirm').disabled")
+    assert page.locator("#calibrate-error").is_hidden()
+    status = page.locator("#calibrate-status").inner_text()
+    assert "dark target" in status and "Preview: line reliable" in status, status
+    assert page.locator("[data-calibrated=polarity] td").nth(2).inner_text() == "dark"
+    assert int(page.locator("[data-calibrated=width_max_px] td").nth(2).inner_text().split()[0]) > 4
+    assert server.client.get("/api/params").json()["version"] == wrong["version"], "applied before confirm"
+    # The preview line is drawn over the frame, in the preview colour.
+    drawn = page.evaluate("""() => {
+        const c = document.getElementById('overlay');
+        const data = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+        let n = 0;
+        for (let i = 0; i < data.length; i += 4) if (data[i] < 40 && data[i + 1] > 200 && data[i + 2] > 230) n++;
+        return n; }""")
+    assert drawn > 200, f"{drawn} preview-coloured pixels on the overlay"
+
+    confirm.click()
+    applied = server.wait_for(lambda: (p := server.client.get("/api/params").json())["version"] > wrong["version"]
+                              and p, what="the confirmed calibration in /api/params")
+    assert (applied["source"], applied["params"]["polarity"]) == ("ui", "dark")
+    assert applied["params"]["width_max_px"] > 4
+    page.wait_for_function("() => document.querySelector('[data-param=polarity][value=dark]').checked")
+    page.wait_for_function("() => document.getElementById('calibrate-status').textContent.startsWith('Applied')")
+    server.client.post("/api/source/control", json={"action": "resume"}).raise_for_status()
+    frames = frames_after(server, applied["version"], 20)
+    truths = sample_truth()
+    right = [s["reliable"] and abs(s["steering_x_px"] - truths[s["source_frame"]]["steering_x_px"]) < 8
+             for s in frames]
+    assert sum(right) >= 18, f"{sum(right)}/20 frames reliable and on the cable"
+    page.wait_for_function("() => document.getElementById('reliable-light').textContent === 'RELIABLE'")
+
+
+def test_a_click_off_the_target_shows_the_servers_reason(page, server):
+    steering = server.wait_for(lambda: (s := server.steering())["frame_index"] is not None and s, what="a frame")
+    truth = sample_truth()[steering["source_frame"]]
+    rows, cols = steering["frame_shape"]
+    box = page.locator("#overlay").bounding_box()
+    scale = min(box["width"] / cols, box["height"] / rows)
+    x = (truth["steering_x_px"] + cols / 2) % cols
+    page.locator("#overlay").click(position={"x": (box["width"] - cols * scale) / 2 + x * scale,
+                                             "y": (box["height"] - rows * scale) / 2 + rows / 2 * scale})
+    error = page.locator("#calibrate-error")
+    error.wait_for(state="visible")
+    assert "no target under the click" in error.inner_text()
+    assert page.locator("#calibrate-confirm").is_disabled()
+
+
+def test_width_limits_say_what_they_mean_in_input_px(page):
+    page.wait_for_function("() => document.getElementById('param-width_max_px-unit').textContent.includes('px')")
+    # The sample clip is 640 px wide, the default processing width 640: the two units agree.
+    assert "processing px = input px" in page.locator("#param-width_max_px-unit").inner_text()
 
 
 def test_dead_source_then_dead_server_show_the_banner(page, server):

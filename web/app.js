@@ -2,7 +2,7 @@
 
 import { api, getToken, setToken } from "./api.js";
 import { ParamsPanel } from "./params.js";
-import { drawGauge, drawHeatmap, drawHistogram, drawTimings, TIMING_SERIES } from "./plots.js";
+import { drawGauge, drawHeatmap, drawHistogram, drawOverlay, drawTimings, TIMING_SERIES } from "./plots.js";
 
 const STALE_AFTER_MS = 1000;     // no frame for this long: the steering must not be trusted
 const SOURCE_POLL_MS = 1000;
@@ -26,7 +26,11 @@ const view = {
   source: null,
   refreshingParams: false,
   recording: null,
+  calibration: null,   // the POST /api/calibrate answer on show, until confirmed or discarded
 };
+// Fields the calibration proposes, in the order the proposal table lists them.
+const CALIBRATED = ["polarity", "width_min_px", "width_max_px", "background_window_px", "contrast_min_gray",
+  "angle_max_deg", "threshold_mode"];
 
 function showError(id, err) {
   const node = $(id);
@@ -94,6 +98,8 @@ function draw() {
   $("steer-offset").textContent = fmt(f.steering_offset, 2, true);
   $("steer-angle").textContent = f.angle_deg == null ? "–" : `${fmt(f.angle_deg, 1, true)}°`;
   $("steer-x").textContent = f.steering_x_px == null ? "–" : `${fmt(f.steering_x_px, 0)} px`;
+  $("steer-cross").textContent = f.cross_track_px == null ? "–" : `${fmt(f.cross_track_px, 0, true)} px`;
+  if (f.frame_shape) params.setFrameShape(f.frame_shape);
   drawGauge($("gauge"), f.steering_offset, f.angle_deg, f.reliable && !isStale());
   $("votes").textContent = `${f.votes ?? "–"} / ${f.total_points ?? "–"}`;
   $("vote-fraction").textContent = fmt(f.vote_fraction, 2);
@@ -101,10 +107,10 @@ function draw() {
   $("rows-used").textContent = f.rows_used ?? "–";
   $("rows-bypassed").textContent = f.rows_bypassed ?? "–";
   $("polarity-used").textContent = f.polarity_used ?? "–";
-  const peak = drawHeatmap($("heatmap"), f.accumulator, f.slopes_deg, f.intercepts_px);
+  const peak = drawHeatmap($("heatmap"), f.accumulator, f.angles_deg, f.offsets_px);
   $("peak-label").textContent = peak
-    ? `peak (ring): ${fmt(peak.angleDeg, 1, true)}° at ${fmt(peak.interceptPx, 0)} px, ${peak.votes} votes`
-      + (f.found ? ` · fitted line ${fmt(f.angle_deg, 1, true)}° at ${fmt(f.intercept_px, 0)} px` : " · no line")
+    ? `peak (ring): ${fmt(peak.angleDeg, 1, true)}° at ${fmt(peak.offsetPx, 0, true)} px, ${peak.votes} votes`
+      + (f.found ? ` · fitted line ${fmt(f.angle_deg, 1, true)}° at ${fmt(f.cross_track_px, 0, true)} px` : " · no line")
     : "The server does not send the accumulator yet (the WebSocket message lacks it).";
   drawHistogram($("histogram"), f.histogram, f.threshold);
   drawTimings($("timings"), view.history);
@@ -266,12 +272,95 @@ async function detectUpload(file) {
     out.textContent = [
       `${file.name}: ${d.image_shape[1]}×${d.image_shape[0]} px`,
       d.found ? `line found, ${d.reliable ? "reliable" : "NOT reliable"}` : "no line found",
-      `offset ${fmt(d.steering_offset, 2, true)} · angle ${fmt(d.angle_deg, 1, true)}° · x ${fmt(d.steering_x_px, 0)} px`,
+      `offset ${fmt(d.steering_offset, 2, true)} · angle ${fmt(d.angle_deg, 1, true)}° · x ${fmt(d.steering_x_px, 0)} px`
+        + ` · cross-track ${fmt(d.cross_track_px, 0, true)} px`,
       `votes ${d.votes} / ${d.total_points} · threshold ${fmt(d.threshold, 0)} · polarity ${d.polarity_used}`,
     ].join("\n");
   } catch (err) {
     out.classList.add("error");
     out.textContent = `${file.name}: ${err.message}`;
+  }
+}
+
+// --- click to calibrate -----------------------------------------------------------------------
+
+// The frame px under a click on the displayed image (object-fit: contain letterboxes it), or null
+// outside the picture.
+function framePosition(event) {
+  const image = $("video");
+  const [cols, rows] = [image.naturalWidth, image.naturalHeight];
+  if (!cols || !rows) return null;
+  const box = image.getBoundingClientRect();
+  const scale = Math.min(box.width / cols, box.height / rows);
+  const x = (event.clientX - box.left - (box.width - cols * scale) / 2) / scale;
+  const y = (event.clientY - box.top - (box.height - rows * scale) / 2) / scale;
+  return x >= 0 && y >= 0 && x < cols && y < rows ? { x, y } : null;
+}
+
+// "12 px (≈ 36 input px)": a px-valued param in processing px, with its meaning in the input frame.
+function pxWithInput(name, value, proposal) {
+  const scale = proposal.measured.processing_scale;
+  return name.endsWith("_px") && scale !== 1 ? `${value} px (≈ ${Math.round(value / scale)} input px)` : `${value}`;
+}
+
+function showCalibration(proposal) {
+  view.calibration = proposal;
+  drawOverlay($("overlay"), proposal);
+  const busy = proposal === null;
+  $("calibrate-confirm").disabled = busy;
+  $("calibrate-cancel").disabled = busy;
+  $("calibrate-table").hidden = busy;
+  $("calibrate-explanation").hidden = busy;
+  if (busy) return;
+  const m = proposal.measured;
+  const p = proposal.preview;
+  $("calibrate-status").textContent = `Frame ${proposal.frame_index}: ${m.polarity} target at ${fmt(m.angle_deg, 1, true)}°, `
+    + `${fmt(m.width_input_px[0], 0)}–${fmt(m.width_input_px[1], 0)} input px wide `
+    + `(${fmt(m.width_processing_px[0], 0)}–${fmt(m.width_processing_px[1], 0)} processing px), `
+    + `contrast ${fmt(m.contrast_gray, 0)}. Preview: `
+    + (p.found ? `line ${p.reliable ? "reliable" : "NOT reliable"}` : "no line")
+    + (proposal.current.reliable ? " (the live params were reliable on this frame too)." : " (the live params were not).");
+  $("calibrate-table").tBodies[0].replaceChildren(...CALIBRATED.map((name) => {
+    const row = document.createElement("tr");
+    const changed = name in proposal.changes;
+    row.className = changed ? "changed" : "";
+    row.dataset.calibrated = name;
+    for (const text of [name, pxWithInput(name, params.value(name), proposal),
+      pxWithInput(name, proposal.params[name], proposal)]) {
+      const cell = document.createElement("td");
+      cell.textContent = text;
+      row.append(cell);
+    }
+    return row;
+  }));
+  $("calibrate-explanation").textContent = proposal.explanation;
+}
+
+async function calibrateAt(position) {
+  showError("calibrate-error", null);
+  $("calibrate-status").textContent = `Measuring the target at (${position.x.toFixed(0)}, ${position.y.toFixed(0)})…`;
+  try {
+    showCalibration(await api("POST", "/calibrate", { x: position.x, y: position.y }));
+  } catch (err) {
+    showCalibration(null);
+    $("calibrate-status").textContent = "No proposal.";
+    showError("calibrate-error", err);
+  }
+}
+
+// Confirming is an ordinary params change (PATCH /api/params): validated, versioned, echoed to every UI.
+async function confirmCalibration() {
+  const proposal = view.calibration;
+  if (!proposal) return;
+  try {
+    const state = await api("PATCH", "/params?source=ui", proposal.changes);
+    params.clearErrors();
+    params.apply(state);
+    showCalibration(null);
+    $("calibrate-status").textContent = `Applied as params v${state.version}: `
+      + (Object.entries(proposal.changes).map(([k, v]) => `${k}=${v}`).join(", ") || "no change was needed");
+  } catch (err) {
+    showError("calibrate-error", err);
   }
 }
 
@@ -321,6 +410,16 @@ function wire() {
       showError("rec-error", err);
     }
   });
+  $("overlay").addEventListener("click", (event) => {
+    const position = framePosition(event);
+    if (position) calibrateAt(position);
+  });
+  $("calibrate-confirm").addEventListener("click", confirmCalibration);
+  $("calibrate-cancel").addEventListener("click", () => {
+    showCalibration(null);
+    $("calibrate-status").textContent = "Discarded; the params are unchanged.";
+  });
+  window.addEventListener("resize", () => drawOverlay($("overlay"), view.calibration));
   $("preset-select").addEventListener("change", onPresetSelected);
   $("preset-apply").addEventListener("click", () => applyPreset($("preset-select").value));
   $("reset-paper").addEventListener("click", () => applyPreset("paper"));

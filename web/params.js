@@ -6,12 +6,23 @@ import { api, ApiError } from "./api.js";
 const DEBOUNCE_MS = 200;
 // Folders as in the viser panel; a field not listed here still gets a control under "Other".
 const GROUPS = [
+  ["Frame", ["processing_width_px"]],
   ["Features", ["polarity", "threshold_mode", "threshold_rows", "background_window_px", "contrast_min_gray",
     "contrast_noise_k", "width_min_px", "width_max_px", "gap_max_px", "drop_edge_runs", "noisy_row_max_points",
     "row_step"]],
   ["Hough", ["angle_max_deg", "angle_step_deg", "intercept_bin_px", "intercept_window_bins", "refine"]],
   ["Reliability", ["min_votes", "min_vote_fraction", "min_peak_margin", "min_line_score"]],
 ];
+
+// Sizes in px of the processing frame (frames wider than processing_width_px are downscaled to it):
+// each control also shows what its value means in the input frame.
+const PROCESSING_PX = ["background_window_px", "width_min_px", "width_max_px", "gap_max_px", "intercept_bin_px"];
+
+// Processing px per input px for a frame `cols` wide under `params`.
+export function processingScale(params, cols) {
+  const width = params?.processing_width_px;
+  return width == null || !cols || cols <= width ? 1 : width / cols;
+}
 
 // A slider step of about a thousandth of the range, rounded to a power of ten.
 function floatStep(spec) {
@@ -39,6 +50,32 @@ export class ParamsPanel {
     this.timer = null;
     this.inflight = null;
     this.version = null;
+    this.params = null;      // the server's params as last applied
+    this.frameShape = null;  // [rows, cols] of the live frames, for the input-px notes
+  }
+
+  value(name) {
+    return this.params?.[name];
+  }
+
+  setFrameShape(shape) {
+    if (this.frameShape && this.frameShape[0] === shape[0] && this.frameShape[1] === shape[1]) return;
+    this.frameShape = shape;
+    this.showInputPx();
+  }
+
+  // The note under each processing-px control: its value in input px at the live frame's size.
+  showInputPx() {
+    const cols = this.frameShape?.[1];
+    const scale = processingScale(this.params, cols);
+    for (const name of PROCESSING_PX) {
+      const control = this.controls[name];
+      if (!control) continue;
+      const value = Number(control.current());
+      control.unit.textContent = !cols ? "processing px"
+        : scale === 1 ? `processing px = input px (frames ${cols} px wide run at native size)`
+          : `processing px · ≈ ${Math.round(value / scale)} input px in the ${cols} px wide input frame`;
+    }
   }
 
   async build() {
@@ -63,8 +100,9 @@ export class ParamsPanel {
     const described = `${id}-help ${id}-error`;
     const row = el("div", { class: "param", dataset: { row: spec.name } });
     const label = () => el("label", { for: id }, spec.name);
-    const send = (value) => this.queue(spec.name, value);
+    const send = (value) => { this.queue(spec.name, value); if (PROCESSING_PX.includes(spec.name)) this.showInputPx(); };
     let set;
+    let current = () => this.params?.[spec.name];
 
     if (spec.type === "choice") {
       const options = el("div", { class: "segmented", role: "radiogroup", "aria-labelledby": `${id}-label` });
@@ -108,14 +146,16 @@ export class ParamsPanel {
       row.append(el("div", { class: "param-head" }, label(), box),
         slider,
         ...(off ? [el("span", { class: "param-check" }, off, el("label", { for: off.id }, "off (none)"))] : []));
+      current = () => box.value;
       set = (value) => {
         const isNull = value === null;
         if (off) { off.checked = isNull; slider.disabled = box.disabled = isNull; }
         if (!isNull) { slider.value = value; box.value = value; }
       };
     }
-    row.append(error, help);
-    this.controls[spec.name] = { set, error, row };
+    const unit = el("p", { class: "field-unit", id: `${id}-unit` });
+    row.append(...(PROCESSING_PX.includes(spec.name) ? [unit] : []), error, help);
+    this.controls[spec.name] = { set, error, row, unit, current };
     return row;
   }
 
@@ -170,11 +210,13 @@ export class ParamsPanel {
   // Show the server's params, except fields with an edit not yet sent (the operator's hand wins).
   apply(state) {
     this.version = state.version;
+    this.params = state.params;
     for (const [name, value] of Object.entries(state.params)) {
       const control = this.controls[name];
       if (!control || name in this.pending) continue;
       if (!control.row.classList.contains("invalid")) control.set(value);
     }
+    this.showInputPx();
     this.onState(state);
   }
 

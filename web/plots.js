@@ -4,6 +4,7 @@ const FONT = "13px system-ui, sans-serif";
 const AXIS = "#c8d0da";
 const GRID = "#2c3440";
 const THRESHOLD = "#ff5c5c";
+const PREVIEW = "#00e5ff";
 
 // Size the backing store to the element's CSS size, so text stays sharp on any screen.
 function fit(canvas) {
@@ -58,8 +59,10 @@ function roundUp(v) {
   return [1, 2, 5, 10].map((m) => m * power).find((s) => s >= v);
 }
 
-// accumulator: n_slopes rows of n_intercepts vote counts; slopesDeg / interceptsPx are its axes.
-export function drawHeatmap(canvas, accumulator, slopesDeg, interceptsPx) {
+// accumulator: n_angles rows of n_offsets vote counts over the whole line space; anglesDeg (ascending,
+// degrees from vertical in (-90, 90]) and offsetsPx (signed cross-track offset from the frame centre,
+// input px) are its axes.
+export function drawHeatmap(canvas, accumulator, anglesDeg, offsetsPx) {
   if (!accumulator || !accumulator.length) {
     message(canvas, "not sent by the server yet");
     return null;
@@ -93,23 +96,23 @@ export function drawHeatmap(canvas, accumulator, slopesDeg, interceptsPx) {
   ctx.drawImage(cells, left, top, plotW, plotH);
 
   // Axes: cell centres are evenly spaced, so value -> position is linear between the end cells.
-  const yOf = (deg) => top + ((deg - slopesDeg[0]) / (slopesDeg[rows - 1] - slopesDeg[0] || 1) * (rows - 1) + 0.5) * plotH / rows;
-  const xOf = (px) => left + ((px - interceptsPx[0]) / (interceptsPx[cols - 1] - interceptsPx[0] || 1) * (cols - 1) + 0.5) * plotW / cols;
+  const yOf = (deg) => top + ((deg - anglesDeg[0]) / (anglesDeg[rows - 1] - anglesDeg[0] || 1) * (rows - 1) + 0.5) * plotH / rows;
+  const xOf = (px) => left + ((px - offsetsPx[0]) / (offsetsPx[cols - 1] - offsetsPx[0] || 1) * (cols - 1) + 0.5) * plotW / cols;
   ctx.fillStyle = AXIS;
   ctx.strokeStyle = AXIS;
   ctx.textAlign = "right";
   ctx.textBaseline = "middle";
-  for (const deg of ticks(Math.min(slopesDeg[0], slopesDeg[rows - 1]), Math.max(slopesDeg[0], slopesDeg[rows - 1]), 4)) {
+  for (const deg of ticks(anglesDeg[0], anglesDeg[rows - 1], 4)) {
     ctx.fillText(`${deg > 0 ? "+" : ""}${deg}°`, left - 6, yOf(deg));
     ctx.fillRect(left - 4, Math.round(yOf(deg)), 4, 1);
   }
   ctx.textAlign = "center";
   ctx.textBaseline = "top";
-  for (const px of ticks(interceptsPx[0], interceptsPx[cols - 1], 5)) {
+  for (const px of ticks(offsetsPx[0], offsetsPx[cols - 1], 5)) {
     ctx.fillText(`${px}`, xOf(px), top + plotH + 4);
     ctx.fillRect(Math.round(xOf(px)), top + plotH, 1, 4);
   }
-  ctx.fillText("intercept at the top row, px", left + plotW / 2, top + plotH + 19);
+  ctx.fillText("cross-track offset from the frame centre, px", left + plotW / 2, top + plotH + 19);
   ctx.save();
   ctx.translate(12, top + plotH / 2);
   ctx.rotate(-Math.PI / 2);
@@ -145,7 +148,7 @@ export function drawHeatmap(canvas, accumulator, slopesDeg, interceptsPx) {
     ctx.moveTo(x, y + 10); ctx.lineTo(x, y + 15);
     ctx.stroke();
   }
-  return { votes: peak, angleDeg: slopesDeg[peakRow], interceptPx: interceptsPx[peakCol] };
+  return { votes: peak, angleDeg: anglesDeg[peakRow], offsetPx: offsetsPx[peakCol] };
 }
 
 export function drawHistogram(canvas, histogram, thresholdGray) {
@@ -259,4 +262,80 @@ export function drawTimings(canvas, history) {
     });
     ctx.stroke();
   }
+}
+
+// Where the line at angleDeg from vertical, crossTrackPx from the frame centre, meets the frame's
+// edges: [[col, row], [col, row]], or null when it misses the frame. Any orientation: the line is
+// P = C + crossTrackPx * n + t * d with n = (cos a, -sin a) and d = (sin a, cos a) in (col, row).
+export function lineInFrame(angleDeg, crossTrackPx, rows, cols) {
+  const a = (angleDeg * Math.PI) / 180;
+  const [nc, nr] = [Math.cos(a), -Math.sin(a)];
+  const [dc, dr] = [Math.sin(a), Math.cos(a)];
+  const [pc, pr] = [cols / 2 + crossTrackPx * nc, rows / 2 + crossTrackPx * nr];
+  // Clip t to the frame box in each coordinate (Liang-Barsky).
+  let lo = -Infinity, hi = Infinity;
+  for (const [p, d, max] of [[pc, dc, cols], [pr, dr, rows]]) {
+    if (Math.abs(d) < 1e-12) {
+      if (p < 0 || p > max) return null;
+      continue;
+    }
+    const [t0, t1] = [(0 - p) / d, (max - p) / d];
+    lo = Math.max(lo, Math.min(t0, t1));
+    hi = Math.min(hi, Math.max(t0, t1));
+  }
+  if (lo > hi) return null;
+  return [[pc + lo * dc, pr + lo * dr], [pc + hi * dc, pr + hi * dr]];
+}
+
+// The calibration overlay on the live frame: the click, the measured target centre and the preview
+// line with its ends, in the frame's own px mapped onto the displayed (object-fit: contain) image.
+// calibration: the POST /api/calibrate response, or null to clear.
+export function drawOverlay(canvas, calibration) {
+  const { ctx, width, height } = fit(canvas);
+  if (!calibration) return;
+  const [rows, cols] = calibration.frame_shape;
+  const scale = Math.min(width / cols, height / rows);
+  const [ox, oy] = [(width - cols * scale) / 2, (height - rows * scale) / 2];
+  const at = (c, r) => [ox + c * scale, oy + r * scale];
+  const p = calibration.preview;
+  ctx.lineWidth = 3;
+  ctx.strokeStyle = PREVIEW;
+  ctx.fillStyle = PREVIEW;
+  if (p.found && p.angle_deg != null && p.cross_track_px != null) {
+    const ends = lineInFrame(p.angle_deg, p.cross_track_px, rows, cols);
+    if (ends) {
+      ctx.setLineDash([10, 6]);
+      ctx.beginPath();
+      ctx.moveTo(...at(...ends[0]));
+      ctx.lineTo(...at(...ends[1]));
+      ctx.stroke();
+      ctx.setLineDash([]);
+    }
+  }
+  for (const [r, c] of p.ends_px || []) {
+    ctx.beginPath();
+    ctx.arc(...at(c, r), 7, 0, 2 * Math.PI);
+    ctx.stroke();
+  }
+  const [cr, cc] = calibration.measured.centre_px;
+  const [mx, my] = at(cc, cr);
+  ctx.lineWidth = 2;
+  ctx.beginPath();
+  ctx.moveTo(mx - 12, my); ctx.lineTo(mx + 12, my);
+  ctx.moveTo(mx, my - 12); ctx.lineTo(mx, my + 12);
+  ctx.stroke();
+  const [kx, ky] = at(calibration.x, calibration.y);
+  ctx.strokeStyle = "#ffffff";
+  ctx.beginPath();
+  ctx.arc(kx, ky, 4, 0, 2 * Math.PI);
+  ctx.stroke();
+  ctx.font = "bold 15px system-ui, sans-serif";
+  ctx.textAlign = "left";
+  ctx.textBaseline = "top";
+  const label = `preview: ${p.found ? (p.reliable ? "reliable" : "NOT reliable") : "no line"}`
+    + (p.found ? ` · ${p.angle_deg >= 0 ? "+" : ""}${p.angle_deg.toFixed(1)}°` : "");
+  ctx.fillStyle = "rgba(0, 0, 0, 0.6)";
+  ctx.fillRect(ox + 6, oy + 6, ctx.measureText(label).width + 12, 24);
+  ctx.fillStyle = PREVIEW;
+  ctx.fillText(label, ox + 12, oy + 10);
 }

@@ -266,3 +266,45 @@ class RerunInfo(BaseModel):
 
 class ErrorBody(BaseModel):
     detail: Any
+
+
+class CalibrateRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    x: float = Field(description="Column of the click on the current live frame, input-frame px", allow_inf_nan=False)
+    y: float = Field(description="Row of the click on the current live frame, input-frame px", allow_inf_nan=False)
+
+
+class CalibrationMeasured(BaseModel):
+    polarity: Literal["dark", "bright", "auto"] = Field(description="auto: darker on one side of the axis, "
+                                                                    "brighter on the other (a half-lit pipe)")
+    angle_deg: float = Field(description="Local direction of the target through the click, from vertical")
+    centre_px: list[float] = Field(description="[row, col] of the target's centre nearest the click, input px")
+    width_input_px: list[float] = Field(description="[narrowest, widest] width across the axis, input px")
+    width_processing_px: list[float] = Field(description="The same in processing px (the units of the params)")
+    run_processing_px: list[float] = Field(description="[shortest, longest] run along the scan lines, processing px")
+    contrast_gray: float
+    background_gray: float
+    noise_gray: float
+    processing_scale: float = Field(description="Processing px per input px")
+
+
+class CalibrationPreview(DetectionFields):
+    """The detection JSON; fields beyond the common ones pass through."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class CalibrateResponse(BaseModel):
+    frame_index: int = Field(description="The frame the click was measured on")
+    source_frame: int
+    frame_shape: list[int] = Field(description="[rows, cols] of that frame")
+    x: float
+    y: float
+    base_version: int = Field(description="Params version the proposal changes")
+    changes: dict[str, Any] = Field(description="The proposal: fields to change and their values")
+    params: DetectorParamsModel  # type: ignore[valid-type]
+    explanation: str
+    measured: CalibrationMeasured
+    preview: CalibrationPreview = Field(description="Detection on the same frame with the proposed params")
+    current: CalibrationPreview = Field(description="Detection on the same frame with the live params")
+    confirm: dict[str, Any] = Field(description="How to apply it: PATCH /api/params with `changes` as the body")

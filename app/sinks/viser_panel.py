@@ -1,6 +1,11 @@
 """The viser tuning panel: a control for every detector parameter, presets, source and
 recording controls, the live frame, the Hough accumulator as an image and as a 3-D height
-field, and readouts.
+field, readouts, and click to calibrate.
+
+The live frame stands in the 3-D scene, beside the height field, so that it can be clicked:
+a click on the target proposes params (``app/calibration.py``), the frame then holds still
+with the preview detection drawn on it, and the Calibrate folder's confirm button applies the
+proposal to the params store (or discard drops it).
 
 Threads. viser runs control callbacks on its thread pool and its own event loop. The
 callbacks only mark a parameter as edited and wake this sink's thread, which reads the
@@ -18,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -30,6 +36,7 @@ import numpy as np
 import viser
 from viser import _messages as viser_messages
 
+from cabletrack.app.calibration import Proposal, calibrate
 from cabletrack.app.params_store import ParamsError, ParamsState, ParamsStore, PresetStore
 from cabletrack.app.results import FrameResult
 from cabletrack.app.samples import SampleClips
@@ -68,10 +75,18 @@ IMAGE_PERIOD_S = 1 / 20       # live frame and heatmap: about 20 fps at most
 HEIGHT_FIELD_PERIOD_S = 0.25  # the 3-D mesh is the heaviest message: 4 per second
 READOUT_PERIOD_S = 0.25
 HEATMAP_UPSCALE = 4           # accumulator cells are a few px wide; nearest-neighbour keeps them crisp
-PX_PER_SCENE_UNIT = 100.0     # height field x: intercept, from the frame centre
-DEG_PER_SCENE_UNIT = 5.0      # height field y: line angle
+HALF_COLS_SCENE_UNITS = 3.0   # height field x: cross-track offset, half the frame's width to this
+ANGLE_90_SCENE_UNITS = 5.0    # height field y: angle from vertical, 90 deg to this
 PEAK_HEIGHT_UNITS = 3.0       # height field z: votes, scaled to the frame's own peak
 MESH_RGB = (25, 95, 205)
+# The clickable live frame: upright left of the height field, facing the initial camera. Its
+# node turns image x (columns) to world +x and image y (rows, down) to world -z.
+FRAME_NODE = "/calibrate/frame"
+FRAME_WIDTH_UNITS = 8.0
+FRAME_CENTRE = (-8.0, 0.0, 3.5)
+FRAME_WXYZ = (math.cos(-math.pi / 4), math.sin(-math.pi / 4), 0.0, 0.0)
+CALIBRATE_HINT = ("**Click to calibrate:** click the cable, rope or pipe in the frame (3-D view). The frame "
+                  "then holds still with the preview line; confirm below to apply the proposal.")
 
 
 def refusal(settings: Settings) -> str | None:
@@ -105,6 +120,7 @@ class PanelParts:
     source: SourceControls
     rerun: RerunSink                          # recording start/stop and the active recording
     add_sink: Callable[[QueuedSink], None]    # starts the panel and feeds it frames
+    params_errors: Callable[[DetectorParams], list[tuple[str, str]]]  # why the service would refuse params
 
 
 def start_panel(parts: PanelParts) -> ViserPanel | None:
@@ -119,19 +135,22 @@ def start_panel(parts: PanelParts) -> ViserPanel | None:
     return panel
 
 
-def height_field_faces(n_slopes: int, n_intercepts: int) -> np.ndarray:
-    """Two triangles per accumulator cell, for vertices laid out row-major (slope, intercept)."""
-    index = np.arange(n_slopes * n_intercepts).reshape(n_slopes, n_intercepts)
+def height_field_faces(n_angles: int, n_offsets: int) -> np.ndarray:
+    """Two triangles per accumulator cell, for vertices laid out row-major (angle, offset)."""
+    index = np.arange(n_angles * n_offsets).reshape(n_angles, n_offsets)
     a, b = index[:-1, :-1].ravel(), index[:-1, 1:].ravel()
     c, d = index[1:, :-1].ravel(), index[1:, 1:].ravel()
     return np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)]).astype(np.uint32)
 
 
-def height_field_vertices(accumulator: np.ndarray, slopes_deg: np.ndarray, intercepts_px: np.ndarray,
+def height_field_vertices(accumulator: np.ndarray, angles_deg: np.ndarray, offsets_px: np.ndarray,
                           cols: int) -> np.ndarray:
-    """(slope, intercept, votes) as scene (x: intercept, y: angle, z: votes up to PEAK_HEIGHT_UNITS)."""
-    x = (np.asarray(intercepts_px, np.float32) - cols / 2) / PX_PER_SCENE_UNIT
-    y = np.asarray(slopes_deg, np.float32) / DEG_PER_SCENE_UNIT
+    """(angle, offset, votes) as scene points: x the cross-track offset (half the frame's width
+    at HALF_COLS_SCENE_UNITS), y the angle from vertical (90 deg at ANGLE_90_SCENE_UNITS), z the
+    votes up to PEAK_HEIGHT_UNITS. ``accumulator`` is ``(n_angles, n_offsets)``; returns
+    ``(n_angles * n_offsets, 3)`` float32, row-major as :func:`height_field_faces` expects."""
+    x = np.asarray(offsets_px, np.float32) * (HALF_COLS_SCENE_UNITS / (cols / 2))
+    y = np.asarray(angles_deg, np.float32) * (ANGLE_90_SCENE_UNITS / 90.0)
     peak = max(int(accumulator.max()), 1)
     z = accumulator.astype(np.float32) * (PEAK_HEIGHT_UNITS / peak)
     xx, yy = np.meshgrid(x, y)
@@ -143,8 +162,8 @@ def peak_text(d: Detection) -> str:
     if peak is None:
         return "**Hough peak** -"
     i, j = peak
-    return (f"**Hough peak** {int(d.accumulator[i, j])} votes at {d.slopes_deg[i]:+.1f} deg, "
-            f"intercept {d.intercepts_px[j]:.0f} px (the 3-D view's mountain)")
+    return (f"**Hough peak** {int(d.accumulator[i, j])} votes at {d.angles_deg[i]:+.1f} deg, "
+            f"cross-track {d.offsets_px[j]:+.0f} px (the 3-D view's mountain)")
 
 
 def to_control(name: str, value: Any) -> Any:
@@ -153,6 +172,72 @@ def to_control(name: str, value: Any) -> Any:
 
 def from_control(name: str, value: Any) -> Any:
     return None if value == NULLABLE_OFF and name == "noisy_row_max_points" else value
+
+
+def frame_rotation() -> np.ndarray:
+    """(3, 3) rotation of the frame node: its local axes in world coordinates, as columns."""
+    w, x, y, z = FRAME_WXYZ
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def frame_size_units(shape: tuple[int, int]) -> tuple[float, float]:
+    """(width, height) of the frame node for a ``(rows, cols)`` frame, scene units."""
+    rows, cols = shape
+    return FRAME_WIDTH_UNITS, FRAME_WIDTH_UNITS * rows / cols
+
+
+def frame_click_px(ray_origin: tuple[float, float, float], ray_direction: tuple[float, float, float],
+                   shape: tuple[int, int]) -> tuple[float, float] | None:
+    """Where a click's ray meets the frame node, as ``(x, y)`` (column, row) input px of a
+    ``(rows, cols)`` frame, or None when it misses the frame.
+
+    viser draws an image as a plane in its node's XY plane, centred on the node, with image
+    columns along local +x and rows along local +y."""
+    rotation = frame_rotation()
+    origin = rotation.T @ (np.asarray(ray_origin, float) - np.asarray(FRAME_CENTRE))
+    direction = rotation.T @ np.asarray(ray_direction, float)
+    if abs(direction[2]) < 1e-9:
+        return None
+    t = -origin[2] / direction[2]
+    if t < 0:
+        return None
+    local = origin + t * direction
+    width, height = frame_size_units(shape)
+    rows, cols = shape
+    x = (local[0] / width + 0.5) * cols
+    y = (local[1] / height + 0.5) * rows
+    return (float(x), float(y)) if 0 <= x < cols and 0 <= y < rows else None
+
+
+def frame_point_world(x_px: float, y_px: float, shape: tuple[int, int]) -> np.ndarray:
+    """The world point of frame px ``(x_px, y_px)`` on the frame node (the inverse of
+    :func:`frame_click_px`), ``(3,)`` float."""
+    rows, cols = shape
+    width, height = frame_size_units(shape)
+    local = np.array([(x_px / cols - 0.5) * width, (y_px / rows - 0.5) * height, 0.0])
+    return frame_rotation() @ local + np.asarray(FRAME_CENTRE)
+
+
+def proposal_text(proposal: Proposal, params: DetectorParams) -> str:
+    """The proposal as markdown: what was measured, then each calibrated field now and proposed,
+    px fields in processing px with their input px."""
+    c, p = proposal.calibration, proposal.preview
+    scale = c.processing_scale
+
+    def shown(name: str, value: Any) -> str:
+        return f"{value} ({value / scale:.0f} input px)" if name.endswith("_px") and scale != 1 else f"{value}"
+
+    lines = [f"**Proposal** from frame {proposal.result.frame_index} at ({proposal.x_px:.0f}, {proposal.y_px:.0f}): "
+             f"preview {'**reliable**' if p.reliable else 'NOT reliable' if p.found else 'no line'}",
+             "", "| parameter | now | proposed |", "|---|---|---|"]
+    lines += [f"| {name} | {shown(name, getattr(params, name))} | **{shown(name, value)}** |"
+              for name, value in c.changes.items()]
+    if not c.changes:
+        lines.append("| (none) | the live params already fit | |")
+    lines += ["", c.explanation]
+    return "\n".join(lines)
 
 
 class ViserPanel(QueuedSink):
@@ -167,6 +252,8 @@ class ViserPanel(QueuedSink):
         self._edited: set[str] = set()
         self._edited_lock = threading.Lock()
         self._latest: FrameResult | None = None
+        self._shown: FrameResult | None = None  # the frame on the clickable frame node
+        self._proposal: Proposal | None = None  # a calibration awaiting confirm or discard
         self._shown_frame_index: int | None = None
         self._last_fps_sample: tuple[int, float] | None = None  # (frame_index, captured_at s)
         self._due_s: dict[str, float] = {}
@@ -203,11 +290,16 @@ class ViserPanel(QueuedSink):
         gui = self.server.gui
         self.status = gui.add_markdown("")
         self.readout = gui.add_markdown("waiting for the first frame")
+        with gui.add_folder("Calibrate"):
+            self.calibration_text = gui.add_markdown(CALIBRATE_HINT)
+            self.confirm_button = gui.add_button("confirm calibration", disabled=True, icon=viser.Icon.CHECK)
+            self.confirm_button.on_click(lambda event: self._run_action(self._confirm_calibration, event))
+            self.discard_button = gui.add_button("discard calibration", disabled=True, icon=viser.Icon.X)
+            self.discard_button.on_click(lambda event: self._run_action(self._discard_calibration, event))
         with gui.add_folder("View"):
-            self.frame_image = gui.add_image(np.zeros((48, 64, 3), np.uint8), label="annotated frame",
-                                             jpeg_quality=self.parts.settings.jpeg_quality)
             self.heatmap_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), format="png",
-                                               label="Hough votes (down: angle, across: intercept)")
+                                               label="Hough votes (down: angle from vertical, across: "
+                                                     "cross-track offset)")
         params = self.parts.store.state.params
         specs = {spec["name"]: spec for spec in field_specs()}
         for folder, names in FOLDERS.items():
@@ -264,9 +356,15 @@ class ViserPanel(QueuedSink):
     def _build_scene(self) -> None:
         scene = self.server.scene
         scene.add_grid("/hough/floor", width=12.0, height=12.0, cell_size=1.0)
-        # Looking at a point right of the mesh's centre keeps the mesh clear of the control panel.
-        self.server.initial_camera.position = (2.0, -8.5, 5.5)
-        self.server.initial_camera.look_at = (2.0, 0.0, 0.5)
+        width, height = frame_size_units((48, 64))
+        self.frame_node = scene.add_image(FRAME_NODE, np.zeros((48, 64, 3), np.uint8), width, height,
+                                          jpeg_quality=self.parts.settings.jpeg_quality,
+                                          wxyz=FRAME_WXYZ, position=FRAME_CENTRE)
+        self.frame_node.on_click(self._on_frame_click)
+        # Looking at a point between the frame and the mesh, right of the middle, keeps both
+        # clear of the control panel.
+        self.server.initial_camera.position = (-2.0, -15.0, 6.5)
+        self.server.initial_camera.look_at = (-2.0, 0.0, 2.5)
 
     # --- control edits (viser's threads) -----------------------------------------------------------
     def _on_control(self, name: str, event: viser.GuiEvent) -> None:
@@ -298,6 +396,15 @@ class ViserPanel(QueuedSink):
             self._set_status(f"source: sample clip {self.clip_choice.value}")
         except SourceNotFound as exc:
             self._set_status(f"source: {exc}", error=True)
+
+    def _on_frame_click(self, event: viser.SceneNodePointerEvent) -> None:
+        """A click on the frame node (viser's thread pool): calibrate in the sink's thread."""
+        shown = self._shown
+        if shown is None:
+            return
+        position = frame_click_px(event.ray_origin, event.ray_direction, shown.gray.shape)
+        if position is not None:
+            self.notify(lambda: self._report(lambda: self._propose(shown, *position)))
 
     def _on_store_change(self, state: ParamsState) -> None:
         """Store subscriber, in the writer's thread: hand over, never block the writer."""
@@ -346,6 +453,35 @@ class ViserPanel(QueuedSink):
         self.preset_choice.value = name
         return f"saved preset {name}"
 
+    def _propose(self, result: FrameResult, x_px: float, y_px: float) -> str:
+        """Calibrate on the clicked frame; the frame node then holds it with the preview drawn."""
+        state = self.parts.store.state
+        self._proposal = calibrate(result, x_px, y_px, state, self.parts.params_errors)
+        self.frame_node.image = cv2.cvtColor(annotate(result.gray, self._proposal.preview), cv2.COLOR_BGR2RGB)
+        self.calibration_text.content = proposal_text(self._proposal, state.params)
+        self.confirm_button.disabled = self.discard_button.disabled = False
+        return "calibration proposed: confirm or discard it in the Calibrate folder"
+
+    def _confirm_calibration(self) -> str:
+        """Apply the proposal through the params store, like any other edit from this panel."""
+        if self._proposal is None:
+            raise ValueError("no calibration to confirm: click the target in the frame first")
+        state = self.parts.store.update(self._proposal.changes, "viser")
+        self._show_params(state.params)  # the store does not echo our own change back to us
+        self._end_calibration(f"**Calibration applied** as params v{state.version}: "
+                              + (", ".join(f"{k}={v}" for k, v in state.changed.items()) or "no change was needed"))
+        return f"calibration applied as params v{state.version}"
+
+    def _discard_calibration(self) -> str:
+        self._end_calibration(CALIBRATE_HINT)
+        return "calibration discarded; the params are unchanged"
+
+    def _end_calibration(self, text: str) -> None:
+        self._proposal = None
+        self.calibration_text.content = text
+        self.confirm_button.disabled = self.discard_button.disabled = True
+        self._shown_frame_index = None  # the live frame again at the next tick
+
     def _start_recording(self) -> str:
         rerun = self.parts.rerun
         name = time.strftime("rec-%Y%m%d-%H%M%S")
@@ -384,7 +520,11 @@ class ViserPanel(QueuedSink):
         return True
 
     def _show_images(self, r: FrameResult) -> None:
-        self.frame_image.image = cv2.cvtColor(annotate(r.gray, r.detection), cv2.COLOR_BGR2RGB)
+        if self._proposal is None:  # while a proposal waits, the frame node holds its frame and preview
+            if self._shown is None or self._shown.gray.shape != r.gray.shape:
+                self.frame_node.render_width, self.frame_node.render_height = frame_size_units(r.gray.shape)
+            self.frame_node.image = cv2.cvtColor(annotate(r.gray, r.detection), cv2.COLOR_BGR2RGB)
+            self._shown = r
         accumulator = r.detection.accumulator
         if accumulator is not None:
             self.heatmap_image.image = cv2.resize(colormapped(accumulator), None, fx=HEATMAP_UPSCALE,
@@ -394,7 +534,7 @@ class ViserPanel(QueuedSink):
         d = r.detection
         if d.accumulator is None or not d.accumulator.size:
             return
-        vertices = height_field_vertices(d.accumulator, d.slopes_deg, d.intercepts_px, r.gray.shape[1])
+        vertices = height_field_vertices(d.accumulator, d.angles_deg, d.offsets_px, r.gray.shape[1])
         if d.accumulator.shape != self._mesh_shape:  # new axes (params changed): new topology
             self._mesh_shape = d.accumulator.shape
             self.mesh = self.server.scene.add_mesh_simple("/hough/votes", vertices, height_field_faces(
@@ -406,8 +546,10 @@ class ViserPanel(QueuedSink):
         d, state = r.detection, self.parts.store.state
         fps = self._fps(r)
         if d.found:
-            steering = (f"**steering** {d.steering_offset:+.3f} (x {d.steering_x_px:.0f} px, "
-                        f"angle {d.angle_deg:+.1f} deg)")
+            crossing = (f"{d.steering_offset:+.3f} (x {d.steering_x_px:.0f} px, " if d.steering_x_px is not None
+                        else "none (the line misses the middle row; ")
+            steering = (f"**steering** {crossing}angle {d.angle_deg:+.1f} deg, "
+                        f"cross-track {d.cross_track_px:+.0f} px)")
         else:
             steering = "**steering** no line"
         timings = " · ".join(f"{k} {v:.1f}" for k, v in d.timings_ms.items())
