@@ -71,7 +71,9 @@ def empty_summary() -> dict[str, Any]:
 
 def track_summary(detection: Detection | None, track: TrackState | None) -> dict[str, Any]:
     """The tracking fields of a summary: ``state`` and ``confidence`` of the tracker, the
-    frame's own detection as ``raw_*`` and the tracker's smoothed line as ``tracked_*``."""
+    frame's own detection as ``raw_*`` and the tracker's smoothed line as ``tracked_*``
+    (its angle and cross-track offset at any orientation; its steering column and offset
+    None where the line misses the middle row)."""
     return {
         "state": track.state if track else "searching",
         "confidence": track.confidence if track else 0.0,
@@ -80,4 +82,5 @@ def track_summary(detection: Detection | None, track: TrackState | None) -> dict
         "tracked_steering_x_px": track.steering_x_px if track else None,
         "tracked_steering_offset": track.steering_offset if track else None,
         "tracked_angle_deg": track.angle_deg if track else None,
+        "tracked_cross_track_px": track.cross_track_px if track else None,
     }

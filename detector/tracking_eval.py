@@ -221,7 +221,8 @@ def summarise_tracking(streams: Sequence[Sequence[FrameOutcome | tuple]]) -> Tra
     ----------
     streams : sequence of sequences of FrameOutcome (or tuples of its fields)
         Per stream, per frame: a target is there, a steering was reported, the
-        reported steering minus the true one, px (None unless both), and the
+        reported steering minus the true one, px (None unless both, or when either
+        line misses the middle row inside the frame: not scored), and the
         coasting prediction's steering minus the true one (None unless coasting).
 
     Returns
@@ -246,9 +247,10 @@ def summarise_tracking(streams: Sequence[Sequence[FrameOutcome | tuple]]) -> Tra
                     waiting_since = i
                 if reported:
                     n_reported += 1
-                    errors.append(abs(error))
-                    if previous is not None:
-                        jitter.append(error - previous)
+                    if error is not None:  # None: the line does not cross the middle row in the frame
+                        errors.append(abs(error))
+                        if previous is not None:
+                            jitter.append(error - previous)
                     if waiting_since is not None:
                         reacquire.append(i - waiting_since)
                         waiting_since = None

@@ -106,14 +106,17 @@ def test_websocket_with_arrays_carries_the_accumulator_and_histogram(live_server
     plain = asyncio.run(first_messages("", 1))[0]
     assert "accumulator" not in plain and "histogram" not in plain
     for m in asyncio.run(first_messages("?arrays=1", 3)):
-        accumulator = m["accumulator"]
-        assert len(accumulator) == len(m["slopes_deg"]) == 51
-        assert all(len(row) == len(m["intercepts_px"]) for row in accumulator)
-        assert sum(m["histogram"]) == (m["rows_used"] + m["rows_bypassed"]) * 640
-        # Every feature point votes once per slope; the peak window holds the voters.
-        assert all(sum(row) == m["total_points"] for row in accumulator)
-        if m["found"]:
-            assert max(map(max, accumulator)) <= m["total_points"]
+        accumulator, angles, offsets = np.array(m["accumulator"]), np.array(m["angles_deg"]), np.array(m["offsets_px"])
+        # The whole line space at the default angle_max_deg=90: angles (-90, 90], signed offsets.
+        assert accumulator.shape == (len(angles), len(offsets))
+        assert np.all(np.diff(angles) > 0) and -90.0 < angles[0] <= -85.0 and angles[-1] == 90.0
+        assert offsets[0] < 0 < offsets[-1] and offsets[0] == pytest.approx(-offsets[-1])
+        assert sum(m["histogram"]) == m["processing_shape"][0] * m["processing_shape"][1]
+        assert accumulator.max() <= m["total_points"]
+        if m["found"] and m["reliable"]:  # the hottest cell is the detected line
+            i, j = np.unravel_index(accumulator.argmax(), accumulator.shape)
+            assert abs(angles[i] - m["angle_deg"]) <= 2.0, (angles[i], m["angle_deg"])
+            assert abs(offsets[j] - m["cross_track_px"]) <= 2 * (offsets[1] - offsets[0])
 
 
 def test_mjpeg_parts_are_valid_jpegs(live_server):

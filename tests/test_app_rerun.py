@@ -22,7 +22,8 @@ EXPECTED_ENTITIES = {
     "/camera/image", "/camera/features", "/camera/line", "/camera/ends", "/camera/steering", "/camera/truth",
     "/hough/accumulator", "/hough/peak", "/hough/axes", "/histogram/counts", "/histogram/threshold",
     "/params", "/stats/steering_x_px", "/stats/votes", "/stats/total_points", "/stats/threshold",
-    "/stats/fps", "/stats/ms/total", "/stats/ms/hough",
+    "/stats/fps", "/stats/ms/total", "/stats/ms/hough", "/stats/cross_track_px", "/stats/tracked_cross_track_px",
+    "/stats/tracked_angle_deg", "/camera/track",
 }
 
 
@@ -97,12 +98,20 @@ def test_recording_reads_back_with_the_detections(start_server):
     for frame in common:
         sent = collector.messages[frame]
         assert steering[frame]["Scalars:scalars"] == [pytest.approx(sent["steering_x_px"])]
+        assert data["/stats/cross_track_px"][frame]["Scalars:scalars"] == [pytest.approx(sent["cross_track_px"])]
+        if sent["tracked_cross_track_px"] is not None:
+            assert data["/stats/tracked_cross_track_px"][frame]["Scalars:scalars"] \
+                == [pytest.approx(sent["tracked_cross_track_px"])]
         assert data["/stats/votes"][frame]["Scalars:scalars"] == [sent["votes"]]
         n_points = len(data["/camera/features"][frame]["Points2D:positions"])
         assert n_points == sent["total_points"]
     image = data["/camera/image"][common[0]]
     assert bytes(image["EncodedImage:blob"][0][:3]) == b"\xff\xd8\xff"
     assert image["EncodedImage:media_type"] == ["image/jpeg"]
+    # The heatmap's axes: angles from vertical down the side, cross-track offsets along the bottom.
+    axes = next(iter(data["/hough/axes"].values()))["Points2D:labels"]
+    assert any(label.endswith(" deg") for label in axes) and any(label.endswith(" px") for label in axes)
+    assert "+0 deg" in axes
     texts = [row["TextLog:text"][0] for row in data["/params"].values()]
     assert any("from rest: row_step=2" in t for t in texts), texts
     assert {"frame", "capture_time", "video_time"} <= set(steering[common[0]])
@@ -175,3 +184,49 @@ def test_web_viewer_is_served_by_the_app(start_server):
     assert server.client.get("/rerun/nope.js").status_code == 404
     raw = httpx.get(server.url + "/rerun/..%2F..%2Fserver.log")
     assert raw.status_code == 404
+
+
+def test_a_flat_line_is_drawn_across_and_its_steering_marker_cleared(tmp_path):
+    """A cable lying flat on row 140: the line spans the frame's width on that row, the tracked
+    line with it, and the steering marker (no crossing of the middle row) is cleared; read back
+    from an .rrd written with the sink's own entities."""
+    import cv2
+    import numpy as np
+    import rerun as rr
+
+    from cabletrack.app.results import FrameResult
+    from cabletrack.app.sinks.rerun_sink import APPLICATION_ID, frame_entities
+    from cabletrack.detector import Detector, DetectorParams
+    from cabletrack.detector.track import Tracker
+
+    rng = np.random.default_rng(0)
+    gray = np.clip(np.full((480, 640), 120.0) + rng.normal(0.0, 2.0, (480, 640)), 0, 255)
+    gray[136:144, :] -= 45.0
+    gray = gray.astype(np.uint8)
+    detector, tracker = Detector(DetectorParams.default()), Tracker()
+    path = tmp_path / "flat.rrd"
+    stream = rr.RecordingStream(APPLICATION_ID, recording_id="flat")
+    stream.set_sinks(rr.FileSink(str(path)))
+    for k in range(4):
+        d = detector.detect(gray, polarity="dark", prior=tracker.prior())
+        track = tracker.update(d, 1 / 30, gray=gray)
+        result = FrameResult(k, k, 0.0, 0.0, None, 30.0, gray, d, detector.params, 1, None, {}, {}, track)
+        stream.set_time("frame", sequence=k)
+        ok, jpeg = cv2.imencode(".jpg", gray)
+        for entity_path, entity in frame_entities(result, jpeg.tobytes(), None):
+            stream.log(entity_path, entity)
+    stream.flush(timeout_sec=5.0)
+    stream.disconnect()
+    assert d.found and d.steering_x_px is None and track.state == "tracking"
+    data = read_rrd(path)
+    last = max(data["/camera/line"])
+    (x0, y0), (x1, y1) = data["/camera/line"][last]["LineStrips2D:strips"][0]
+    assert sorted((x0, x1)) == [pytest.approx(0.5, abs=1.0), pytest.approx(639.5, abs=1.0)]
+    assert y0 == pytest.approx(140.0, abs=1.5) and y1 == pytest.approx(140.0, abs=1.5)
+    (tx0, ty0), (tx1, ty1) = data["/camera/track"][last]["LineStrips2D:strips"][0]
+    assert abs(tx1 - tx0) > 630 and ty0 == pytest.approx(140.0, abs=1.5)
+    steering = data["/camera/steering"][last]
+    assert steering.get("Clear:is_recursive") == [False] and "Points2D:positions" not in steering, steering
+    assert data["/stats/cross_track_px"][last]["Scalars:scalars"] == [pytest.approx(d.cross_track_px)]
+    assert abs(d.cross_track_px) == pytest.approx(100.0, abs=2.0)
+    assert "/stats/steering_x_px" not in data or last not in data["/stats/steering_x_px"]

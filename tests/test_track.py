@@ -345,6 +345,13 @@ def test_summarise_tracking_counts_jitter_false_reliable_and_reacquisition():
     gone = evaluate.summarise_tracking([[(True, True, 0.0), (False, False, None),
                                          (True, False, None), (False, False, None)]])
     assert gone.reacquire_frames == [1]
+    # A reported line that misses the middle row counts as reported, with no error to score,
+    # and breaks the jitter pair; coasting predictions are scored apart.
+    flat = evaluate.summarise_tracking([[(True, True, 1.0), (True, True, None), (True, True, 2.0),
+                                         (True, False, None, -4.0), (True, False, None, 6.0)]])
+    assert flat.reported_rate == pytest.approx(3 / 5) and flat.n_jitter_pairs == 0
+    assert flat.median_steering_error_px == pytest.approx(1.5)
+    assert flat.n_coasted == 2 and flat.median_coast_error_px == pytest.approx(5.0)
 
 
 def test_tracking_targets_pass_and_miss():

@@ -14,10 +14,13 @@ BOUNDARY = "frame"
 
 @router.websocket("/ws")
 async def frames_ws(websocket: WebSocket, arrays: bool = False):
-    """One JSON message per processed frame: the detection plus ``frame_index``, ``captured_at``
-    and ``params_version``. A client that reads slowly skips to the newest frame. With
-    ``?arrays=1`` each message also carries ``histogram`` (256 counts), ``accumulator``
-    (n_slopes x n_intercepts votes), ``slopes_deg`` and ``intercepts_px`` (about 30 KB)."""
+    """One JSON message per processed frame: the detection plus ``frame_index``, ``captured_at``,
+    ``params_version`` and the tracker's fields (``state``, ``tracked_*``; ``steering_x_px``,
+    ``steering_offset`` and their tracked twins are null where the line misses the middle row,
+    ``cross_track_px`` and ``angle_deg`` are set at any orientation). A client that reads slowly
+    skips to the newest frame. With ``?arrays=1`` each message also carries ``histogram`` (256
+    counts), ``accumulator`` (n_angles x n_offsets votes over the whole line space), ``angles_deg``
+    and ``offsets_px`` (its axes: degrees from vertical, cross-track px)."""
     hub = websocket.app.state.service.stream
     channel = hub.messages_with_arrays if arrays else hub.messages
     await websocket.accept()
@@ -32,8 +35,9 @@ async def frames_ws(websocket: WebSocket, arrays: bool = False):
 @router.get("/stream.mjpg", response_class=StreamingResponse,
             responses={200: {"content": {f"multipart/x-mixed-replace; boundary={BOUNDARY}": {}}}})
 async def mjpeg(service: Service = Depends(get_service)):
-    """The annotated frames: features (voters green, others orange), the line (red), its ends
-    (yellow) and the steering marker (magenta) on the middle row."""
+    """The annotated frames: features (voters green, others orange), the line (red) at any
+    orientation, its ends (yellow) and, where the line crosses the middle row, the steering
+    marker (magenta) there."""
     async def parts():
         async for jpeg in service.stream.jpegs.follow():
             yield (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n".encode()

@@ -1,5 +1,6 @@
 """Drawing that more than one view shares: the annotated frame, the line across the
-frame, the accumulator as a heatmap and its peak.
+frame at any orientation, the accumulator (over angle and cross-track offset) as a
+heatmap and its peak.
 
 The MJPEG stream and the viser panel show the same annotated frame; Rerun and viser show
 the same accumulator heatmap; Rerun draws the detected and the true line with the same
@@ -7,6 +8,8 @@ geometry as the annotated frame. Colours come from :mod:`palette`.
 """
 
 from __future__ import annotations
+
+import math
 
 import cv2
 import numpy as np
@@ -19,20 +22,54 @@ VOTER_BGR, OTHER_POINT_BGR, LINE_BGR, END_BGR, STEERING_BGR, CENTRE_BGR = map(pa
 VIRIDIS_RGB = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)[:, 0, ::-1].copy()
 
 
-def line_segment(slope: float, intercept_px: float, last_row: float) -> np.ndarray:
-    """The line ``col = slope * row + intercept_px`` from row 0 to ``last_row``.
+def frame_line(angle_deg: float, cross_track_px: float, shape: tuple[int, int]) -> np.ndarray | None:
+    """The part of a line that lies in the frame, at any orientation.
+
+    Parameters
+    ----------
+    angle_deg : float
+        From vertical, degrees (DESIGN.md: 90 is horizontal).
+    cross_track_px : float
+        Signed distance from the frame centre (cols/2, rows/2) along the normal
+        n = (cos a, -sin a) in (col, row), px.
+    shape : (rows, cols)
 
     Returns
     -------
-    np.ndarray
-        ``(2, 2)`` float, ``[[col, row], ...]`` (x, y) of its two ends, px.
+    np.ndarray or None
+        ``(2, 2)`` float, ``[[col, row], ...]`` (x, y) of its two ends on the frame's
+        edge (the outer pixel centres, 0 .. cols - 1 and 0 .. rows - 1), px; None when
+        the line misses the frame.
     """
-    return np.array([[intercept_px, 0.0], [slope * last_row + intercept_px, float(last_row)]])
+    rows, cols = shape
+    a = math.radians(angle_deg)
+    normal, along = np.array([math.cos(a), -math.sin(a)]), np.array([math.sin(a), math.cos(a)])
+    base = np.array([cols / 2, rows / 2]) + cross_track_px * normal
+    low, high = -math.inf, math.inf
+    for k, limit in ((0, cols - 1.0), (1, rows - 1.0)):  # clip base + t * along to each slab
+        if abs(along[k]) < 1e-12:
+            if not 0.0 <= base[k] <= limit:
+                return None
+            continue
+        t0, t1 = sorted(((0.0 - base[k]) / along[k], (limit - base[k]) / along[k]))
+        low, high = max(low, t0), min(high, t1)
+    if low > high:
+        return None
+    return np.array([base + low * along, base + high * along])
+
+
+def cross_track_of(slope: float, intercept_px: float, shape: tuple[int, int]) -> float:
+    """The cross-track offset, px, of the line ``c = slope * r + intercept_px`` (its angle
+    is ``degrees(atan(slope))``): for truth written before lines had one."""
+    rows, cols = shape
+    a = math.atan(slope)
+    return (intercept_px - cols / 2) * math.cos(a) + rows / 2 * math.sin(a)
 
 
 def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
-    """The frame in colour with features (voters green, others orange), the line, its ends,
-    the image centre and the steering marker on the middle row.
+    """The frame in colour with features (voters green, others orange), the line (any
+    orientation), its ends, the image centre and, where the line crosses the middle row,
+    the steering marker there.
 
     Parameters
     ----------
@@ -56,18 +93,24 @@ def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
         image[r[voters], c[voters]] = VOTER_BGR
     middle = rows // 2
     cv2.line(image, (cols // 2, middle - 12), (cols // 2, middle + 12), CENTRE_BGR, 1)
-    if d.found:
-        top, bottom = map(tuple, np.rint(line_segment(d.slope, d.intercept_px, rows - 1)).astype(int).tolist())
-        cv2.line(image, top, bottom, LINE_BGR, 1, cv2.LINE_AA)
-        for r_end, c_end in d.ends_px or ():
-            cv2.circle(image, (int(round(c_end)), int(round(r_end))), 5, END_BGR, 1, cv2.LINE_AA)
+    if not d.found:
+        cv2.putText(image, "no line", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, LINE_BGR, 1, cv2.LINE_AA)
+        return image
+    line = frame_line(d.angle_deg, d.cross_track_px, (rows, cols))
+    if line is not None:
+        start, end = map(tuple, np.rint(line).astype(int).tolist())
+        cv2.line(image, start, end, LINE_BGR, 1, cv2.LINE_AA)
+    for r_end, c_end in d.ends_px or ():
+        cv2.circle(image, (int(round(c_end)), int(round(r_end))), 5, END_BGR, 1, cv2.LINE_AA)
+    verdict = "ok" if d.reliable else "unreliable"
+    if d.steering_x_px is not None:
         x = int(round(d.steering_x_px))
         cv2.drawMarker(image, (x, middle), STEERING_BGR, cv2.MARKER_TRIANGLE_UP, 14, 2)
-        label = f"{d.steering_offset:+.2f} {'ok' if d.reliable else 'unreliable'}"
-        cv2.putText(image, label, (min(max(x - 40, 0), cols - 130), middle + 26),
+        cv2.putText(image, f"{d.steering_offset:+.2f} {verdict}", (min(max(x - 40, 0), cols - 130), middle + 26),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.5, STEERING_BGR, 1, cv2.LINE_AA)
-    else:
-        cv2.putText(image, "no line", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, LINE_BGR, 1, cv2.LINE_AA)
+    else:  # the line misses the middle row: no steering column, the offset across the line instead
+        cv2.putText(image, f"{d.angle_deg:+.0f} deg, cross-track {d.cross_track_px:+.0f} px {verdict}",
+                    (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, STEERING_BGR, 1, cv2.LINE_AA)
     return image
 
 
@@ -77,12 +120,12 @@ def colormapped(accumulator: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     accumulator : np.ndarray
-        ``(n_slopes, n_intercepts)`` vote counts.
+        ``(n_angles, n_offsets)`` vote counts (``Detection.accumulator``).
 
     Returns
     -------
     np.ndarray
-        ``(n_slopes, n_intercepts, 3)`` uint8, RGB.
+        ``(n_angles, n_offsets, 3)`` uint8, RGB.
     """
     peak = int(accumulator.max())
     scaled = (accumulator * (255.0 / peak)).astype(np.uint8) if peak > 0 else np.zeros(accumulator.shape, np.uint8)
@@ -90,7 +133,7 @@ def colormapped(accumulator: np.ndarray) -> np.ndarray:
 
 
 def hough_peak(accumulator: np.ndarray | None) -> tuple[int, int] | None:
-    """``(slope index, intercept index)`` of the accumulator's highest cell (the first of a
+    """``(angle index, offset index)`` of the accumulator's highest cell (the first of a
     tie), or None for a missing or empty accumulator."""
     if accumulator is None or not accumulator.size:
         return None

@@ -51,7 +51,7 @@ from cabletrack.app.rerun_web import rerun_executable
 from cabletrack.app.results import FrameResult
 from cabletrack.app.sinks import palette
 from cabletrack.app.sinks.base import QueuedSink
-from cabletrack.app.sinks.drawing import colormapped, hough_peak, line_segment
+from cabletrack.app.sinks.drawing import colormapped, cross_track_of, frame_line, hough_peak
 
 log = logging.getLogger("cabletrack.rerun")
 
@@ -66,7 +66,7 @@ FINALIZE_MAX_BYTES = 1_000_000_000  # the footer rewrite reads the whole file in
 FINALIZE_WAIT_S = 8.0  # stop answers within this; a longer rewrite finishes in the background
 FINALIZE_TIMEOUT_S = 900.0
 SHUTDOWN_FINALIZE_S = 12.0  # at server shutdown, wait this long for a rewrite, then give it up
-_CLEARED = ("camera/line", "camera/ends", "camera/steering")
+_CLEARED = ("camera/line", "camera/ends", "camera/steering", "camera/track")
 
 
 def blueprint() -> rrb.Blueprint:
@@ -78,10 +78,12 @@ def blueprint() -> rrb.Blueprint:
                 row_shares=[4, 1],
             ),
             rrb.Vertical(
-                rrb.Spatial2DView(origin="hough", name="Hough accumulator (down: angle deg, across: intercept px)"),
+                rrb.Spatial2DView(origin="hough", name="Hough accumulator (down: angle deg, across: cross-track px)"),
                 rrb.BarChartView(origin="histogram", name="gray-level histogram (red: threshold)"),
                 rrb.Tabs(
                     rrb.TimeSeriesView(origin="stats", contents=["$origin/steering_x_px"], name="steering px"),
+                    rrb.TimeSeriesView(origin="stats", contents=["$origin/cross_track_px", "$origin/tracked_cross_track_px"],
+                                       name="cross-track px"),
                     rrb.TimeSeriesView(origin="stats", contents=["$origin/votes", "$origin/total_points"],
                                        name="votes / points"),
                     rrb.TimeSeriesView(origin="stats/ms", name="ms per stage"),
@@ -96,13 +98,16 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
-def hough_axes(slopes_deg: np.ndarray, intercepts_px: np.ndarray) -> rr.Points2D:
-    """Tick labels for the accumulator image: angles down the left edge, intercepts along the bottom."""
-    n_slopes, n_intercepts = len(slopes_deg), len(intercepts_px)
-    rows = sorted({0, int(np.argmin(np.abs(slopes_deg))), n_slopes - 1})
-    cols = np.linspace(0, n_intercepts - 1, 5).round().astype(int)
-    positions = [(0.0, i + 0.5) for i in rows] + [(j + 0.5, float(n_slopes)) for j in cols]
-    labels = [f"{slopes_deg[i]:+.0f} deg" for i in rows] + [f"{intercepts_px[j]:.0f} px" for j in cols]
+def hough_axes(angles_deg: np.ndarray, offsets_px: np.ndarray) -> rr.Points2D:
+    """Tick labels for the accumulator image (``Detection.accumulator``, one row per angle):
+    angles down the left edge (the ends, and the rows nearest 0 and +-45 deg that lie inside),
+    cross-track offsets along the bottom."""
+    n_angles, n_offsets = len(angles_deg), len(offsets_px)
+    inside = [a for a in (-45.0, 0.0, 45.0) if angles_deg[0] <= a <= angles_deg[-1]]
+    rows = sorted({0, n_angles - 1, *(int(np.argmin(np.abs(angles_deg - a))) for a in inside)})
+    cols = np.linspace(0, n_offsets - 1, 5).round().astype(int)
+    positions = [(0.0, i + 0.5) for i in rows] + [(j + 0.5, float(n_angles)) for j in cols]
+    labels = [f"{angles_deg[i]:+.0f} deg" for i in rows] + [f"{offsets_px[j]:+.0f} px" for j in cols]
     return rr.Points2D(positions, labels=labels, radii=0.3, colors=(255, 255, 255), show_labels=True)
 
 
@@ -111,6 +116,15 @@ def threshold_marker(n_bins: int, threshold_bin: int, height_steps: int) -> rr.B
     marker = np.zeros(n_bins, np.uint32)
     marker[threshold_bin] = max(height_steps, 1) * MARKER_HEIGHT_STEP
     return rr.BarChart(marker, color=palette.THRESHOLD)
+
+
+def _line_entity(path: str, angle_deg: float, cross_track_px: float, shape: tuple[int, int], color: Any,
+                 radius: float, label: str) -> tuple[str, Any]:
+    """A line across the frame at any orientation, on pixel centres; cleared when it misses the frame."""
+    ends = frame_line(angle_deg, cross_track_px, shape)
+    if ends is None:
+        return path, rr.Clear(recursive=False)
+    return path, rr.LineStrips2D([ends + 0.5], colors=color, radii=radius, labels=[label])
 
 
 def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple[str, Any]]:
@@ -122,22 +136,33 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
     xy = d.features[:, ::-1] + 0.5
     colors = np.where(d.voter_mask[:, None], np.array(palette.VOTER, np.uint8), np.array(palette.OTHER_POINT, np.uint8))
     out.append(("camera/features", rr.Points2D(xy, colors=colors, radii=1.5)))
+    cleared = set(_CLEARED)
     if d.found:
-        line = line_segment(d.slope, d.intercept_px, rows) + [0.5, 0.0]
-        out.append(("camera/line", rr.LineStrips2D([line], colors=palette.LINE, radii=1.0)))
+        out.append(_line_entity("camera/line", d.angle_deg, d.cross_track_px, (rows, cols), palette.LINE, 1.0,
+                                f"{d.angle_deg:+.1f} deg, cross-track {d.cross_track_px:+.1f} px"))
+        cleared.discard("camera/line")
         if d.ends_px is not None:
             (r0, c0), (r1, c1) = d.ends_px
             out.append(("camera/ends", rr.Points2D([(c0 + 0.5, r0 + 0.5), (c1 + 0.5, r1 + 0.5)],
                                                    colors=palette.END, radii=5.0, labels=["first voter", "last voter"])))
-        out.append(("camera/steering", rr.Points2D(
-            [(d.steering_x_px + 0.5, rows / 2)], colors=palette.STEERING, radii=7.0,
-            labels=[f"steer {d.steering_offset:+.2f}{'' if d.reliable else ' (unreliable)'}"])))
-    else:
-        out.extend((path, rr.Clear(recursive=False)) for path in _CLEARED)
+            cleared.discard("camera/ends")
+        if d.steering_x_px is not None:  # None: the line does not cross the middle row in the frame
+            out.append(("camera/steering", rr.Points2D(
+                [(d.steering_x_px + 0.5, rows / 2)], colors=palette.STEERING, radii=7.0,
+                labels=[f"steer {d.steering_offset:+.2f}{'' if d.reliable else ' (unreliable)'}"])))
+            cleared.discard("camera/steering")
+    track = r.track
+    if track is not None and track.angle_deg is not None:
+        out.append(_line_entity("camera/track", track.angle_deg, track.cross_track_px, (rows, cols), palette.STEERING,
+                                0.5, f"track: {track.state}"))
+        cleared.discard("camera/track")
+    out.extend((path, rr.Clear(recursive=False)) for path in sorted(cleared))
     truth = r.truth
-    if truth and truth.get("has_target") and truth.get("slope") is not None:
-        line = line_segment(truth["slope"], truth["intercept_px"], rows) + [0.5, 0.0]
-        out.append(("camera/truth", rr.LineStrips2D([line], colors=palette.TRUTH, radii=0.5, labels=["truth"])))
+    if truth and truth.get("has_target") and truth.get("angle_deg") is not None:
+        offset = truth.get("cross_track_px")
+        if offset is None:  # truth written before lines had a cross-track offset
+            offset = cross_track_of(truth["slope"], truth["intercept_px"], (rows, cols))
+        out.append(_line_entity("camera/truth", truth["angle_deg"], offset, (rows, cols), palette.TRUTH, 0.5, "truth"))
     elif truth is not None:
         out.append(("camera/truth", rr.Clear(recursive=False)))
 
@@ -147,7 +172,7 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
         i, j = peak
         out.append(("hough/peak", rr.Points2D(
             [(j + 0.5, i + 0.5)], radii=1.2, colors=(255, 60, 60),
-            labels=[f"peak {d.slopes_deg[i]:+.0f} deg, {d.intercepts_px[j]:.0f} px: {int(d.accumulator[i, j])} votes"])))
+            labels=[f"peak {d.angles_deg[i]:+.0f} deg, {d.offsets_px[j]:+.0f} px: {int(d.accumulator[i, j])} votes"])))
     else:
         out.append(("hough/peak", rr.Clear(recursive=False)))
 
@@ -156,7 +181,10 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
 
     scalars: dict[str, float | None] = {
         "stats/steering_x_px": d.steering_x_px, "stats/steering_offset": d.steering_offset,
-        "stats/angle_deg": d.angle_deg, "stats/votes": d.votes, "stats/total_points": d.total_points,
+        "stats/angle_deg": d.angle_deg, "stats/cross_track_px": d.cross_track_px,
+        "stats/tracked_cross_track_px": r.track.cross_track_px if r.track is not None else None,
+        "stats/tracked_angle_deg": r.track.angle_deg if r.track is not None else None,
+        "stats/votes": d.votes, "stats/total_points": d.total_points,
         "stats/threshold": d.threshold, "stats/rows_used": d.rows_used, "stats/fps": fps,
         **{f"stats/ms/{stage}": ms for stage, ms in d.timings_ms.items()},
         "stats/ms/capture_to_steering": r.stage_ms.get("total"),
@@ -362,10 +390,10 @@ class RerunSink(QueuedSink):
             stream.set_time("capture_time", timestamp=r.captured_at)
             if r.video_time_s is not None:
                 stream.set_time("video_time", duration=r.video_time_s)
-            key = (len(r.detection.slopes_deg), float(r.detection.slopes_deg[0]), len(r.detection.intercepts_px),
-                   float(r.detection.intercepts_px[0]))
+            key = (len(r.detection.angles_deg), float(r.detection.angles_deg[0]), len(r.detection.offsets_px),
+                   float(r.detection.offsets_px[0]))
             self._log_if_changed(stream, "hough/axes", key,
-                                 lambda: hough_axes(r.detection.slopes_deg, r.detection.intercepts_px))
+                                 lambda: hough_axes(r.detection.angles_deg, r.detection.offsets_px))
             self._log_if_changed(stream, "histogram/threshold", marker_key, lambda: threshold_marker(*marker_key))
             for path, entity in entities:
                 stream.log(path, entity)

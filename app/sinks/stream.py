@@ -76,7 +76,7 @@ class StreamHub(QueuedSink):
         if self.messages_with_arrays.readers:
             d = result.detection
             arrays = {"histogram": d.histogram, "accumulator": d.accumulator,
-                      "slopes_deg": d.slopes_deg, "intercepts_px": d.intercepts_px}
+                      "angles_deg": d.angles_deg, "offsets_px": d.offsets_px}
             loop.call_soon_threadsafe(self.messages_with_arrays.publish,
                                       result.summary_json[:-1] + "," + dumps(arrays)[1:])
         if self.jpegs.readers:

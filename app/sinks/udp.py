@@ -1,8 +1,15 @@
 """Push steering to a vehicle controller: one UDP JSON datagram per processed frame.
 
 Off by default; ``--udp-target HOST:PORT`` (or ``CABLETRACK_UDP_TARGET``) turns it on.
-Each datagram is one UTF-8 JSON object (no trailing newline) with these keys:
+Each datagram is one UTF-8 JSON object (no trailing newline). This is version 2 of the
+datagram (``DATAGRAM_VERSION``): it carries ``"version": 2``; version 1 had no
+``version`` key, so a receiver tells the two apart by that key, and a version-1
+receiver that ignores unknown keys keeps working (every version-1 key is still sent,
+with the same meaning, but ``steering_offset`` is now also null for a found line that
+does not cross the middle row inside the frame, near horizontal). Keys:
 
+``version`` (int)
+    2. Absent in version 1.
 ``frame_index`` (int)
     Frames processed this run before this one; rises by one per frame (a gap means
     the sink dropped frames because sending fell behind).
@@ -16,11 +23,21 @@ Each datagram is one UTF-8 JSON object (no trailing newline) with these keys:
     Always false: a datagram is only sent for a new frame. No datagram for longer
     than the controller's own timeout means the steering is stale.
 ``steering_offset`` (float | null)
-    This frame's detection, in [-1, 1], negative when the target is left of centre.
+    This frame's detection where the line crosses the middle row, in [-1, 1],
+    negative when the target is left of centre; null when nothing was found or the
+    line does not cross the middle row inside the frame.
 ``tracked_steering_offset`` (float | null)
-    The tracker's smoothed steering, same scale.
+    The tracker's smoothed steering, same scale, null in the same cases.
 ``angle_deg`` (float | null)
-    This frame's detected angle from vertical, degrees.
+    This frame's detected angle from vertical, degrees in (-90, 90], positive when
+    the lower end lies further right; 90 is horizontal.
+``cross_track_px`` (float | null)
+    This frame's signed distance from the frame centre to the line, px, along the
+    normal (cos a, -sin a) in (col, row), a = ``angle_deg``: positive when a
+    near-vertical line lies right of centre. Defined at any orientation; it flips
+    sign when the angle wraps from 90 to -89.
+``tracked_angle_deg``, ``tracked_cross_track_px`` (float | null)
+    The tracker's smoothed angle and cross-track offset, same conventions.
 ``votes``, ``total_points`` (int | null)
     Feature points on the line and in the frame.
 ``reliable`` (bool)
@@ -42,14 +59,20 @@ from cabletrack.app.names import parse_target
 from cabletrack.app.results import FrameResult, dumps
 from cabletrack.app.sinks.base import QueuedSink
 
-DATAGRAM_KEYS = ("frame_index", "captured_at", "state", "confidence", "stale", "steering_offset",
-                 "tracked_steering_offset", "angle_deg", "votes", "total_points", "reliable",
-                 "params_version")
+DATAGRAM_VERSION = 2
+
+#: The keys taken from a frame's summary (``version`` and ``stale`` are set here).
+SUMMARY_KEYS = ("frame_index", "captured_at", "state", "confidence", "steering_offset",
+                "tracked_steering_offset", "angle_deg", "cross_track_px", "tracked_angle_deg",
+                "tracked_cross_track_px", "votes", "total_points", "reliable", "params_version")
+
+DATAGRAM_KEYS = ("version", "stale", *SUMMARY_KEYS)
 
 
 def datagram(summary: dict[str, Any]) -> bytes:
     """One frame's datagram, from its ``FrameResult.summary``."""
-    return dumps({**{k: summary.get(k) for k in DATAGRAM_KEYS}, "stale": False}).encode()
+    return dumps({"version": DATAGRAM_VERSION, "stale": False,
+                  **{k: summary.get(k) for k in SUMMARY_KEYS}}).encode()
 
 
 class UdpSink(QueuedSink):
