@@ -237,12 +237,14 @@ class _Collect(QueuedSink):
 
 
 def _far_from_line_px(result) -> float:
-    """Largest distance along the row of a feature point from the frame's detected line."""
+    """Largest distance across the frame's detected line (any orientation) of a feature point."""
     d = result.detection
     if not d.found or len(d.features) == 0:
         return 0.0
+    (n_rows, n_cols), a = d.frame_shape, np.radians(d.angle_deg)
     rows, cols = d.features[:, 0], d.features[:, 1]
-    return float(np.abs(cols - (d.slope * rows + d.intercept_px)).max())
+    offsets = (cols - n_cols / 2) * np.cos(a) - (rows - n_rows / 2) * np.sin(a)
+    return float(np.abs(offsets - d.cross_track_px).max())
 
 
 def _first_results(source: str, n: int, **pipeline_args) -> list:
@@ -312,3 +314,26 @@ def test_the_track_runs_on_scene_time_whatever_the_pace_of_the_reads(pauses_s, l
               if r.detection.found else float("inf") for r in results]
     assert max(errors) < 10.0, errors
     assert sum(r.track.state == "tracking" for r in results) >= 35
+
+
+# --- the annotated frame at any orientation -----------------------------------------------------
+
+def test_the_overlay_draws_a_flat_line_across_and_no_steering_marker():
+    from cabletrack.app.sinks.drawing import LINE_BGR, STEERING_BGR, annotate, frame_line
+    from cabletrack.detector import Detector
+    assert frame_line(0.0, 0.0, (480, 640)).tolist() == [[320.0, 0.0], [320.0, 479.0]]
+    assert frame_line(90.0, 100.0, (480, 640)) == pytest.approx(np.array([[0.0, 140.0], [639.0, 140.0]]))
+    assert frame_line(45.0, 500.0, (480, 640)) is None  # beyond the frame's corner
+    rng = np.random.default_rng(0)
+    gray = np.clip(np.full((480, 640), 120.0) + rng.normal(0.0, 2.0, (480, 640)), 0, 255)
+    gray[136:144, :] -= 45.0
+    d = Detector(DetectorParams.default()).detect(gray.astype(np.uint8), polarity="dark")
+    assert d.found and d.steering_x_px is None
+    image = annotate(gray.astype(np.uint8), d)
+    b, g, r = (image[..., k].astype(int) for k in range(3))
+    red = (r > 150) & (g < 90) & (b < 90)  # the line (antialiased) as LINE_BGR, not orange points
+    assert LINE_BGR[2] > 150 and max(LINE_BGR[:2]) < 90
+    assert red[137:144].any(axis=0).sum() > 600 and not red[:130].any() and not red[150:].any()
+    marker = np.all(image == STEERING_BGR, axis=2)
+    assert not marker[230:270].any()  # nothing on the middle row
+    assert marker[:30].any()          # the cross-track label instead

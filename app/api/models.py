@@ -80,11 +80,15 @@ class DetectionFields(BaseModel):
 
     found: bool
     reliable: bool
-    steering_x_px: float | None = None
-    steering_offset: float | None = None
-    angle_deg: float | None = None
-    slope: float | None = None
+    steering_x_px: float | None = Field(None, description="Column where the line crosses the middle row; "
+                                                          "null also when it does not cross it inside the frame")
+    steering_offset: float | None = Field(None, description="(steering_x_px - cols/2) / (cols/2) in [-1, 1]; "
+                                                            "null when steering_x_px is")
+    angle_deg: float | None = Field(None, description="From vertical, in (-90, 90]; 90 = horizontal")
+    slope: float | None = Field(None, description="c = slope * r + intercept_px; null when horizontal")
     intercept_px: float | None = None
+    cross_track_px: float | None = Field(None, description="Signed distance from the frame centre to the line "
+                                                           "along n = (cos a, -sin a) in (col, row)")
     ends_px: list[list[float]] | None = Field(None, description="[[r0, c0], [r1, c1]]: first and last voter")
     votes: int | None = None
     total_points: int | None = None
@@ -95,7 +99,11 @@ class DetectionFields(BaseModel):
     rows_bypassed: int | None = None
     vote_fraction: float | None = None
     peak_margin: float | None = None
+    reliability_checks: list[dict[str, Any]] | None = Field(
+        None, description='One {"name", "value", "limit", "passed"} per test that decides reliable')
+    unreliable_reason: str | None = Field(None, description="The first failed test; null when reliable")
     frame_shape: list[int] | None = None
+    processing_shape: list[int] | None = Field(None, description="[rows, cols] the detector ran on")
     timings_ms: dict[str, float] | None = None
 
 
@@ -110,6 +118,9 @@ class TrackFields(BaseModel):
     tracked_steering_x_px: float | None = Field(None, description="The tracker's smoothed steering column, px")
     tracked_steering_offset: float | None = Field(None, description="The tracker's smoothed offset in [-1, 1]")
     tracked_angle_deg: float | None = Field(None, description="The tracker's smoothed angle from vertical")
+    tracked_cross_track_px: float | None = Field(
+        None, description="The tracker's smoothed cross-track offset, px; with it the steering at any "
+                          "orientation (tracked_steering_* are null where the line misses the middle row)")
 
 
 class SteeringResponse(TrackFields, DetectionFields):
