@@ -208,8 +208,8 @@ def test_a_click_on_the_frame_proposes_and_confirm_applies(server, client):
     """Params set wrong; a click on the cable in the 3-D view's frame (a SceneNodeClickMessage whose
     ray hits the frame node at the cable) proposes params and shows them; confirm applies them."""
     server.client.post("/api/presets/default/apply").raise_for_status()  # earlier tests moved row_step
-    wrong = server.client.patch("/api/params", json={"polarity": "bright", "width_max_px": 4,
-                                                     "background_window_px": 9}).json()
+    wrong = server.client.patch("/api/params", json={"polarity": "bright", "width_max_px": 3,
+                                                     "background_window_px": 9, "contrast_min_gray": 60.0}).json()
     server.wait_for(lambda: server.steering()["params_version"] == wrong["version"], what="a frame with them")
     server.client.post("/api/source/control", json={"action": "pause"}).raise_for_status()
     controls = client.controls()
@@ -223,19 +223,23 @@ def test_a_click_on_the_frame_proposes_and_confirm_applies(server, client):
                  "ray_origin": [float(v) for v in point - 10 * toward], "ray_direction": [float(v) for v in toward],
                  "screen_pos": [0.5, 0.5], "modifier": None, "owner": ""})
     confirm_uuid = controls["confirm calibration"]["uuid"]
-    proposed = client.wait_for(lambda m: m["type"] == "GuiUpdateMessage"
-                               and "Proposal" in str(m["updates"].get("content", "")), what="the proposal text")
-    assert "| polarity | bright | **dark** |" in proposed["updates"]["content"], proposed["updates"]["content"]
-    assert "preview **reliable**" in proposed["updates"]["content"]
+    text, enabled = None, False
+    for message in client.messages(10.0):  # one pass: both updates may come in one batch
+        if message["type"] == "GuiUpdateMessage":
+            updates = message["updates"]
+            text = updates["_markdown"] if "Proposal" in str(updates.get("_markdown", "")) else text
+            enabled |= message["uuid"] == confirm_uuid and updates.get("disabled") is False
+        if text and enabled:
+            break
+    assert text and enabled, f"proposal text {text!r}, confirm enabled {enabled}"
+    assert "| polarity | bright | **dark** |" in text and "preview **reliable**" in text, text
     assert params(server)["version"] == wrong["version"], "applied before confirm"
-    client.wait_for(lambda m: m["type"] == "GuiUpdateMessage" and m["uuid"] == confirm_uuid
-                    and m["updates"].get("disabled") is False, what="the confirm button enabled")
 
     client.set_value(controls["confirm calibration"], True)
     state = server.wait_for(lambda: (p := params(server))["version"] > wrong["version"] and p,
                             what="the confirmed calibration")
     assert (state["source"], state["params"]["polarity"]) == ("viser", "dark")
-    assert state["params"]["width_max_px"] > 4
+    assert state["params"]["width_max_px"] > 3 and state["params"]["contrast_min_gray"] < 60
     client.wait_for(pushed_value(controls["polarity"]["uuid"], "dark"), what="the polarity control at dark")
     server.client.post("/api/source/control", json={"action": "resume"}).raise_for_status()
     truths = sample_truth()

@@ -168,10 +168,10 @@ def test_screenshot(page):
 
 
 def test_click_to_calibrate_makes_a_wrongly_tuned_line_reliable(page, server):
-    """Params set wrong (bright polarity, runs of at most 4 px): the operator clicks the cable in the
+    """Params set wrong (bright polarity, runs of at most 3 px, a contrast of 60 gray levels): the operator clicks the cable in the
     frame, reads the proposal and its preview, confirms, and the line is reliable again."""
-    wrong = server.client.patch("/api/params", json={"polarity": "bright", "width_max_px": 4,
-                                                     "background_window_px": 9}).json()
+    wrong = server.client.patch("/api/params", json={"polarity": "bright", "width_max_px": 3,
+                                                     "background_window_px": 9, "contrast_min_gray": 60.0}).json()
     assert sum(s["reliable"] for s in frames_after(server, wrong["version"], 8)) <= 2
     server.client.post("/api/source/control", json={"action": "pause"}).raise_for_status()
     steering = server.steering()
@@ -190,7 +190,7 @@ def test_click_to_calibrate_makes_a_wrongly_tuned_line_reliable(page, server):
     status = page.locator("#calibrate-status").inner_text()
     assert "dark target" in status and "Preview: line reliable" in status, status
     assert page.locator("[data-calibrated=polarity] td").nth(2).inner_text() == "dark"
-    assert int(page.locator("[data-calibrated=width_max_px] td").nth(2).inner_text().split()[0]) > 4
+    assert int(page.locator("[data-calibrated=width_max_px] td").nth(2).inner_text().split()[0]) > 3
     assert server.client.get("/api/params").json()["version"] == wrong["version"], "applied before confirm"
     # The preview line is drawn over the frame, in the preview colour.
     drawn = page.evaluate("""() => {
@@ -205,7 +205,7 @@ def test_click_to_calibrate_makes_a_wrongly_tuned_line_reliable(page, server):
     applied = server.wait_for(lambda: (p := server.client.get("/api/params").json())["version"] > wrong["version"]
                               and p, what="the confirmed calibration in /api/params")
     assert (applied["source"], applied["params"]["polarity"]) == ("ui", "dark")
-    assert applied["params"]["width_max_px"] > 4
+    assert applied["params"]["width_max_px"] > 3 and applied["params"]["contrast_min_gray"] < 60
     page.wait_for_function("() => document.querySelector('[data-param=polarity][value=dark]').checked")
     page.wait_for_function("() => document.getElementById('calibrate-status').textContent.startsWith('Applied')")
     server.client.post("/api/source/control", json={"action": "resume"}).raise_for_status()

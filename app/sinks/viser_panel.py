@@ -358,7 +358,7 @@ class ViserPanel(QueuedSink):
         scene.add_grid("/hough/floor", width=12.0, height=12.0, cell_size=1.0)
         width, height = frame_size_units((48, 64))
         self.frame_node = scene.add_image(FRAME_NODE, np.zeros((48, 64, 3), np.uint8), width, height,
-                                          jpeg_quality=self.parts.settings.jpeg_quality,
+                                          format="jpeg", jpeg_quality=self.parts.settings.jpeg_quality,
                                           wxyz=FRAME_WXYZ, position=FRAME_CENTRE)
         self.frame_node.on_click(self._on_frame_click)
         # Looking at a point between the frame and the mesh, right of the middle, keeps both
