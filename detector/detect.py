@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from . import features, hough
+from . import features, hough, linespace
 from .clock import CLOCK_GETTIME, CLOCK_ID, monotonic_ns
 from .params import DetectorParams
 
@@ -54,21 +54,29 @@ class Detection:
     found : bool
         A Hough peak with at least two voters exists.
     reliable : bool
-        The peak passes the params' vote, vote-fraction and margin tests.
+        Every test of ``reliability_checks`` passed.
     steering_x_px : float or None
-        Column of the line at the middle row (``rows / 2``).
+        Column where the line crosses the middle row (``rows / 2``); None where it
+        does not cross it inside the frame.
     steering_offset : float or None
-        ``(steering_x_px - cols/2) / (cols/2)`` clipped to [-1, 1]; negative = left.
+        ``(steering_x_px - cols/2) / (cols/2)`` in [-1, 1]; negative = left.
     angle_deg : float or None
-        ``degrees(atan(slope))``; positive when the lower end lies further right.
+        Angle from vertical in (-90, 90]; positive when the lower end lies further
+        right, 90 when horizontal.
     slope, intercept_px : float or None
-        The line ``c = slope * r + intercept_px``.
+        The line ``c = slope * r + intercept_px``, ``slope = tan(angle_deg)``; None
+        when the line is horizontal.
+    cross_track_px : float or None
+        Signed distance from the frame centre to the line along its normal
+        ``(cos a, -sin a)`` in (col, row): positive when a near-vertical line lies
+        right of centre.
     ends_px : ((r0, c0), (r1, c1)) or None
-        First and last voter in scan order: the visible ends.
+        First and last voter along the line: the visible ends.
     votes : int
         Points on the line (the peak's voters, or the refined inliers).
     total_points : int
-        Feature points found in the rows used.
+        Feature points found in the scan lines used (rows, and columns when
+        ``angle_max_deg`` > 45).
     threshold : float
         Gray level separating target from background. With a running background
         it is the frame's mean effective threshold (mean level minus/plus the
@@ -77,22 +85,30 @@ class Detection:
         Least difference from the running background, gray levels (0 in mean mode).
     polarity_used : {"dark", "bright"}
     rows_used, rows_bypassed : int
-        Scanned rows kept, and scanned rows dropped as noisy.
+        Scan lines (rows, and columns) kept, and dropped as noisy.
     vote_fraction : float
-        ``votes / (rows_used + rows_bypassed)``.
+        ``votes`` per scan line of the line's pass (rows for a line within 45 deg of
+        vertical, else columns).
     peak_margin : float
         ``1 - runner_up / votes``, the runner-up being the best line among the
-        non-voters; 0 when there is no peak.
+        non-voters, in either pass; 0 when there is no peak.
+    reliability_checks : list of dict
+        ``{"name", "value", "limit", "passed"}``, one per test that decides ``reliable``.
+    unreliable_reason : str or None
+        The first failed test as one sentence; None when reliable.
     features : (N, 2) float32 array
         ``(row, col)`` feature points; ``voter_mask`` (N,) bool flags the voters.
-    accumulator : (n_slopes, n_intercepts) int32 array, or None
-        Votes (None when detected ``with_accumulator=False``), with axes ``slopes_deg`` (degrees) and ``intercepts_px`` (bin centres, px).
+    accumulator : (n_angles, n_offsets) int32 array, or None
+        The passes' votes over one line space (see ``linespace.LineSpaceMap``), with
+        axes ``angles_deg`` (ascending, degrees) and ``offsets_px`` (bin centres of the
+        cross-track offset, px); None when detected ``with_accumulator=False``.
     histogram : (256,) int64 array
-        Gray-level counts of the rows the threshold was taken from.
-    frame_shape : (rows, cols)
+        Gray-level counts of the processing frame's rows the threshold was taken from.
+    frame_shape, processing_shape : (rows, cols)
+        The input frame, and the frame the detector ran on (``processing_width_px``).
     timings_ms : dict
-        ``threshold`` (histogram and noise estimate), ``features`` (running
-        background, segmentation and run scan), ``hough`` (votes, peak,
+        ``threshold`` (downscaling, histogram and noise estimate), ``features``
+        (running background, segmentation and run scan), ``hough`` (votes, peak,
         refinement, runner-up) and ``total``, milliseconds.
     """
 
@@ -103,6 +119,7 @@ class Detection:
     angle_deg: float | None
     slope: float | None
     intercept_px: float | None
+    cross_track_px: float | None
     ends_px: tuple[tuple[float, float], tuple[float, float]] | None
     votes: int
     total_points: int
@@ -113,16 +130,19 @@ class Detection:
     rows_bypassed: int
     vote_fraction: float
     peak_margin: float
+    reliability_checks: list[dict[str, Any]]
+    unreliable_reason: str | None
     features: np.ndarray
     voter_mask: np.ndarray
     accumulator: np.ndarray | None
-    slopes_deg: np.ndarray
-    intercepts_px: np.ndarray
+    angles_deg: np.ndarray
+    offsets_px: np.ndarray
     histogram: np.ndarray
     frame_shape: tuple[int, int]
+    processing_shape: tuple[int, int]
     timings_ms: dict[str, float]
 
-    _ARRAYS = ("features", "voter_mask", "accumulator", "slopes_deg", "intercepts_px",
+    _ARRAYS = ("features", "voter_mask", "accumulator", "angles_deg", "offsets_px",
                "histogram")
 
     def to_dict(self, arrays: bool = False) -> dict[str, Any]:
@@ -136,10 +156,12 @@ class Detection:
                 continue
             if name == "ends_px" and value is not None:
                 value = [list(value[0]), list(value[1])]
-            elif name == "frame_shape":
+            elif name in ("frame_shape", "processing_shape"):
                 value = list(value)
             elif name == "timings_ms":
                 value = dict(value)
+            elif name == "reliability_checks":
+                value = [dict(check) for check in value]
             out[name] = value
         return out
 
@@ -156,12 +178,13 @@ _SETTINGS_FIELDS = [
     ("intercept_bin_px", np.float64), ("intercept_window_bins", np.int64),
     ("refine_iterations", np.int64), ("min_votes", np.int64), ("min_vote_fraction", np.float64),
     ("min_peak_margin", np.float64), ("min_line_score", np.float64),
-    ("angle_limit_deg", np.float64),  # a refined line beyond this is never reliable
+    ("angle_floor_deg", np.float64),  # a refined line outside [floor, limit] (its pass's
+    ("angle_limit_deg", np.float64),  # own angles) is never reliable
     ("clock_gettime", np.int64), ("clock_id", np.int64),  # see clock.monotonic_ns
 ]
 
-#: What the per-frame kernel reports besides the arrays, by field name: the threshold, the
-#: chosen slot's scan and line under ``Detection``'s names (``votes`` to ``last_col`` are
+#: What the per-frame kernel reports besides the arrays, by field name: the threshold and
+#: noise, the chosen slot's scan and line (in the pass's own frame) under ``Detection``'s names (``votes`` to ``last_col`` are
 #: meaningless below ``MIN_LINE_POINTS`` votes), and the stage times, ns.
 _FRAME_FIELDS = [
     ("mean_level", np.float64), ("contrast_offset", np.float64),
@@ -169,7 +192,7 @@ _FRAME_FIELDS = [
     ("total_points", np.int64), ("rows_used", np.int64), ("rows_bypassed", np.int64),
     ("reliable", np.bool_), ("vote_fraction", np.float64), ("peak_margin", np.float64),
     ("votes", np.int64), ("slope", np.float64), ("intercept_px", np.float64),
-    ("steering_x_px", np.float64), ("steering_offset", np.float64), ("angle_deg", np.float64),
+    ("noise_sigma", np.float64),
     ("first_row", np.float64), ("first_col", np.float64),  # ends_px, in scan order
     ("last_row", np.float64), ("last_col", np.float64),
     ("threshold_ns", np.int64), ("features_ns", np.int64), ("hough_ns", np.int64),
@@ -181,8 +204,13 @@ _FRAME_FIELDS = [
 _KERNEL_RECORD = np.dtype(_SETTINGS_FIELDS + _FRAME_FIELDS, align=True)
 
 
-def _settings(params: DetectorParams, tables: hough.HoughTables) -> np.ndarray:
-    """A (1,) ``_KERNEL_RECORD`` array holding ``params`` and ``tables`` (frame fields 0)."""
+def _settings(params: DetectorParams, tables: hough.HoughTables, angle_floor_deg: float,
+              angle_limit_deg: float) -> np.ndarray:
+    """A (1,) ``_KERNEL_RECORD`` array holding ``params`` and ``tables`` (frame fields 0).
+
+    A line refined to an angle (from its pass's vertical) outside ``angle_floor_deg`` ..
+    ``angle_limit_deg`` is never reliable.
+    """
     background = params.threshold_mode == "background"
     settings = np.zeros(1, _KERNEL_RECORD)
     settings[[name for name, _ in _SETTINGS_FIELDS]] = (
@@ -195,7 +223,7 @@ def _settings(params: DetectorParams, tables: hough.HoughTables) -> np.ndarray:
         float(tables.intercept_bin_px), params.intercept_window_bins,
         REFINE_ITERATIONS if params.refine else 0, params.min_votes, params.min_vote_fraction,
         params.min_peak_margin, params.min_line_score,
-        params.angle_max_deg + params.angle_step_deg, CLOCK_GETTIME, CLOCK_ID)
+        angle_floor_deg, angle_limit_deg, CLOCK_GETTIME, CLOCK_ID)
     return settings
 
 
@@ -222,10 +250,17 @@ _FRAME_LAYOUT, _frame_fields = _record_reader(_KERNEL_RECORD, [name for name, _ 
 
 
 class _Workspace:
-    """Buffers and tables for one (params, frame shape); reused across frames."""
+    """Buffers and tables for one pass of one (params, frame shape); reused across frames.
 
-    def __init__(self, params: DetectorParams, rows: int, cols: int):
-        self.tables = hough.build_tables(rows, cols, params.angles_deg, params.intercept_bin_px,
+    ``rows`` and ``cols`` are the shape of the frame the pass scans (for the column
+    pass, the transposed processing frame), ``angles_deg`` its slope axis and
+    ``angle_floor_deg``/``angle_limit_deg`` the range a refined line must stay in.
+    """
+
+    def __init__(self, params: DetectorParams, rows: int, cols: int,
+                 angles_deg: tuple[float, ...], angle_floor_deg: float, angle_limit_deg: float):
+        self.angle_range_deg = (angle_floor_deg, angle_limit_deg)
+        self.tables = hough.build_tables(rows, cols, angles_deg, params.intercept_bin_px,
                                          params.row_step)
         for table in (self.tables.slopes_deg, self.tables.intercepts_px):
             table.flags.writeable = False  # shared by every Detection of this workspace
@@ -253,7 +288,7 @@ class _Workspace:
     def use(self, params: DetectorParams) -> None:
         """Take the thresholds of ``params`` (whose tables and buffers these are)."""
         # The kernel's arguments after the per-frame ones: one attribute for detect to read.
-        record = _settings(params, self.tables)
+        record = _settings(params, self.tables, *self.angle_range_deg)
         self.record_bytes = record.view(np.uint8).data  # for _FRAME_LAYOUT.unpack_from
         self.kernel_args = (record, self.counts, self.levels, self.points, self.masks,
                             self.accumulators, self.tables.row_bins, self.tables.slopes)
@@ -326,22 +361,21 @@ def _new_frozen(cls: type, values: dict[str, Any]) -> Any:
     return instance
 
 
-#: ``prior`` of ``_detect_frame``: band (0/1), slope, intercept_px, half_width_px,
-#: contrast_gray (NaN: none) and the preferred polarity (0 none, 1 dark, 2 bright).
+#: ``prior`` of ``_detect_frame``: band (0/1), slope, intercept_px, half_width_px (in the
+#: pass's frame, see ``linespace.pass_band``), contrast_gray (NaN: none) and the preferred
+#: polarity (0 none, 1 dark, 2 bright).
 _NO_PRIOR = np.array([0.0, 0.0, 0.0, 0.0, math.nan, 0.0])
 
+#: ``given_stats`` of ``_detect_frame`` that asks it to measure the frame itself.
+_MEASURE_STATS = np.array([math.nan, math.nan])
 
-def _prior_vector(prior: Any) -> np.ndarray:
+
+def _prior_vector(band: linespace.Band | None, contrast: float | None,
+                  polarity: str | None) -> np.ndarray:
     """What ``_detect_frame`` reads of a prior (see ``Detector.detect``)."""
-    if prior is None:
-        return _NO_PRIOR
-    half_width = getattr(prior, "half_width_px", None)
-    contrast = getattr(prior, "contrast_gray", None)
-    preferred = getattr(prior, "polarity", None)
-    band = (1.0, float(prior.slope), float(prior.intercept_px), float(half_width)) \
-        if half_width is not None else (0.0, 0.0, 0.0, 0.0)
-    return np.array([*band, math.nan if contrast is None else float(contrast),
-                     1.0 if preferred == "dark" else 2.0 if preferred == "bright" else 0.0])
+    return np.array([*((1.0, *band) if band is not None else (0.0, 0.0, 0.0, 0.0)),
+                     math.nan if contrast is None else float(contrast),
+                     1.0 if polarity == "dark" else 2.0 if polarity == "bright" else 0.0])
 
 
 @njit(cache=True, nogil=True)
@@ -373,7 +407,8 @@ def _reliability(settings, votes, runner_up, slope, rows_scanned):
         return False, 0.0, 0.0
     fraction = votes / rows_scanned
     margin = max(0.0, 1.0 - runner_up / votes)
-    in_range = abs(math.degrees(math.atan(slope))) <= settings.angle_limit_deg
+    angle = abs(math.degrees(math.atan(slope)))
+    in_range = settings.angle_floor_deg <= angle <= settings.angle_limit_deg
     reliable = (in_range and votes >= settings.min_votes
                 and fraction >= settings.min_vote_fraction
                 and margin >= settings.min_peak_margin
@@ -410,8 +445,8 @@ class _Candidate(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _detect_frame(gray, polarity, prior, with_accumulator, record, counts, levels, points,
-                  masks, accumulators, row_bins, slopes):
+def _detect_frame(gray, polarity, prior, given_stats, with_accumulator, record, counts, levels,
+                  points, masks, accumulators, row_bins, slopes):
     """One frame, from the threshold to the chosen line.
 
     Parameters
@@ -421,6 +456,9 @@ def _detect_frame(gray, polarity, prior, with_accumulator, record, counts, level
         0 dark, 1 bright, 2 auto (both, in slots 0 and 1).
     prior : (6,) float64 array
         See ``_NO_PRIOR``.
+    given_stats : (2,) float64 array
+        ``(mean_level, noise_sigma)`` of this frame from an earlier pass, or NaNs to
+        measure them here (the column pass scans the same pixels as the row pass).
     with_accumulator : bool
         Return a copy of the chosen line's accumulator.
     record, counts, levels, points, masks, accumulators, row_bins, slopes
@@ -433,6 +471,7 @@ def _detect_frame(gray, polarity, prior, with_accumulator, record, counts, level
     Returns
     -------
     histogram : (256,) int64 array
+        All zero when ``given_stats`` are used.
     accumulator : (n_slopes, n_intercepts) int32 array, or (0, 0) without ``with_accumulator``
     features : (n, 2) float32 array
     voter_mask : (n,) bool array
@@ -444,9 +483,13 @@ def _detect_frame(gray, polarity, prior, with_accumulator, record, counts, level
     """
     s = record[0]
     start = monotonic_ns(s.clock_gettime, s.clock_id)
-    histogram = np.empty(256, np.int64)
-    mean_level, sigma = features.row_statistics(gray, s.threshold_row_step, s.with_noise,
-                                                counts[:4], counts[4], histogram)
+    if math.isnan(given_stats[0]):
+        histogram = np.empty(256, np.int64)
+        mean_level, sigma = features.row_statistics(gray, s.threshold_row_step, s.with_noise,
+                                                    counts[:4], counts[4], histogram)
+    else:
+        histogram = np.zeros(256, np.int64)
+        mean_level, sigma = given_stats[0], given_stats[1]
     offset = 0.0
     if s.background_window_px > 0:
         # max() as Python's: the later value wins only when larger (and never a NaN).
@@ -494,9 +537,8 @@ def _detect_frame(gray, polarity, prior, with_accumulator, record, counts, level
     n = chosen.n_points
     found_points = points[slot, :n].copy()
     voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
-    rows, cols = gray.shape
-    steering = line.slope * (rows / 2) + line.intercept_px
     s.mean_level = mean_level
+    s.noise_sigma = sigma
     s.contrast_offset = offset
     s.slot = slot
     s.total_points = n
@@ -508,9 +550,6 @@ def _detect_frame(gray, polarity, prior, with_accumulator, record, counts, level
     s.votes = line.votes
     s.slope = line.slope
     s.intercept_px = line.intercept_px
-    s.steering_x_px = steering
-    s.steering_offset = min(1.0, max(-1.0, (steering - cols / 2) / (cols / 2)))
-    s.angle_deg = math.degrees(math.atan(line.slope))
     (s.first_row, s.first_col), (s.last_row, s.last_col) = line.ends_px
     s.threshold_ns = threshold_end - start
     s.features_ns = features_ns
@@ -541,6 +580,65 @@ def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, leve
                       hough_start - scan_start, hough_end - hough_start)
 
 
+#: A prior's band is searched by each pass whose angles lie within this of the prior's
+#: angle, degrees: a line turning through 45 deg is then seen by both passes.
+PRIOR_PASS_OVERLAP_DEG = 10.0
+
+#: Lines of the two passes closer than this in angle (degrees) and than the peak window
+#: in offset are one line seen twice near 45 deg, not rivals.
+SAME_LINE_ANGLE_DEG = 3.0
+
+
+class _PassResult(NamedTuple):
+    """One pass's kernel output, its line in the input frame and its scan."""
+
+    axis: str
+    fields: Any  # the kernel record's frame fields (``_frame_fields``)
+    histogram: np.ndarray
+    accumulator: np.ndarray
+    points: np.ndarray  # (n, 2) float32, input px
+    voters: np.ndarray  # (n,) bool
+    line: linespace.Line | None
+    angle_range_deg: tuple[float, float]
+
+
+class _Geometry:
+    """The passes' workspaces and the heatmap map for one (params, input shape)."""
+
+    def __init__(self, params: DetectorParams, rows: int, cols: int):
+        width = params.processing_width_px
+        processing = (rows, cols) if width is None or cols <= width else \
+            (max(2, round(rows * width / cols)), width)
+        self.scale = linespace.FrameScale((rows, cols), processing)
+        angles = linespace.pass_angles(params.angles_deg, params.angle_max_deg,
+                                       params.angle_step_deg)
+        step = params.angle_step_deg
+        self.workspaces: list[tuple[str, _Workspace]] = [
+            (linespace.ROWS, _Workspace(params, *processing, angles.rows, 0.0,
+                                        min(params.angle_max_deg, linespace.PASS_HALF_RANGE_DEG)
+                                        + step))]
+        if angles.columns:
+            floor = max(0.0, 90.0 - params.angle_max_deg - step)
+            self.workspaces.append((linespace.COLUMNS, _Workspace(
+                params, processing[1], processing[0], angles.columns, floor,
+                linespace.PASS_HALF_RANGE_DEG + step)))
+        self._line_space: linespace.LineSpaceMap | None = None
+        self._intercept_bin_px = params.intercept_bin_px
+
+    def use(self, params: DetectorParams) -> None:
+        for _, ws in self.workspaces:
+            ws.use(params)
+
+    @property
+    def line_space(self) -> linespace.LineSpaceMap:
+        """Built on first use: only frames detected with the accumulator need it."""
+        if self._line_space is None:
+            self._line_space = linespace.LineSpaceMap(
+                [(axis, ws.tables.slopes_deg, ws.tables.slopes, ws.tables.intercepts_px)
+                 for axis, ws in self.workspaces], self._intercept_bin_px, self.scale)
+        return self._line_space
+
+
 class Detector:
     """The cable-line detector. Keeps its tables and buffers between frames.
 
@@ -555,9 +653,9 @@ class Detector:
 
     def __init__(self, params: DetectorParams | None = None):
         self._params = params if params is not None else DetectorParams.default()
-        self._workspace: _Workspace | None = None
-        self._workspace_key: tuple | None = None
-        self._workspace_params: DetectorParams | None = None  # whose settings it holds
+        self._geometry: _Geometry | None = None
+        self._geometry_key: tuple | None = None
+        self._geometry_params: DetectorParams | None = None  # whose settings it holds
 
     @property
     def params(self) -> DetectorParams:
@@ -582,11 +680,11 @@ class Detector:
         # More votes per cell than int16 holds: 400 rows x ceil(256 / 3) bins' worth.
         tall = np.full((400, 16), 150, np.uint8)
         tall[:, 6:9] = 40
-        Detector(DetectorParams.default(intercept_bin_px=256)).detect(tall)
+        Detector(DetectorParams.default(intercept_bin_px=256, angle_max_deg=25.0)).detect(tall)
 
     def detect(self, image: np.ndarray, polarity: str | None = None, *,
                with_accumulator: bool = True, prior: Any = None) -> Detection:
-        """Find the longest near-vertical linear cluster of feature points.
+        """Find the longest linear cluster of feature points.
 
         Parameters
         ----------
@@ -594,20 +692,20 @@ class Detector:
         polarity : {"dark", "bright", "auto"} or None
             Overrides ``params.polarity`` for this frame.
         with_accumulator : bool
-            Copy the accumulator into the result. Without it ``accumulator`` is
-            None and a frame allocates nothing in proportion to the accumulator.
+            Make the line-space heatmap. Without it ``accumulator`` is None and a
+            frame allocates nothing in proportion to the accumulator.
         prior : object or None
             What past frames tell (e.g. ``track.TrackPrior``): any object with
-            ``slope``, ``intercept_px`` and ``half_width_px``, and optionally
-            ``polarity`` and ``contrast_gray``. When ``half_width_px`` is not
-            None, only feature points within that many px (along the row) of the
-            line ``c = slope * r + intercept_px`` vote, and ``total_points``,
-            ``features`` and the runner-up are those of the band. With
-            ``polarity`` "dark" or "bright" and ``polarity="auto"``, that
+            ``angle_deg``, ``cross_track_px`` and ``half_width_px``, and optionally
+            ``polarity`` and ``contrast_gray``. When ``half_width_px`` is not None,
+            only feature points within that many px (across the line) of the line
+            at ``angle_deg`` and ``cross_track_px`` vote, only the passes whose
+            angles lie within ``PRIOR_PASS_OVERLAP_DEG`` of it run, and
+            ``total_points``, ``features`` and the runner-up are those of the band.
+            With ``polarity`` "dark" or "bright" and ``polarity="auto"``, that
             polarity's line is kept unless only the other one is reliable. With
-            ``contrast_gray`` (gray levels) in background mode, the contrast
-            offset is at least ``PRIOR_CONTRAST_SHARE`` of it. None (the default)
-            changes nothing.
+            ``contrast_gray`` (gray levels) in background mode, the contrast offset
+            is at least ``PRIOR_CONTRAST_SHARE`` of it. None changes nothing.
 
         Raises
         ------
@@ -621,50 +719,215 @@ class Detector:
         if code is None:
             raise ValueError(f"polarity must be dark, bright or auto, got {polarity!r}")
         gray = as_gray(image)
-        ws = self._workspace
-        if ws is None or params is not self._workspace_params or ws.shape != gray.shape:
-            ws = self._workspace_for(params, *gray.shape)
+        geometry = self._geometry
+        if geometry is None or params is not self._geometry_params \
+                or geometry.scale.input_shape != gray.shape:
+            geometry = self._geometry_for(params, *gray.shape)
+        scale = geometry.scale
+        frame = gray if scale.processing_shape == gray.shape else cv2.resize(
+            gray, scale.processing_shape[::-1], interpolation=cv2.INTER_AREA)
         kernel_start = time.perf_counter()
-        histogram, accumulator, points, mask = _detect_frame(
-            gray, code, _prior_vector(prior), with_accumulator, *ws.kernel_args)
-        r = _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes))
-        timings = {"threshold": (kernel_start - start) * 1e3 + r.threshold_ns * 1e-6,
-                   "features": r.features_ns * 1e-6, "hough": r.hough_ns * 1e-6}
-        if code == _AUTO:
-            polarity = SLOT_POLARITIES[r.slot]
-        found = r.votes >= MIN_LINE_POINTS
-        if found:
-            slope, intercept, steering = r.slope, r.intercept_px, r.steering_x_px
-            steering_offset, angle = r.steering_offset, r.angle_deg
-            ends = ((r.first_row, r.first_col), (r.last_row, r.last_col))
-        else:
-            slope = intercept = steering = steering_offset = angle = ends = None
-        detection = _new_frozen(Detection, {
-            "found": found, "reliable": r.reliable, "steering_x_px": steering,
-            "steering_offset": steering_offset, "angle_deg": angle, "slope": slope,
-            "intercept_px": intercept, "ends_px": ends, "votes": r.votes if found else 0,
-            "total_points": r.total_points,
-            "threshold": r.mean_level - POLARITY_SIGNS[polarity] * r.contrast_offset,
-            "contrast_offset": r.contrast_offset, "polarity_used": polarity,
-            "rows_used": r.rows_used, "rows_bypassed": r.rows_bypassed,
-            "vote_fraction": r.vote_fraction, "peak_margin": r.peak_margin,
-            "features": points, "voter_mask": mask,
-            "accumulator": accumulator if with_accumulator else None, "slopes_deg": ws.tables.slopes_deg,
-            "intercepts_px": ws.tables.intercepts_px, "histogram": histogram,
-            "frame_shape": ws.shape, "timings_ms": timings})
+        passes = self._run_passes(frame, code, prior, with_accumulator, geometry)
+        chosen, rival = _choose(passes, params.intercept_window_bins * params.intercept_bin_px
+                                * scale.col_px, scale.input_shape)
+        detection = self._report(params, polarity, code, passes, chosen, rival, geometry,
+                                 with_accumulator)
+        r = passes[0].fields
+        timings = detection.timings_ms
+        timings["threshold"] = (kernel_start - start) * 1e3 + r.threshold_ns * 1e-6
+        timings["features"] = sum(p.fields.features_ns for p in passes) * 1e-6
+        timings["hough"] = sum(p.fields.hough_ns for p in passes) * 1e-6
         timings["total"] = (time.perf_counter() - start) * 1e3
         return detection
 
     # --- internals ------------------------------------------------------------------
-    def _workspace_for(self, params: DetectorParams, rows: int, cols: int) -> _Workspace:
-        """The workspace for new params or a new frame shape (``detect`` keeps the last)."""
-        key = (rows, cols, params.angles_deg, params.intercept_bin_px, params.row_step,
-               params.width_min_px)
-        if self._workspace_key != key:
-            ws = self._workspace = _Workspace(params, rows, cols)
-            self._workspace_key = key
+    def _geometry_for(self, params: DetectorParams, rows: int, cols: int) -> _Geometry:
+        """The geometry for new params or a new frame shape (``detect`` keeps the last)."""
+        key = (rows, cols, params.processing_width_px, params.angles_deg, params.angle_max_deg,
+               params.intercept_bin_px, params.row_step, params.width_min_px)
+        if self._geometry_key != key:
+            geometry = self._geometry = _Geometry(params, rows, cols)
+            self._geometry_key = key
         else:  # same tables and buffers, other thresholds
-            ws = self._workspace
-            ws.use(params)
-        self._workspace_params = params
-        return ws
+            geometry = self._geometry
+            geometry.use(params)
+        self._geometry_params = params
+        return geometry
+
+    @staticmethod
+    def _run_passes(frame: np.ndarray, code: int, prior: Any, with_accumulator: bool,
+                    geometry: _Geometry) -> list[_PassResult]:
+        """Each pass's kernel on ``frame`` (the column pass on its transpose)."""
+        scale = geometry.scale
+        half_width = getattr(prior, "half_width_px", None) if prior is not None else None
+        contrast = getattr(prior, "contrast_gray", None) if prior is not None else None
+        preferred = getattr(prior, "polarity", None) if prior is not None else None
+        runs = [(axis, ws, None) for axis, ws in geometry.workspaces]
+        if half_width is not None:
+            angle = float(prior.angle_deg)
+            banded = [(axis, ws, linespace.pass_band(axis, angle, float(prior.cross_track_px),
+                                                     float(half_width), scale))
+                      for axis, ws in geometry.workspaces
+                      if (abs(angle) if axis == linespace.ROWS else 90.0 - abs(angle))
+                      <= linespace.PASS_HALF_RANGE_DEG + PRIOR_PASS_OVERLAP_DEG]
+            # A prior outside every pass (a steep prior for a shallow-only search) bands none.
+            runs = [run for run in banded if run[2] is not None] or runs
+        stats = _MEASURE_STATS
+        out = []
+        for axis, ws, band in runs:
+            scanned = frame if axis == linespace.ROWS else cv2.transpose(frame)
+            histogram, accumulator, points, mask = _detect_frame(
+                scanned, code, _prior_vector(band, contrast, preferred), stats,
+                with_accumulator, *ws.kernel_args)
+            r = _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes))
+            stats = np.array([r.mean_level, r.noise_sigma])
+            line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
+                if r.votes >= MIN_LINE_POINTS else None
+            out.append(_PassResult(axis, r, histogram, accumulator,
+                                   linespace.input_points(axis, points, scale), mask, line,
+                                   ws.angle_range_deg))
+        return out
+
+    def _report(self, params: DetectorParams, polarity: str, code: int,
+                passes: list[_PassResult], chosen: _PassResult,
+                rival: _PassResult | None, geometry: _Geometry,
+                with_accumulator: bool) -> Detection:
+        """The ``Detection`` of the chosen pass's line (or of no line)."""
+        scale = geometry.scale
+        shape = scale.input_shape
+        first = passes[0].fields
+        features_all = np.concatenate([p.points for p in passes]) if len(passes) != 1 \
+            else passes[0].points
+        if chosen.line is not None:
+            r = chosen.fields
+            line = chosen.line
+            voters = np.zeros(len(features_all), np.bool_)
+            offset = 0
+            for p in passes:
+                if p is chosen:
+                    voters[offset:offset + len(p.points)] = p.voters
+                offset += len(p.points)
+            if len(passes) == 1:
+                voters = chosen.voters
+            steering = linespace.steering_x_px(line, shape)
+            offset_px = None if steering is None else \
+                min(1.0, max(-1.0, (steering - shape[1] / 2) / (shape[1] / 2)))
+            ends = (linespace.input_point(chosen.axis, r.first_row, r.first_col, scale),
+                    linespace.input_point(chosen.axis, r.last_row, r.last_col, scale))
+            margin = r.peak_margin
+            if rival is not None:
+                margin = min(margin, max(0.0, 1.0 - rival.fields.votes / r.votes))
+            checks = _reliability_checks(params, r.votes, r.vote_fraction, margin,
+                                         _pass_angle_deg(chosen), chosen.angle_range_deg,
+                                         line.angle_deg)
+            position = {"steering_x_px": steering, "steering_offset": offset_px,
+                        "angle_deg": line.angle_deg, "slope": line.slope,
+                        "intercept_px": line.intercept_px,
+                        "cross_track_px": linespace.cross_track_px(line, shape),
+                        "ends_px": ends, "votes": r.votes}
+        else:
+            r = chosen.fields
+            voters = np.zeros(len(features_all), np.bool_)
+            margin = 0.0
+            checks = []
+            position = {"steering_x_px": None, "steering_offset": None, "angle_deg": None,
+                        "slope": None, "intercept_px": None, "cross_track_px": None,
+                        "ends_px": None, "votes": 0}
+        reliable = bool(checks) and all(check["passed"] for check in checks)
+        if code == _AUTO:
+            polarity = SLOT_POLARITIES[r.slot]
+        accumulator = None
+        axes = geometry.line_space.axes if with_accumulator else _EMPTY_AXES
+        if with_accumulator:
+            by_axis = {p.axis: p.accumulator for p in passes}
+            accumulator = geometry.line_space.heatmap(
+                [by_axis.get(axis, np.zeros(ws.tables.shape, np.int32))
+                 for axis, ws in geometry.workspaces])
+        mean_level, contrast_offset = first.mean_level, first.contrast_offset
+        return _new_frozen(Detection, {
+            "found": position["angle_deg"] is not None, "reliable": reliable, **position,
+            "total_points": len(features_all),
+            "threshold": mean_level - POLARITY_SIGNS[polarity] * contrast_offset,
+            "contrast_offset": contrast_offset, "polarity_used": polarity,
+            "rows_used": sum(p.fields.rows_used for p in passes),
+            "rows_bypassed": sum(p.fields.rows_bypassed for p in passes),
+            "vote_fraction": r.vote_fraction if position["votes"] else 0.0,
+            "peak_margin": margin, "reliability_checks": checks,
+            "unreliable_reason": None if reliable else _unreliable_reason(checks),
+            "features": features_all, "voter_mask": voters, "accumulator": accumulator,
+            "angles_deg": axes.angles_deg, "offsets_px": axes.offsets_px,
+            "histogram": passes[0].histogram,
+            "frame_shape": shape, "processing_shape": scale.processing_shape,
+            "timings_ms": {}})
+
+
+_EMPTY_AXES = linespace.HeatmapAxes(np.zeros(0), np.zeros(0))
+for _axis in _EMPTY_AXES:
+    _axis.flags.writeable = False
+
+
+def _pass_angle_deg(result: _PassResult) -> float:
+    """The chosen line's angle from its own pass's vertical, degrees."""
+    return math.degrees(math.atan(result.fields.slope))
+
+
+def _choose(passes: list[_PassResult], same_line_px: float,
+            shape: tuple[int, int]) -> tuple[_PassResult, _PassResult | None]:
+    """The pass whose line is reported, and the other pass's line if it is a rival.
+
+    Reliable first, then votes x margin, as between polarities. The other pass's
+    line is a rival only when it is reliable in its own pass: a diffuse band, as a
+    smooth shading gives, has many lines of similar votes there and is no line. And
+    it is no rival when it is the same line seen by both passes near 45 deg: within
+    ``SAME_LINE_ANGLE_DEG`` and ``same_line_px`` of cross-track offset.
+    """
+    found = [p for p in passes if p.line is not None]
+    if not found:
+        return passes[0], None
+    chosen = max(found, key=lambda p: (p.fields.reliable, p.fields.votes * p.fields.peak_margin))
+    rivals = [p for p in found if p is not chosen and p.fields.reliable]
+    if not rivals:
+        return chosen, None
+    other = rivals[0]
+    difference = abs(other.line.angle_deg - chosen.line.angle_deg) % 180.0
+    same = (min(difference, 180.0 - difference) <= SAME_LINE_ANGLE_DEG
+            and abs(linespace.cross_track_px(other.line, shape)
+                    - linespace.cross_track_px(chosen.line, shape)) <= same_line_px)
+    return chosen, None if same else other
+
+
+def _reliability_checks(params: DetectorParams, votes: int, fraction: float, margin: float,
+                        pass_angle_deg: float, pass_range_deg: tuple[float, float],
+                        angle_deg: float) -> list[dict[str, Any]]:
+    """The tests that decide ``reliable``, as ``Detection.reliability_checks``."""
+    floor, limit = pass_range_deg
+    return [
+        {"name": "votes", "value": votes, "limit": params.min_votes,
+         "passed": votes >= params.min_votes},
+        {"name": "vote_fraction", "value": fraction, "limit": params.min_vote_fraction,
+         "passed": fraction >= params.min_vote_fraction},
+        {"name": "peak_margin", "value": margin, "limit": params.min_peak_margin,
+         "passed": margin >= params.min_peak_margin},
+        {"name": "line_score", "value": fraction * margin, "limit": params.min_line_score,
+         "passed": fraction * margin >= params.min_line_score},
+        {"name": "angle_deg", "value": angle_deg, "limit": params.angle_max_deg,
+         "passed": floor <= abs(pass_angle_deg) <= limit},
+    ]
+
+
+_REASONS = {
+    "votes": "only {value} points lie on the line, fewer than min_votes {limit}",
+    "vote_fraction": "the line covers {value:.0%} of the scan lines, less than "
+                     "min_vote_fraction {limit:.0%}",
+    "peak_margin": "a rival line is nearly as strong (peak_margin {value:.2f} < {limit:.2f})",
+    "line_score": "vote_fraction x peak_margin {value:.2f} is below min_line_score {limit:.2f}",
+    "angle_deg": "the fitted line at {value:+.1f} deg left the searched angle range",
+}
+
+
+def _unreliable_reason(checks: list[dict[str, Any]]) -> str:
+    """One sentence for the first failed check (or for no line at all)."""
+    for check in checks:
+        if not check["passed"]:
+            return _REASONS[check["name"]].format(**check)
+    return "no line: fewer than two feature points line up"

@@ -61,11 +61,17 @@ class DetectorParams:
     noisy_row_max_points: int | None = field(default=6, metadata=_doc(
         "Rows with more feature points than this are bypassed (None = never)", min=1, max=4096))
     row_step: int = field(default=1, metadata=_doc(
-        "Process one row in row_step", min=1, max=256))
+        "Process one row in row_step (and one column in row_step for steep angles)",
+        min=1, max=256))
+    processing_width_px: int | None = field(default=640, metadata=_doc(
+        "Frames wider than this are averaged down to this width before detection, and every "
+        "px size above and the intercept bin are px of that frame (None = native)",
+        min=32, max=8192))
 
     # --- Hough linking --------------------------------------------------------------
-    angle_max_deg: float = field(default=25.0, metadata=_doc(
-        "Largest line angle from vertical searched, degrees", min=0.5, max=89.0))
+    angle_max_deg: float = field(default=90.0, metadata=_doc(
+        "Largest line angle from vertical searched, degrees; past 45 columns are scanned too, "
+        "and 90 is any orientation", min=0.5, max=90.0))
     angle_step_deg: float = field(default=1.0, metadata=_doc(
         "Slope step of the accumulator, degrees", min=0.05, max=45.0))
     intercept_bin_px: int = field(default=8, metadata=_doc(
@@ -106,7 +112,7 @@ class DetectorParams:
         base = dict(
             polarity="dark", threshold_mode="mean", threshold_rows="all",
             gap_max_px=0, drop_edge_runs=False, noisy_row_max_points=6, row_step=1,
-            angle_max_deg=25.0, angle_step_deg=1.0, intercept_bin_px=8,
+            processing_width_px=None, angle_max_deg=25.0, angle_step_deg=1.0, intercept_bin_px=8,
             intercept_window_bins=1, refine=False,
             min_votes=12, min_vote_fraction=0.0, min_peak_margin=0.0, min_line_score=0.0,
         )
@@ -150,6 +156,8 @@ class DetectorParams:
 
 
 PRESETS: tuple[str, ...] = ("paper", "default")
+#: Fields that may be None, and what None means there.
+NULLABLE_FIELDS: frozenset[str] = frozenset({"noisy_row_max_points", "processing_width_px"})
 FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(DetectorParams))
 _FLOAT_FIELDS = frozenset(f.name for f in fields(DetectorParams) if isinstance(f.default, float))
 
@@ -165,7 +173,7 @@ def field_specs() -> list[dict[str, Any]]:
         kind = ("choice" if f.name in choices else "bool" if isinstance(value, bool)
                 else "float" if isinstance(value, float) else "int")
         spec = {"name": f.name, "type": kind, "default": value, "doc": f.metadata["doc"],
-                "nullable": f.name == "noisy_row_max_points"}
+                "nullable": f.name in NULLABLE_FIELDS}
         for key in ("min", "max"):
             if key in f.metadata:
                 spec[key] = f.metadata[key]
@@ -251,7 +259,7 @@ def _problems(p: DetectorParams) -> list[tuple[str, str]]:
             if not isinstance(value, bool):
                 out.append((f.name, f"must be true or false, got {value!r}"))
             continue
-        if value is None and f.name == "noisy_row_max_points":
+        if value is None and f.name in NULLABLE_FIELDS:
             continue
         wants_int = _is_int(f.default)
         if wants_int and not _is_int(value):

@@ -160,14 +160,26 @@ def test_empty_and_noise_frames_are_not_reliable():
 
 
 def test_accumulator_axes_and_votes_are_consistent():
-    d = Detector(DetectorParams.paper()).detect(line_frame(-7.0, 250.0))
+    # Noise-free: the paper's mean threshold bypasses every row of a noisy flat background.
+    d = Detector(DetectorParams.paper()).detect(line_frame(-7.0, 250.0, noise_sigma=0.0))
+    assert d.found and d.votes > 400
     assert d.accumulator.dtype == np.int32
-    assert d.accumulator.shape == (len(d.slopes_deg), len(d.intercepts_px))
-    assert d.slopes_deg[0] == -25.0 and d.slopes_deg[-1] == 25.0 and len(d.slopes_deg) == 51
-    assert np.allclose(np.diff(d.intercepts_px), 8.0)
+    assert d.accumulator.shape == (len(d.angles_deg), len(d.offsets_px))
+    assert d.angles_deg[0] == -25.0 and d.angles_deg[-1] == 25.0 and len(d.angles_deg) == 51
+    assert np.allclose(np.diff(d.offsets_px), 8.0) and d.offsets_px[len(d.offsets_px) // 2] == 0
+    # The paper's single-cell peak, unrefined: the heatmap's peak is its cell, at the line.
     assert d.accumulator.max() == d.votes == d.voter_mask.sum()
-    # Every point votes once per slope (all intercepts fall inside the table).
-    assert np.all(d.accumulator.sum(axis=1) == d.total_points)
+    angle, offset = np.unravel_index(np.argmax(d.accumulator), d.accumulator.shape)
+    assert d.angles_deg[angle] == pytest.approx(d.angle_deg)
+    assert abs(d.offsets_px[offset] - d.cross_track_px) <= 8.0
+
+
+def test_any_orientation_heatmap_spans_the_whole_line_space():
+    d = Detector().detect(line_frame(3.0, 320.0))
+    assert d.angles_deg[0] == -89.0 and d.angles_deg[-1] == 90.0
+    assert np.all(np.diff(d.angles_deg) == 1.0)
+    half_diagonal = math.hypot(ROWS, COLS) / 2
+    assert d.offsets_px[0] <= -half_diagonal and d.offsets_px[-1] >= half_diagonal
 
 
 @pytest.mark.parametrize("rows, cell_votes", [(480, 1440), (11000, 33000)])
@@ -223,17 +235,21 @@ def test_detection_json_has_design_keys_and_nulls_when_not_found():
     found = det.detect(line_frame(3.0, 320.0)).to_dict()
     missing = det.detect(np.full((ROWS, COLS), 90, np.uint8)).to_dict()
     keys = {"found", "reliable", "steering_x_px", "steering_offset", "angle_deg", "slope",
-            "intercept_px", "ends_px", "votes", "total_points", "threshold", "polarity_used",
-            "rows_used", "rows_bypassed", "timings_ms"}
+            "intercept_px", "cross_track_px", "ends_px", "votes", "total_points", "threshold",
+            "polarity_used", "rows_used", "rows_bypassed", "reliability_checks",
+            "unreliable_reason", "timings_ms"}
     assert keys <= set(found) and "accumulator" not in found
     json.dumps(found), json.dumps(missing)
     assert missing["found"] is False and missing["reliable"] is False
     for key in ("steering_x_px", "steering_offset", "angle_deg", "slope", "intercept_px",
-                "ends_px"):
+                "cross_track_px", "ends_px"):
         assert missing[key] is None
+    assert found["unreliable_reason"] is None and all(c["passed"]
+                                                      for c in found["reliability_checks"])
+    assert missing["unreliable_reason"] and missing["reliability_checks"] == []
     assert set(found["timings_ms"]) == {"threshold", "features", "hough", "total"}
     with_arrays = det.detect(line_frame(3.0, 320.0)).to_dict(arrays=True)
-    assert len(with_arrays["accumulator"]) == 51
+    assert len(with_arrays["accumulator"]) == len(with_arrays["angles_deg"]) == 180
     # detect() builds its Detection without __init__: every field, and only those, is set.
     for d in (det.detect(line_frame(3.0, 320.0)), det.detect(np.full((ROWS, COLS), 90, np.uint8))):
         assert vars(d).keys() == Detection.__dataclass_fields__.keys()
@@ -286,7 +302,7 @@ def test_unknown_polarity_is_rejected():
 @pytest.mark.parametrize("changes, names", [
     ({"width_min_px": 30, "width_max_px": 10}, ["width_min_px"]),
     ({"row_step": 0}, ["row_step"]),
-    ({"angle_max_deg": 90.0}, ["angle_max_deg"]),
+    ({"angle_max_deg": 90.5}, ["angle_max_deg"]),
     ({"width_min_px": 1}, ["width_min_px"]),
     ({"polarity": "up", "intercept_bin_px": 0, "min_vote_fraction": 2.0},
      ["polarity", "intercept_bin_px", "min_vote_fraction"]),
@@ -333,13 +349,17 @@ def test_property_random_noise_gives_consistent_detections(rows, cols, seed, pre
                                                                             polarity=polarity)
     assert 0 <= d.votes <= d.total_points == len(d.features) == len(d.voter_mask)
     assert int(d.voter_mask.sum()) == d.votes
-    assert d.rows_used + d.rows_bypassed == math.ceil(rows / row_step)
+    columns = math.ceil(cols / row_step) if DetectorParams.preset(preset).angle_max_deg > 45 else 0
+    assert d.rows_used + d.rows_bypassed == math.ceil(rows / row_step) + columns
     if d.total_points:
         assert d.features[:, 0].min() >= 0 and d.features[:, 0].max() < rows
         assert d.features[:, 1].min() >= 0 and d.features[:, 1].max() <= cols - 1
     assert d.found == (d.votes >= MIN_LINE_POINTS)
     if d.found:
-        assert -1.0 <= d.steering_offset <= 1.0 and math.isfinite(d.steering_x_px)
+        assert (d.steering_x_px is None) == (d.steering_offset is None)
+        if d.steering_x_px is not None:
+            assert -1.0 <= d.steering_offset <= 1.0 and -0.5 <= d.steering_x_px <= cols - 0.5
+        assert -90.0 < d.angle_deg <= 90.0 and math.isfinite(d.cross_track_px)
     else:
         assert d.steering_x_px is None and not d.reliable
     json.dumps(d.to_dict())
