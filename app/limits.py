@@ -18,7 +18,8 @@ import cv2
 
 from cabletrack.app.sources import IMAGE_SUFFIXES, FrameSource, SourceError, SourceSpec, open_source
 from cabletrack.detector import DetectorParams
-from cabletrack.detector.hough import MAX_ACCUMULATOR_CELLS, accumulator_cells
+from cabletrack.detector.detect import accumulator_cells
+from cabletrack.detector.hough import MAX_ACCUMULATOR_CELLS
 
 Buffer = bytes | bytearray | memoryview | mmap.mmap  # what the header readers index and unpack
 
@@ -177,7 +178,7 @@ def accumulator_errors(params: DetectorParams, rows: int, cols: int, frame: str)
 
     ``frame`` says whose frame it is in the message (e.g. "the current source's").
     """
-    cells = accumulator_cells(rows, cols, params.angles_deg, params.intercept_bin_px)
+    cells = accumulator_cells(params, rows, cols)
     if cells <= MAX_ACCUMULATOR_CELLS:
         return []
     need = (f"angle_max_deg={params.angle_max_deg:g}, angle_step_deg={params.angle_step_deg:g} and "
@@ -185,4 +186,5 @@ def accumulator_errors(params: DetectorParams, rows: int, cols: int, frame: str)
             f"{frame} {cols}x{rows} px frame, over the {MAX_ACCUMULATOR_CELLS:,} allowed")
     return [("angle_step_deg", f"{need}: raise angle_step_deg"),
             ("angle_max_deg", f"{need}: lower angle_max_deg"),
-            ("intercept_bin_px", f"{need}: raise intercept_bin_px")]
+            ("intercept_bin_px", f"{need}: raise intercept_bin_px"),
+            ("processing_width_px", f"{need}: set a smaller processing_width_px")]

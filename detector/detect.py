@@ -602,13 +602,34 @@ class _PassResult(NamedTuple):
     angle_range_deg: tuple[float, float]
 
 
+def processing_shape(params: DetectorParams, rows: int, cols: int) -> tuple[int, int]:
+    """The (rows, cols) a ``rows`` x ``cols`` frame is detected at (``processing_width_px``)."""
+    width = params.processing_width_px
+    if width is None or cols <= width:
+        return rows, cols
+    return max(2, round(rows * width / cols)), width
+
+
+def accumulator_cells(params: DetectorParams, rows: int, cols: int) -> int:
+    """Cells of the largest accumulator ``Detector`` makes for a ``rows`` x ``cols`` frame.
+
+    The number to compare with ``hough.MAX_ACCUMULATOR_CELLS`` before anything is
+    allocated: each pass's accumulator is checked against it on its own.
+    """
+    processing = processing_shape(params, rows, cols)
+    angles = linespace.pass_angles(params.angles_deg, params.angle_max_deg, params.angle_step_deg)
+    cells = hough.accumulator_cells(*processing, angles.rows, params.intercept_bin_px)
+    if angles.columns:
+        cells = max(cells, hough.accumulator_cells(processing[1], processing[0], angles.columns,
+                                                   params.intercept_bin_px))
+    return cells
+
+
 class _Geometry:
     """The passes' workspaces and the heatmap map for one (params, input shape)."""
 
     def __init__(self, params: DetectorParams, rows: int, cols: int):
-        width = params.processing_width_px
-        processing = (rows, cols) if width is None or cols <= width else \
-            (max(2, round(rows * width / cols)), width)
+        processing = processing_shape(params, rows, cols)
         self.scale = linespace.FrameScale((rows, cols), processing)
         angles = linespace.pass_angles(params.angles_deg, params.angle_max_deg,
                                        params.angle_step_deg)

@@ -207,11 +207,17 @@ UNKNOWN_KEYS = st.dictionaries(st.from_regex(r"[a-z_]{1,10}", fullmatch=True).fi
                                st.integers(), max_size=2)
 
 
-def assert_consistent(d, rows: int, cols: int, row_step: int) -> None:
+def assert_consistent(d, rows: int, cols: int, params: DetectorParams) -> None:
     assert d.frame_shape == (rows, cols)
+    width = params.processing_width_px
+    processing_rows, processing_cols = d.processing_shape
+    assert processing_cols == (cols if width is None or cols <= width else width)
     assert 0 <= d.votes <= d.total_points == len(d.features) == len(d.voter_mask)
     assert int(d.voter_mask.sum()) == d.votes
-    assert d.rows_used + d.rows_bypassed == math.ceil(rows / row_step)
+    scan_lines = math.ceil(processing_rows / params.row_step)
+    if params.angle_max_deg > 45:  # the column pass
+        scan_lines += math.ceil(processing_cols / params.row_step)
+    assert d.rows_used + d.rows_bypassed == scan_lines
     assert d.found == (d.votes >= MIN_LINE_POINTS)
     assert d.polarity_used in ("dark", "bright")
     assert not d.reliable or d.found
@@ -222,8 +228,15 @@ def assert_consistent(d, rows: int, cols: int, row_step: int) -> None:
         assert d.features[:, 0].min() >= 0 and d.features[:, 0].max() < rows
         assert d.features[:, 1].min() >= 0 and d.features[:, 1].max() <= cols - 1
     if d.found:
-        assert math.isfinite(d.steering_x_px) and -1.0 <= d.steering_offset <= 1.0
-        assert math.isfinite(d.angle_deg) and math.isfinite(d.slope) and math.isfinite(d.intercept_px)
+        assert (d.steering_x_px is None) == (d.steering_offset is None)
+        if d.steering_x_px is not None:
+            assert -0.5 <= d.steering_x_px <= cols - 0.5 and -1.0 <= d.steering_offset <= 1.0
+        assert -90.0 < d.angle_deg <= 90.0 and math.isfinite(d.cross_track_px)
+        assert (d.slope is None) == (d.angle_deg == 90.0) == (d.intercept_px is None)
+        if d.slope is not None:
+            assert math.isfinite(d.slope) and math.isfinite(d.intercept_px)
+        (r0, c0), (r1, c1) = d.ends_px
+        assert 0 <= min(r0, r1) and max(r0, r1) <= rows and 0 <= min(c0, c1) and max(c0, c1) <= cols
     else:
         assert d.steering_x_px is None and d.ends_px is None
     # what the API sends: starlette refuses NaN, so must we
@@ -249,7 +262,7 @@ def test_detect_on_any_array_raises_value_error_or_is_consistent(image, preset, 
     if d is None:
         return
     assert image.dtype != np.bool_ and image.dtype.kind != "c", "bool/complex must be refused"
-    assert_consistent(d, image.shape[0], image.shape[1], detector.params.row_step)
+    assert_consistent(d, image.shape[0], image.shape[1], detector.params)
     # Same frame, same params, same answer (the detector keeps buffers between calls).
     again = detector.detect(image, polarity=polarity)
     assert again.to_dict().keys() == d.to_dict().keys()
@@ -278,7 +291,7 @@ def test_params_raise_value_error_naming_fields_or_detect_consistently(values, u
     frame[:, shape[1] // 3: shape[1] // 3 + 3] //= 4  # a dark line, so something is found
     d = _detect_or_value_error(Detector(params), frame)
     if d is not None:
-        assert_consistent(d, *shape, params.row_step)
+        assert_consistent(d, *shape, params)
 
 
 def test_non_arrays_and_unknown_polarities_are_value_errors():

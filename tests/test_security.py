@@ -22,17 +22,20 @@ from cabletrack.app.limits import image_size
 from cabletrack.app.params_store import PresetStore
 from cabletrack.app.settings import Settings
 from conftest import ROOT, SAMPLE_CLIP, ServerProcess, free_port
-from cabletrack.detector import DetectorParams
-from cabletrack.detector.hough import MAX_ACCUMULATOR_CELLS, accumulator_cells, build_tables
+from cabletrack.detector import Detector, DetectorParams
+from cabletrack.detector.detect import accumulator_cells
+from cabletrack.detector.hough import MAX_ACCUMULATOR_CELLS
 
 TOKEN = "security-test-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 # Legal field by field, but 3561 slopes x 55523 bins at 640x480: far over the cell limit.
-HUGE = {"angle_max_deg": 89.0, "angle_step_deg": 0.05, "intercept_bin_px": 1}
-# 2401 slopes x 1-px bins: fits a 640x480 frame (5.5 M cells) and a 1920x1080 one (13.6 M), not
-# 2560x1440 (18.1 M).
-FITS_1080P = {"angle_max_deg": 60.0, "angle_step_deg": 0.05, "intercept_bin_px": 1}
-ACCUMULATOR_FIELDS = {"angle_step_deg", "angle_max_deg", "intercept_bin_px"}
+# The finest legal search at native resolution: 1801 slopes x 1-px bins per pass. It fits a
+# 640x480 frame (3.2 M cells), 1920x1080 (8.9 M) and 2560x1440 (11.8 M), not 3840x2160 (17.7 M):
+# at the default processing width of 640 px no legal params can exceed the limit.
+HUGE = {"processing_width_px": None, "angle_max_deg": 90.0, "angle_step_deg": 0.05,
+        "intercept_bin_px": 1}
+UHD = (2160, 3840)
+ACCUMULATOR_FIELDS = {"angle_step_deg", "angle_max_deg", "intercept_bin_px", "processing_width_px"}
 
 
 # --- helpers ---------------------------------------------------------------------------------------
@@ -302,28 +305,44 @@ def test_frame_size_limit_on_video_uploads_and_worker_sources(small_limit_server
 # --- 3. params whose accumulator is too large ----------------------------------------------------------
 
 @pytest.mark.parametrize("shape", [(480, 640), (1080, 1920), (2, 2), (37, 5)])
-@pytest.mark.parametrize("changes", [{}, FITS_1080P, HUGE, {"angle_max_deg": 0.5, "angle_step_deg": 0.5},
-                                     {"intercept_bin_px": 64}])
-def test_accumulator_cells_is_what_build_tables_allocates(shape, changes):
+@pytest.mark.parametrize("changes", [{"angle_max_deg": 45.0}, {"angle_max_deg": 25.0}, HUGE,
+                                     {"angle_max_deg": 0.5, "angle_step_deg": 0.5},
+                                     {"intercept_bin_px": 64, "angle_max_deg": 30.0}])
+def test_accumulator_cells_is_what_the_detector_allocates(shape, changes):
     params = DetectorParams.default(**changes)
-    cells = accumulator_cells(*shape, params.angles_deg, params.intercept_bin_px)
+    cells = accumulator_cells(params, *shape)
+    detector = Detector(params)
     if cells > MAX_ACCUMULATOR_CELLS:
         with pytest.raises(ValueError, match="cell limit"):
-            build_tables(*shape, params.angles_deg, params.intercept_bin_px)
+            detector.detect(np.full(shape, 120, np.uint8))
     else:
-        tables = build_tables(*shape, params.angles_deg, params.intercept_bin_px)
-        assert tables.shape[0] * tables.shape[1] == cells
+        detector.detect(np.full(shape, 120, np.uint8))
+        allocated = [ws.tables.shape for _, ws in detector._geometry.workspaces]
+        assert max(rows * cols for rows, cols in allocated) == cells
+
+
+def test_the_detector_checks_each_pass_against_the_limit():
+    params = DetectorParams.default(**HUGE)
+    assert accumulator_cells(params, 1080, 1920) <= MAX_ACCUMULATOR_CELLS
+    assert accumulator_cells(params, *UHD) > MAX_ACCUMULATOR_CELLS
+    with pytest.raises(ValueError, match="cell limit"):
+        Detector(params).detect(np.full(UHD, 120, np.uint8))
+    # Any legal params fit once the frame is averaged down to the default processing width.
+    assert accumulator_cells(params.replace(processing_width_px=640), *UHD) <= MAX_ACCUMULATOR_CELLS
 
 
 def test_patch_preset_and_detect_refuse_a_too_large_accumulator_up_front(server):
     client = server.client
-    wait_playing(server, SAMPLE_CLIP)
+    uhd = png(np.full(UHD, 120, np.uint8))
+    assert client.post("/api/source/upload", content=uhd).status_code == 200
+    server.wait_for(lambda: server.steering()["frame_shape"] == list(UHD), what="the uploaded 4K frame")
     live = client.get("/api/params").json()
+    cells = accumulator_cells(DetectorParams.default(**HUGE), *UHD)
     errors = field_errors(client.patch("/api/params", json=HUGE), "body")
     assert set(errors) == ACCUMULATOR_FIELDS
     for name, message in errors.items():
-        assert f"{MAX_ACCUMULATOR_CELLS:,} allowed" in message and "640x480 px" in message, message
-        assert f"{3561 * 55523:,} cells" in message and "current source" in message, message
+        assert f"{MAX_ACCUMULATOR_CELLS:,} allowed" in message and "3840x2160 px" in message, message
+        assert f"{cells:,} cells" in message and "current source" in message, message
         assert name in message.rsplit(":", 1)[1], message  # ends with what to do with this field
     assert client.get("/api/params").json() == live  # the last good params stay
     # a preset cannot be saved that way, nor applied from a file put there by hand
@@ -335,20 +354,22 @@ def test_patch_preset_and_detect_refuse_a_too_large_accumulator_up_front(server)
     assert set(field_errors(client.post("/api/presets/huge/apply"), "preset")) == ACCUMULATOR_FIELDS
     assert client.get("/api/params").json() == live
     # /api/detect: checked against the uploaded image's own shape
-    image = png(np.full((240, 320), 120, np.uint8))
-    errors = field_errors(client.post("/api/detect", params=HUGE, content=image), "query")
-    assert set(errors) == ACCUMULATOR_FIELDS and "uploaded 320x240 px frame" in errors["angle_step_deg"]
-    assert client.post("/api/detect", params=FITS_1080P, content=image).status_code == 200
+    errors = field_errors(client.post("/api/detect", params=HUGE, content=uhd), "query")
+    assert set(errors) == ACCUMULATOR_FIELDS and "uploaded 3840x2160 px frame" in errors["angle_step_deg"]
+    small = png(np.full((240, 320), 120, np.uint8))
+    assert client.post("/api/detect", params=HUGE, content=small).status_code == 200
     # a change that leaves the accumulator alone, e.g. the vehicle's lighting call, is not checked
     assert client.put("/api/lighting", json={"mode": "artificial"}).status_code == 200
     client.post("/api/presets/default/apply").raise_for_status()
+    client.put("/api/source", json={"source": SAMPLE_CLIP}).raise_for_status()
+    wait_playing(server, SAMPLE_CLIP)
     assert_streaming(server)
 
 
 def test_params_that_fit_the_current_source_but_not_a_bigger_one_are_reported_by_the_worker(server):
     client = server.client
-    assert client.patch("/api/params", json=FITS_1080P).status_code == 200  # fine at 640x480
-    big = png(np.full((1440, 2560), 120, np.uint8))
+    assert client.patch("/api/params", json=HUGE).status_code == 200  # fine at 640x480
+    big = png(np.full(UHD, 120, np.uint8))
     assert client.post("/api/source/upload", content=big).status_code == 200
     status = server.wait_for(lambda: "accumulator" in ((s := source_state(server))["message"] or "") and s,
                              what="the worker to report the accumulator")
@@ -373,12 +394,9 @@ def token_server(tmp_path_factory):
 def test_before_any_frame_params_are_checked_against_1080p(token_server):
     assert token_server.steering()["frame_index"] is None  # precondition: nothing played yet
     client = token_server.client
-    assert client.patch("/api/params", json=FITS_1080P, headers=AUTH).status_code == 200
-    # 3001 slopes x 9973 bins at 1920x1080; it would fit a 640x480 frame (12.6 M cells)
-    too_big = {**FITS_1080P, "angle_max_deg": 75.0}
-    errors = field_errors(client.patch("/api/params", json=too_big, headers=AUTH), "body")
-    assert set(errors) == ACCUMULATOR_FIELDS
-    assert "1920x1080 px" in errors["intercept_bin_px"] and "no frame seen yet" in errors["intercept_bin_px"]
+    # Native 1080p fits the finest search; the fallback shape is what was checked.
+    assert accumulator_cells(DetectorParams.default(**HUGE), 1080, 1920) <= MAX_ACCUMULATOR_CELLS
+    assert client.patch("/api/params", json=HUGE, headers=AUTH).status_code == 200
     client.post("/api/presets/default/apply", headers=AUTH).raise_for_status()
 
 

@@ -38,7 +38,7 @@ from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sinks.drawing import annotate, colormapped, hough_peak
 from cabletrack.app.sources import SourceNotFound, SourceSpec, resolve
 from cabletrack.detector import Detection
-from cabletrack.detector.params import FIELD_NAMES, DetectorParams, field_specs
+from cabletrack.detector.params import FIELD_NAMES, NULLABLE_FIELDS, DetectorParams, field_specs
 
 if TYPE_CHECKING:
     from cabletrack.app.sinks.rerun_sink import RerunSink
@@ -48,7 +48,7 @@ log = logging.getLogger("cabletrack.viser")
 FOLDERS: dict[str, tuple[str, ...]] = {
     "Features": ("polarity", "threshold_mode", "threshold_rows", "background_window_px", "contrast_min_gray",
                  "contrast_noise_k", "width_min_px", "width_max_px", "gap_max_px", "drop_edge_runs",
-                 "noisy_row_max_points", "row_step"),
+                 "noisy_row_max_points", "row_step", "processing_width_px"),
     "Hough": ("angle_max_deg", "angle_step_deg", "intercept_bin_px", "intercept_window_bins", "refine"),
     "Reliability": ("min_votes", "min_vote_fraction", "min_peak_margin", "min_line_score"),
 }
@@ -59,7 +59,7 @@ assert sorted(n for names in FOLDERS.values() for n in names) == sorted(FIELD_NA
 # beyond it (set over REST) widens the slider.
 SLIDER_MAX = {"background_window_px": 601, "contrast_min_gray": 64.0, "width_min_px": 128, "width_max_px": 256,
               "gap_max_px": 16, "noisy_row_max_points": 64, "row_step": 16, "angle_step_deg": 5.0,
-              "intercept_bin_px": 64, "min_votes": 200}
+              "intercept_bin_px": 64, "min_votes": 200, "processing_width_px": 1920}
 FLOAT_STEP = {"contrast_min_gray": 0.5, "contrast_noise_k": 0.1, "angle_max_deg": 0.5, "angle_step_deg": 0.05,
               "min_vote_fraction": 0.01, "min_peak_margin": 0.01, "min_line_score": 0.01}
 NULLABLE_OFF = 0  # slider position of a nullable field's None ("never")
@@ -148,11 +148,11 @@ def peak_text(d: Detection) -> str:
 
 
 def to_control(name: str, value: Any) -> Any:
-    return NULLABLE_OFF if value is None and name == "noisy_row_max_points" else value
+    return NULLABLE_OFF if value is None and name in NULLABLE_FIELDS else value
 
 
 def from_control(name: str, value: Any) -> Any:
-    return None if value == NULLABLE_OFF and name == "noisy_row_max_points" else value
+    return None if value == NULLABLE_OFF and name in NULLABLE_FIELDS else value
 
 
 class ViserPanel(QueuedSink):
