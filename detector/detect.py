@@ -280,13 +280,40 @@ class _Workspace:
         self.shape = (rows, cols)
         # Four interleaved gray-level histograms, and the noise's difference histogram.
         self.counts = np.zeros((5, 256), np.int32)
-        # Reference levels: the first row is rewritten row by row, except that "auto"
-        # keeps each processed row's background there for the second polarity.
+        # Reference levels: each processed row's background (``features.row_backgrounds``),
+        # or, with the global threshold, the threshold in the first row.
+        self.background_total = np.zeros(scanned_rows, np.int32)
         self.levels = np.zeros((scanned_rows, cols), np.uint8)
+        # The column pass's frame: the processing frame transposed, of which only the
+        # scanned rows are ever written.
+        self.transposed = np.zeros((rows, cols), np.uint8)
         self.use(params)
+
+    def prepare(self, frame: np.ndarray, axis: str) -> np.ndarray:
+        """The frame this pass scans (for columns, ``frame`` transposed, only its scanned rows
+        written), with each scanned line's running background made in ``levels``."""
+        step = self.row_step
+        if axis == linespace.ROWS:
+            scanned = frame
+            lines = cv2.transpose(frame[::step] if step > 1 else frame) \
+                if self.background_window_px else None
+        else:
+            lines = np.ascontiguousarray(frame[:, ::step]) if step > 1 else frame
+            scanned = self.transposed
+            if step > 1:
+                scanned[::step] = cv2.transpose(lines)
+            else:
+                cv2.transpose(frame, scanned)
+        if self.background_window_px:
+            features.scan_line_backgrounds(lines, self.background_window_px,
+                                           self.background_total, self.levels)
+        return scanned
 
     def use(self, params: DetectorParams) -> None:
         """Take the thresholds of ``params`` (whose tables and buffers these are)."""
+        self.row_step = params.row_step
+        self.background_window_px = params.background_window_px \
+            if params.threshold_mode == "background" else 0
         # The kernel's arguments after the per-frame ones: one attribute for detect to read.
         record = _settings(params, self.tables, *self.angle_range_deg)
         self.record_bytes = record.view(np.uint8).data  # for _FRAME_LAYOUT.unpack_from
@@ -500,18 +527,15 @@ def _detect_frame(gray, polarity, prior, given_stats, with_accumulator, record, 
             offset = PRIOR_CONTRAST_SHARE * prior[4]
     threshold_end = monotonic_ns(s.clock_gettime, s.clock_id)
 
-    single_row = levels[:1]  # rewritten row by row
     if polarity != _AUTO:
-        chosen = _candidate(gray, s, polarity, 0, mean_level, offset, prior, single_row, False,
-                            points, masks, accumulators, row_bins, slopes)
+        chosen = _candidate(gray, s, polarity, 0, mean_level, offset, prior, levels, points,
+                            masks, accumulators, row_bins, slopes)
         features_ns, hough_ns = chosen.features_ns, chosen.hough_ns
     else:
-        # The dark scan keeps each row's background, for the bright one to reuse.
-        keep = s.background_window_px > 0
-        kept = levels if keep else single_row
-        dark = _candidate(gray, s, 0, 0, mean_level, offset, prior, kept, False, points, masks,
+        # Both scans read the same backgrounds.
+        dark = _candidate(gray, s, 0, 0, mean_level, offset, prior, levels, points, masks,
                           accumulators, row_bins, slopes)
-        bright = _candidate(gray, s, 1, 1, mean_level, offset, prior, kept, keep, points, masks,
+        bright = _candidate(gray, s, 1, 1, mean_level, offset, prior, levels, points, masks,
                             accumulators, row_bins, slopes)
         # Reliable first, then the prior's polarity, then votes x margin; a tie keeps dark.
         dark_preferred, bright_preferred = prior[5] == 1, prior[5] == 2
@@ -558,14 +582,14 @@ def _detect_frame(gray, polarity, prior, given_stats, with_accumulator, record, 
 
 
 @njit(cache=True, nogil=True)
-def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, levels_ready, points,
-               masks, accumulators, row_bins, slopes):
+def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, points, masks,
+               accumulators, row_bins, slopes):
     """Scan, band, link and judge one polarity (0 dark, 1 bright) into ``slot``: a ``_Candidate``."""
     scan_start = monotonic_ns(s.clock_gettime, s.clock_id)
     n, rows_used, rows_bypassed = features.scan_rows(
         gray, s.row_step, features.DARK if candidate == 0 else features.BRIGHT, mean_level,
-        s.background_window_px, offset, s.width_min_px, s.width_max_px, s.gap_max_px,
-        s.noisy_row_max_points, s.drop_edge_runs, points[slot], levels, levels_ready)
+        s.background_window_px > 0, offset, s.width_min_px, s.width_max_px, s.gap_max_px,
+        s.noisy_row_max_points, s.drop_edge_runs, points[slot], levels)
     if prior[0]:
         n = _keep_band(points[slot], n, prior[1], prior[2], prior[3])
     hough_start = monotonic_ns(s.clock_gettime, s.clock_id)
@@ -584,6 +608,11 @@ def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, leve
 #: angle, degrees: a line turning through 45 deg is then seen by both passes.
 PRIOR_PASS_OVERLAP_DEG = 10.0
 
+#: A reliable line of the row pass at most this far inside its 45 deg edge ends the search
+#: without the column pass: a line near the vehicle's own axis is the one it follows, and
+#: a frame with one costs a single pass.
+EARLY_EXIT_MARGIN_DEG = 5.0
+
 #: Lines of the two passes closer than this in angle (degrees) and than the peak window
 #: in offset are one line seen twice near 45 deg, not rivals.
 SAME_LINE_ANGLE_DEG = 3.0
@@ -600,6 +629,7 @@ class _PassResult(NamedTuple):
     voters: np.ndarray  # (n,) bool
     line: linespace.Line | None
     angle_range_deg: tuple[float, float]
+    background_ns: int  # the scan lines' backgrounds (and the transpose), made in Python
 
 
 def processing_shape(params: DetectorParams, rows: int, cols: int) -> tuple[int, int]:
@@ -630,7 +660,7 @@ class _Geometry:
 
     def __init__(self, params: DetectorParams, rows: int, cols: int):
         processing = processing_shape(params, rows, cols)
-        self.scale = linespace.FrameScale((rows, cols), processing)
+        self.scale = linespace.frame_scale((rows, cols), processing)
         angles = linespace.pass_angles(params.angles_deg, params.angle_max_deg,
                                        params.angle_step_deg)
         step = params.angle_step_deg
@@ -756,7 +786,7 @@ class Detector:
         r = passes[0].fields
         timings = detection.timings_ms
         timings["threshold"] = (kernel_start - start) * 1e3 + r.threshold_ns * 1e-6
-        timings["features"] = sum(p.fields.features_ns for p in passes) * 1e-6
+        timings["features"] = sum(p.fields.features_ns + p.background_ns for p in passes) * 1e-6
         timings["hough"] = sum(p.fields.hough_ns for p in passes) * 1e-6
         timings["total"] = (time.perf_counter() - start) * 1e3
         return detection
@@ -796,17 +826,23 @@ class Detector:
         stats = _MEASURE_STATS
         out = []
         for axis, ws, band in runs:
-            scanned = frame if axis == linespace.ROWS else cv2.transpose(frame)
+            prepare_start = time.perf_counter_ns()
+            scanned = ws.prepare(frame, axis)
+            prepare_ns = time.perf_counter_ns() - prepare_start
+            prior_vector = _NO_PRIOR if band is None and contrast is None and preferred is None \
+                else _prior_vector(band, contrast, preferred)
             histogram, accumulator, points, mask = _detect_frame(
-                scanned, code, _prior_vector(band, contrast, preferred), stats,
-                with_accumulator, *ws.kernel_args)
+                scanned, code, prior_vector, stats, with_accumulator, *ws.kernel_args)
             r = _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes))
-            stats = np.array([r.mean_level, r.noise_sigma])
             line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
                 if r.votes >= MIN_LINE_POINTS else None
             out.append(_PassResult(axis, r, histogram, accumulator,
                                    linespace.input_points(axis, points, scale), mask, line,
-                                   ws.angle_range_deg))
+                                   ws.angle_range_deg, prepare_ns))
+            if band is None and r.reliable and \
+                    abs(_pass_angle_deg(out[-1])) <= linespace.PASS_HALF_RANGE_DEG - EARLY_EXIT_MARGIN_DEG:
+                break  # a reliable line well inside the row pass: the vehicle's line, found
+            stats = np.array([r.mean_level, r.noise_sigma])
         return out
 
     def _report(self, params: DetectorParams, polarity: str, code: int,
@@ -822,14 +858,8 @@ class Detector:
         if chosen.line is not None:
             r = chosen.fields
             line = chosen.line
-            voters = np.zeros(len(features_all), np.bool_)
-            offset = 0
-            for p in passes:
-                if p is chosen:
-                    voters[offset:offset + len(p.points)] = p.voters
-                offset += len(p.points)
-            if len(passes) == 1:
-                voters = chosen.voters
+            voters = chosen.voters if len(passes) == 1 else np.concatenate(
+                [p.voters if p is chosen else np.zeros(len(p.points), np.bool_) for p in passes])
             steering = linespace.steering_x_px(line, shape)
             offset_px = None if steering is None else \
                 min(1.0, max(-1.0, (steering - shape[1] / 2) / (shape[1] / 2)))
@@ -870,8 +900,10 @@ class Detector:
             "total_points": len(features_all),
             "threshold": mean_level - POLARITY_SIGNS[polarity] * contrast_offset,
             "contrast_offset": contrast_offset, "polarity_used": polarity,
-            "rows_used": sum(p.fields.rows_used for p in passes),
-            "rows_bypassed": sum(p.fields.rows_bypassed for p in passes),
+            "rows_used": first.rows_used if len(passes) == 1
+            else sum(p.fields.rows_used for p in passes),
+            "rows_bypassed": first.rows_bypassed if len(passes) == 1
+            else sum(p.fields.rows_bypassed for p in passes),
             "vote_fraction": r.vote_fraction if position["votes"] else 0.0,
             "peak_margin": margin, "reliability_checks": checks,
             "unreliable_reason": None if reliable else _unreliable_reason(checks),

@@ -3,16 +3,19 @@
 A feature point is the centre of a horizontal run of pixels on the target's side
 of the threshold whose length lies between the width limits. The work is split
 in two steps, each on the processed rows only and each compiled with numba, so
-that the detector's per-frame kernel composes them without returning to Python:
+that the detector's per-frame kernel composes the first and last without returning to
+Python:
 
 1. ``row_statistics``: gray-level histogram (the paper's threshold is its mean)
    and a robust estimate of the sensor noise.
-2. ``scan_rows``: the run-length scan. One row at a time,
-   it makes the row's running background (when the threshold is local),
-   compares the row with the global threshold or with the background shifted by
-   the contrast offset into a row-sized mask (never a frame-sized one), reads
-   that mask 64 bits (eight pixels) at a time and only stops where it changes,
-   so its cost follows the number of run ends, not the frame's area.
+2. ``row_backgrounds`` (when the threshold is local): each processed row's running
+   background, made across rows at once (``running_mean_down`` of the transposed
+   rows), so that its work is SIMD rather than one running sum per row.
+3. ``scan_rows``: the run-length scan. One row at a time, it compares the row with
+   the global threshold or with its background shifted by the contrast offset into
+   a row-sized mask (never a frame-sized one), reads that mask 64 bits (eight
+   pixels) at a time and only stops where it changes, so its cost follows the
+   number of run ends, not the frame's area.
 
 All steps write into caller-owned buffers: a frame allocates nothing in
 proportion to its size.
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 from numba import njit
 from numba.cpython.unsafe.numbers import trailing_zeros
@@ -121,80 +125,65 @@ def row_statistics(gray, row_step, with_noise, hist4, diff_hist, histogram):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _reflect101(x, n):
-    # OpenCV's BORDER_REFLECT_101 index, repeated for windows wider than the row.
-    while x < 0 or x >= n:
-        x = -x if x < 0 else 2 * (n - 1) - x
-    return x
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _add_edge_correction(out, mirrored, mirrored_sum, edge_level, scale):
-    # Adds scale * (k * g(edge) - S(k)) per column; no carried dependency, so SIMD.
-    for i in range(out.shape[0]):
-        value = (np.float32(out[i]) + scale * (mirrored[i] * edge_level
-                                               - np.float32(mirrored_sum[i])) + np.float32(0.5))
-        out[i] = np.uint8(min(max(value, np.float32(0.0)), np.float32(255.0)))
+def _extended_row(src, j, scratch):
+    """Row ``j`` of ``src`` extended beyond its rows by point reflection, ``g(-x) = 2 g(0) -
+    g(x)`` (and likewise past the last row), as int32 in ``scratch``; a window wider than
+    the frame reads the reflection's far end for rows beyond it."""
+    n = src.shape[0]
+    if 0 <= j < n:
+        row = src[j]
+        for c in range(scratch.shape[0]):
+            scratch[c] = np.int32(row[c])
+        return scratch
+    edge = src[0] if j < 0 else src[n - 1]
+    row = src[min(max(-j if j < 0 else 2 * (n - 1) - j, 0), n - 1)]
+    for c in range(scratch.shape[0]):
+        scratch[c] = np.int32(2) * np.int32(edge[c]) - np.int32(row[c])
+    return scratch
 
 
 @njit(cache=True, nogil=True)
-def _row_background(pixels, window, prefix, left_k, right_k, left_sum, right_sum, out):
-    """Running mean of one row, point-reflected at its ends (see ``scan_rows``).
+def running_mean_down(src, window, total, out):
+    """Mean of ``window`` rows centred on each row of ``src``, column by column.
 
-    ``prefix`` holds ``cols + window + 1`` int32; ``left_k``/``right_k`` are
-    ``window // 2`` and ``window - 1 - window // 2`` mirrored-pixel counts (float32),
-    ``left_sum``/``right_sum`` int32 scratch of the same lengths.
+    Beyond the first and last row the frame is extended by point reflection
+    (``g(-x) = 2 g(0) - g(x)``), so a brightness ramp towards the edge, as under
+    vignetting, gives a background equal to the ramp itself instead of the bias of a
+    mirror image, which would turn the edge into a phantom line. The window moves one
+    row at a time, adding the row it enters and taking out the row it leaves: every
+    step is one pass across the columns with no carried dependency, so it compiles to
+    SIMD, unlike a running sum along a row.
+
+    Parameters
+    ----------
+    src : (n, m) C-contiguous uint8 array
+    window : int
+        Rows averaged, >= 1; the window of row i is ``[i - window // 2, i + window - 1 - window // 2]``.
+    total : (m,) int32 scratch array
+    out : (n, m) uint8 array
+        Receives the means, rounded to whole gray levels and clipped to 0..255.
     """
-    cols = pixels.shape[0]
-    left = window // 2  # OpenCV's anchor: the window of column c is [c - left, c + right]
+    n = src.shape[0]
+    left = window // 2
     right = window - 1 - left
-    # Prefix sums of the row extended by mirror reflection (reflect-101), as OpenCV's box
-    # filter extends it; the window's sum is then one difference, and slices keep the
-    # indices provably non-negative so that the mean compiles to SIMD.
-    total = np.int32(0)
-    prefix[0] = 0
-    if left < cols and right < cols:
-        for i in range(left):
-            total += pixels[left - i]
-            prefix[i + 1] = total
-        body = prefix[left + 1:left + 1 + cols]
-        for c in range(cols):
-            total += pixels[c]
-            body[c] = total
-        tail = prefix[left + cols + 1:]
-        for i in range(right):
-            total += pixels[cols - 2 - i]
-            tail[i] = total
-    else:
-        for i in range(cols + left + right):
-            total += pixels[_reflect101(i - left, cols)]
-            prefix[i + 1] = total
-    # Rounded to the nearest level: float32 is exact here, since a sum below 2**24 sits
-    # at least 1 / (2 * window) from a rounding boundary, far beyond its rounding error.
+    entering = np.empty_like(total)
+    leaving = np.empty_like(total)
+    total[:] = 0
+    for j in range(-left, right + 1):
+        row = _extended_row(src, j, entering)
+        for c in range(total.shape[0]):
+            total[c] += row[c]
     inverse = np.float32(1.0 / window)
-    high = prefix[window:window + cols]
-    low = prefix[:cols]
-    for c in range(cols):
-        out[c] = np.uint8(np.int32(np.float32(high[c] - low[c]) * inverse + np.float32(0.5)))
-    if cols <= window:
-        return  # the window spans the frame: no edge region to correct
-    # Column c < left mirrors k = left - c pixels g(1)..g(k); the point reflection has
-    # 2 g(0) - g(j) there instead, which adds scale * (k * g(0) - S(k)) to the window's
-    # mean, S(k) = g(1) + ... + g(k); the right edge likewise, inwards from its last
-    # column. The correction is added to the rounded mean, and float32 is exact enough:
-    # a rounding boundary is at least 1 / (2 * window) away and the error is below 1e-4.
-    scale = np.float32(2.0 / window)
-    total = np.int32(0)
-    for j in range(1, left + 1):
-        total += pixels[j]
-        left_sum[left - j] = total
-    total = np.int32(0)
-    for j in range(1, right + 1):
-        total += pixels[cols - 1 - j]
-        right_sum[j - 1] = total
-    _add_edge_correction(out[:left], left_k, left_sum, np.float32(pixels[0]), scale)
-    _add_edge_correction(out[cols - right:], right_k, right_sum, np.float32(pixels[cols - 1]),
-                         scale)
+    for i in range(n):
+        if i > 0:
+            new = _extended_row(src, i + right, entering)
+            old = _extended_row(src, i - 1 - left, leaving)
+            for c in range(total.shape[0]):
+                total[c] += new[c] - old[c]
+        out_row = out[i]
+        for c in range(total.shape[0]):
+            value = np.float32(total[c]) * inverse + np.float32(0.5)
+            out_row[c] = np.uint8(min(max(value, np.float32(0.0)), np.float32(255.0)))
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -212,21 +201,9 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok):
 
 
 @njit(cache=True, nogil=True)
-def _scan_rows(gray, row_step, levels, levels_ready, window, shift, bright, width_min, width_max,
-               gap_max, noisy_max, drop_edge_runs, points):
+def _scan_rows(gray, row_step, levels, shift, bright, width_min, width_max, gap_max, noisy_max,
+               drop_edge_runs, points):
     rows, cols = gray.shape
-    # The running background's scratch: small, and rewritten row by row.
-    left = window // 2
-    right = max(window - 1 - left, 0)
-    prefix = np.empty(cols + window + 1, np.int32)
-    left_k = np.empty(left, np.float32)
-    right_k = np.empty(right, np.float32)
-    for i in range(left):
-        left_k[i] = left - i
-    for i in range(right):
-        right_k[i] = i + 1
-    left_sum = np.empty(left, np.int32)
-    right_sum = np.empty(right, np.int32)
     n_rows = -(-rows // row_step)
     words_per_row = -(-cols // 8)
     padded = words_per_row * 8
@@ -260,9 +237,6 @@ def _scan_rows(gray, row_step, levels, levels_ready, window, shift, bright, widt
         last = -1
         pixels = gray[r * row_step]
         reference = levels[r if levels.shape[0] > 1 else 0]
-        if window > 0 and not levels_ready:
-            _row_background(pixels, window, prefix, left_k, right_k, left_sum, right_sum,
-                            reference)
         # The reference shifted by the offset with saturation, in uint8 throughout so that
         # the loop compiles to whole SIMD registers.
         if bright:
@@ -313,24 +287,15 @@ def _scan_rows(gray, row_step, levels, levels_ready, window, shift, bright, widt
 
 
 @njit(cache=True, nogil=True)
-def scan_rows(gray, row_step, sign, threshold, background_window_px, contrast_offset,
-              width_min_px, width_max_px, gap_max_px, noisy_row_max_points, drop_edge_runs,
-              points, levels, levels_ready):
+def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, width_min_px,
+              width_max_px, gap_max_px, noisy_row_max_points, drop_edge_runs, points, levels):
     """Run centres of the target's pixels in the rows ``0, row_step, 2*row_step, ...``.
 
     A pixel is on target when it lies on the target's side of the global
-    ``threshold`` (dark ``<``, bright ``>``: the paper's segmentation), or, with a
-    running background, when it is darker (brighter) than the background by more
-    than ``contrast_offset`` gray levels. Both tests are exact for integer gray
-    levels.
-
-    The running background of a row is the mean of a ``background_window_px``-wide
-    window centred on each pixel, rounded to whole gray levels. Beyond the row's
-    ends the row is extended by point reflection (``g(-x) = 2 g(0) - g(x)``), so
-    a brightness ramp towards the edge, as under vignetting, gives a background
-    equal to the ramp itself instead of the bias of a mirror image, which would
-    turn the edge columns into a phantom dark line. It is made row by row inside
-    the scan, so it never fills a frame-sized buffer.
+    ``threshold`` (dark ``<``, bright ``>``: the paper's segmentation), or, with
+    ``backgrounds``, when it is darker (brighter) than its row's running background
+    (``row_backgrounds``) by more than ``contrast_offset`` gray levels. Both tests
+    are exact for integer gray levels.
 
     Parameters
     ----------
@@ -338,11 +303,9 @@ def scan_rows(gray, row_step, sign, threshold, background_window_px, contrast_of
     row_step : int
     sign : {DARK, BRIGHT}
     threshold : float
-        Global threshold, gray levels in 0..255; used without a background.
-    background_window_px : int
-        Width of the running background, px (more than the widest target, so the
-        target barely moves it; an even width reaches one px further left), or 0
-        for the global threshold.
+        Global threshold, gray levels in 0..255; used without backgrounds.
+    backgrounds : bool
+        ``levels`` holds each processed row's running background.
     contrast_offset : float
         Least difference from the background, gray levels (>= 0).
     width_min_px, width_max_px : int
@@ -359,25 +322,45 @@ def scan_rows(gray, row_step, sign, threshold, background_window_px, contrast_of
         Receives ``(row, col)`` run centres in frame px, in scan order (top to
         bottom, left to right). Runs beyond the capacity are dropped.
     levels : (1, cols) or (ceil(rows / row_step), cols) uint8 array
-        Reference levels: the threshold, or each row's background. With one row
-        it is scratch, rewritten row by row; with a row per processed row the
-        backgrounds are kept, so that the other polarity can reuse them.
-    levels_ready : bool
-        ``levels`` already holds this frame's backgrounds (one per processed
-        row, from a scan of the other polarity with the same window).
+        With ``backgrounds``, one background row per processed row, left as it is;
+        else scratch that receives the threshold.
 
     Returns
     -------
     n_points, rows_used, rows_bypassed : int
     """
-    if background_window_px == 0:
+    if not backgrounds:
         # g < t  <=>  g < ceil(t);  g > t  <=>  g > floor(t).
-        levels[:, :] = math.ceil(threshold) if sign == DARK else math.floor(threshold)
+        levels[:1, :] = math.ceil(threshold) if sign == DARK else math.floor(threshold)
         shift = 0
+        levels = levels[:1]
     else:
         # b - g > offset  <=>  b - g > floor(offset), and the same for g - b; past 254
         # no pixel is on target, which a shift of 255 gives too.
         shift = min(math.floor(contrast_offset), 255)
-    return _scan_rows(gray, row_step, levels, levels_ready, background_window_px, shift,
-                      sign == BRIGHT, width_min_px, width_max_px, gap_max_px,
-                      noisy_row_max_points, drop_edge_runs, points)
+    return _scan_rows(gray, row_step, levels, shift, sign == BRIGHT, width_min_px,
+                      width_max_px, gap_max_px, noisy_row_max_points, drop_edge_runs, points)
+
+
+def scan_line_backgrounds(lines_across: np.ndarray, window: int, total: np.ndarray,
+                          out: np.ndarray) -> np.ndarray:
+    """Running background of scan lines: the mean of a ``window``-px long window centred on
+    each pixel along its line, rounded to whole gray levels.
+
+    The lines come as the columns of ``lines_across``, so that ``running_mean_down``
+    averages along all of them at once, which is SIMD across the lines, unlike one
+    running sum per line; a frame costs in proportion to its processed lines.
+
+    Parameters
+    ----------
+    lines_across : (length, n_lines) C-contiguous uint8 array
+        Column j is scan line j (for rows, the transposed processed rows).
+    window : int
+        Background length, px (more than the widest target, so the target barely moves it).
+    total : (n_lines,) int32 scratch array
+    out : (n_lines, length) uint8 array
+        Receives the backgrounds, one row per scan line; returned.
+    """
+    means = np.empty_like(lines_across)
+    running_mean_down(lines_across, window, total, means)
+    return cv2.transpose(means, out)

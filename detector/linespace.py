@@ -21,7 +21,6 @@ Pure: numpy only.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -73,9 +72,8 @@ def input_angle_deg(axis: str, pass_angle_deg: float) -> float:
     return 90.0 - pass_angle_deg if pass_angle_deg >= 0 else -90.0 - pass_angle_deg
 
 
-@dataclass(frozen=True)
-class FrameScale:
-    """How the processing frame maps onto the input frame.
+class FrameScale(NamedTuple):
+    """How the processing frame maps onto the input frame (``frame_scale`` makes one).
 
     Attributes
     ----------
@@ -86,14 +84,14 @@ class FrameScale:
 
     input_shape: tuple[int, int]
     processing_shape: tuple[int, int]
+    row_px: float
+    col_px: float
 
-    @property
-    def row_px(self) -> float:
-        return self.input_shape[0] / self.processing_shape[0]
 
-    @property
-    def col_px(self) -> float:
-        return self.input_shape[1] / self.processing_shape[1]
+def frame_scale(input_shape: tuple[int, int], processing_shape: tuple[int, int]) -> FrameScale:
+    """The ``FrameScale`` of a frame of ``input_shape`` detected at ``processing_shape``."""
+    return FrameScale(input_shape, processing_shape, input_shape[0] / processing_shape[0],
+                      input_shape[1] / processing_shape[1])
 
 
 class Line(NamedTuple):
@@ -144,7 +142,10 @@ def input_point(axis: str, row: float, col: float, scale: FrameScale) -> tuple[f
 
 
 def input_points(axis: str, points: np.ndarray, scale: FrameScale) -> np.ndarray:
-    """``input_point`` for an (N, 2) float32 array of ``(row, col)``: a new float32 array."""
+    """``input_point`` for an (N, 2) float32 array of ``(row, col)``: a new float32 array, or
+    ``points`` itself where they are input px already (the row pass at native size)."""
+    if axis == ROWS and scale.input_shape == scale.processing_shape:
+        return points
     out = np.empty_like(points)
     row, col = (1, 0) if axis == COLUMNS else (0, 1)
     np.multiply(points[:, row], np.float32(scale.row_px), out=out[:, 0])
