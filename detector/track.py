@@ -95,7 +95,9 @@ class TrackerParams:
         Frames the track is kept on prediction alone before it is lost.
     coast_half_life_s : float
         Half-life of the prediction's rates (speed, acceleration) while coasting,
-        s; 0 keeps them (the motion model's own extrapolation).
+        s; 0 keeps them (the motion model's own extrapolation). The prediction then
+        runs at most ``speed * half_life / ln 2`` past the last accepted line instead
+        of ``speed * coast time``. 0.5 s: about a quarter of a vehicle's sway period.
     gate_sigma : float
         Gate on the innovation, in standard deviations of the predicted measurement.
     gate_min_px, gate_min_deg : float
@@ -154,7 +156,7 @@ class TrackerParams:
 
     confirm_frames: int = field(default=3, metadata=_doc("frames to confirm", min=1, max=100))
     coast_frames: int = field(default=15, metadata=_doc("frames coasted before lost", min=0, max=10000))
-    coast_half_life_s: float = field(default=0.2, metadata=_doc(
+    coast_half_life_s: float = field(default=0.5, metadata=_doc(
         "half-life of the predicted rates while coasting, s (0 = kept)", min=0.0, max=1000.0))
     gate_sigma: float = field(default=4.0, metadata=_doc("gate, sigmas", min=0.5, max=100.0))
     gate_min_px: float = field(default=12.0, metadata=_doc("least gate, px", min=0.0, max=10000.0))

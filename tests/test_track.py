@@ -246,22 +246,24 @@ def test_coasting_damps_the_prediction_instead_of_extrapolating_it():
     """A target moving at 200 px/s that vanishes where it is (the vehicle stopped with it
     out of sight): the undamped track runs on at full speed until it is lost."""
     def coast(half_life_s: float) -> list:
-        tracker = Tracker(TrackerParams(coast_frames=15, coast_half_life_s=half_life_s))
+        tracker = Tracker(TrackerParams(coast_frames=30, coast_half_life_s=half_life_s))
         for k in range(30):
-            tracker.update(fake(200.0 + 200.0 * DT_S * k), DT_S)
-        last = tracker.update(fake(200.0 + 200.0 * DT_S * 30), DT_S).cross_track_px
+            tracker.update(fake(100.0 + 200.0 * DT_S * k), DT_S)
+        last = tracker.update(fake(100.0 + 200.0 * DT_S * 30), DT_S).cross_track_px
         out = []
-        for _ in range(14):
+        for _ in range(28):
             s = tracker.update(fake(None), DT_S)
             assert s.state == "coasting"
             out.append((s.cross_track_px - last, tracker.prior()))
         return out
 
-    undamped, damped = coast(0.0), coast(TrackerParams().coast_half_life_s)
-    assert undamped[-1][0] == pytest.approx(200.0 * DT_S * 14, rel=0.05)
+    half_life_s = TrackerParams().coast_half_life_s
+    undamped, damped = coast(0.0), coast(half_life_s)
+    assert undamped[-1][0] == pytest.approx(200.0 * DT_S * 28, rel=0.05)
     assert damped[-1][0] < 0.65 * undamped[-1][0]
+    assert damped[-1][0] < 200.0 * half_life_s / math.log(2)  # the geometric series' bound
     steps = np.diff([0.0] + [drift for drift, _ in damped])
-    assert steps[-1] < 0.25 * steps[0]  # slowing to a halt, not running on
+    assert steps[-1] < 0.35 * steps[0]  # slowing to a halt, not running on
     # The band stays on the damped prediction and still widens while coasting.
     widths = [prior.half_width_px for _, prior in damped]
     assert all(a <= b for a, b in zip(widths, widths[1:])) and widths[-1] > 4 * widths[0]
