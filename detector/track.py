@@ -73,6 +73,7 @@ from typing import Any
 
 import numpy as np
 
+from . import linespace
 from .detect import Detection
 
 STATES: tuple[str, ...] = ("searching", "tracking", "coasting", "lost")
@@ -341,15 +342,27 @@ def aligned(angle_deg: float, cross_track_px: float, reference_deg: float) -> tu
     return angle_deg + 180.0 * k, -cross_track_px if k % 2 else cross_track_px
 
 
-#: ``|cos(angle)|`` below which a line counts as horizontal (within 1e-7 degrees).
+#: ``|cos(angle)|`` below which a line counts as horizontal (within 1e-7 degrees): at 90
+#: degrees the cosine is 6e-17, not 0.
 HORIZONTAL_COS = 2e-9
+
+
+def line_of(angle_deg: float, cross_track_px: float, shape: tuple[int, int]) -> linespace.Line:
+    """The line at ``angle_deg`` and ``cross_track_px`` from the centre of a ``shape`` frame,
+    as the detector's ``linespace.Line`` (slope and intercept None when horizontal)."""
+    rows, cols = shape
+    a = math.radians(angle_deg)
+    point = (rows / 2 - cross_track_px * math.sin(a), cols / 2 + cross_track_px * math.cos(a))
+    if abs(math.cos(a)) < HORIZONTAL_COS:
+        return linespace.Line(angle_deg, None, None, point)
+    slope = math.tan(a)
+    return linespace.Line(angle_deg, slope, point[1] - point[0] * slope, point)
 
 
 def steering_column(angle_deg: float, cross_track_px: float, shape: tuple[int, int]
                     ) -> float | None:
-    """Column where the line crosses row ``rows / 2``, px, or None when it does not
-    cross it inside the frame (between the outer pixels' centres, ``-0.5 <= column <=
-    cols - 0.5``, as the detector's ``steering_x_px``) or runs along it (horizontal).
+    """Column where the line crosses row ``rows / 2``, px, or None where it does not cross
+    it inside the frame or runs along it (``linespace.steering_x_px``, as the detector's).
 
     Parameters
     ----------
@@ -359,14 +372,7 @@ def steering_column(angle_deg: float, cross_track_px: float, shape: tuple[int, i
         Signed distance from the frame centre (cols/2, rows/2), px.
     shape : (rows, cols)
     """
-    cols = shape[1]
-    cos_a = math.cos(math.radians(angle_deg))
-    # On the middle row the line's point is C + (d / cos a, 0): (P - C) . n = d. A
-    # horizontal line (cos a is 6e-17 at 90 degrees) runs along a row, crossing none.
-    if abs(cos_a) < HORIZONTAL_COS:
-        return None
-    column = cols / 2 + cross_track_px / cos_a
-    return column if -0.5 <= column <= cols - 0.5 else None
+    return linespace.steering_x_px(line_of(angle_deg, cross_track_px, shape), shape)
 
 
 def extent_along_px(angle_deg: float, shape: tuple[int, int]) -> float:

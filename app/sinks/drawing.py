@@ -58,14 +58,6 @@ def frame_line(angle_deg: float, cross_track_px: float, shape: tuple[int, int]) 
     return np.array([base + low * along, base + high * along])
 
 
-def cross_track_of(slope: float, intercept_px: float, shape: tuple[int, int]) -> float:
-    """The cross-track offset, px, of the line ``c = slope * r + intercept_px`` (its angle
-    is ``degrees(atan(slope))``): for truth written before lines had one."""
-    rows, cols = shape
-    a = math.atan(slope)
-    return (intercept_px - cols / 2) * math.cos(a) + rows / 2 * math.sin(a)
-
-
 def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
     """The frame in colour with features (voters green, others orange), the line (any
     orientation), its ends, the image centre and, where the line crosses the middle row,

@@ -51,7 +51,8 @@ from cabletrack.app.rerun_web import rerun_executable
 from cabletrack.app.results import FrameResult
 from cabletrack.app.sinks import palette
 from cabletrack.app.sinks.base import QueuedSink
-from cabletrack.app.sinks.drawing import colormapped, cross_track_of, frame_line, hough_peak
+from cabletrack.app.sinks.drawing import colormapped, frame_line, hough_peak
+from cabletrack.detector import linespace
 
 log = logging.getLogger("cabletrack.rerun")
 
@@ -160,8 +161,9 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
     truth = r.truth
     if truth and truth.get("has_target") and truth.get("angle_deg") is not None:
         offset = truth.get("cross_track_px")
-        if offset is None:  # truth written before lines had a cross-track offset
-            offset = cross_track_of(truth["slope"], truth["intercept_px"], (rows, cols))
+        if offset is None:  # truth written before lines had a cross-track offset (the bundled clips)
+            offset = linespace.cross_track_px(linespace.Line(
+                truth["angle_deg"], truth["slope"], truth["intercept_px"], (0.0, truth["intercept_px"])), (rows, cols))
         out.append(_line_entity("camera/truth", truth["angle_deg"], offset, (rows, cols), palette.TRUTH, 0.5, "truth"))
     elif truth is not None:
         out.append(("camera/truth", rr.Clear(recursive=False)))
