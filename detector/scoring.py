@@ -6,7 +6,8 @@ Each frame falls in exactly one class (:func:`frame_kind`):
   (``truth.in_range``). A *hit* is found, reliable and within
   ``HIT_TOLERANCE_FRACTION`` (2 %) of the frame width of the true steering
   column. Steering and angle errors are taken over the *found* positives,
-  reliable or not.
+  reliable or not (a found line that misses the middle row has no steering
+  error and is no hit).
 * **negative**: no target. A *false reliable* is a reliable line on it. Its rate
   is reported with its count ``k/N`` and a one-sided 95 % Clopper-Pearson upper
   bound (``stats.clopper_pearson_upper``).
@@ -161,11 +162,13 @@ def score_frame(method: LineMethod, gray: np.ndarray, truth: SceneTruth, source:
     ms = (time.perf_counter() - start) * 1e3
     kind = frame_kind(truth)
     measured = kind != NEGATIVE and result.found
+    # a line of any orientation may miss the middle row: no steering, so no hit by this rule
+    steered = measured and result.steering_x_px is not None and truth.steering_x_px is not None
     return FrameOutcome(
         source=source, conditions=tuple(truth.conditions), kind=kind,
         found=bool(result.found), reliable=bool(result.reliable),
-        steering_error_px=abs(result.steering_x_px - truth.steering_x_px) if measured else None,
-        angle_error_deg=abs(result.angle_deg - truth.angle_deg) if measured else None,
+        steering_error_px=abs(result.steering_x_px - truth.steering_x_px) if steered else None,
+        angle_error_deg=abs(angle_difference_deg(result.angle_deg, truth.angle_deg)) if measured else None,
         tolerance_px=HIT_TOLERANCE_FRACTION * gray.shape[1], ms=ms)
 
 
