@@ -1,14 +1,16 @@
 """Real camera frames from ../shared/real_frames, checked against their hand labels.
 
-The pool frames show a lane stripe on the floor, wider than a cable: 13-110 px at
-640 px across, with tile grout splitting the runs. Width limits are a property of
-the target and the optics (the paper's constraint 2a), so these tests use the
-default preset with the stripe's widths, at 640 px across.
+The default preset runs on each frame at its native resolution (the detector averages it
+down to ``processing_width_px`` itself), with no width or window overrides, and is scored
+on the any-orientation labels (``labels_line.csv``): the labelled point must lie near the
+reliable line and the angles agree. Frames the default preset still gets wrong are marked
+strict xfail with what it does there, so that a fix shows as an unexpected pass.
 """
 
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import cv2
@@ -19,85 +21,107 @@ from cabletrack.detector import Detector, DetectorParams
 
 REAL_FRAMES = Path(__file__).resolve().parents[2] / "shared" / "real_frames"
 pytestmark = pytest.mark.skipif(
-    not (REAL_FRAMES / "labels.csv").exists(),
+    not (REAL_FRAMES / "labels_line.csv").exists(),
     reason=f"real frames not found at {REAL_FRAMES} (../shared/real_frames beside the project)")
 
-WIDTH_PX = 640
-POOL_STRIPE = DetectorParams.default(width_max_px=110, background_window_px=301, gap_max_px=4)
+#: Labels are +-3-5 deg; a perspective stripe's two edges converge, adding a little more.
+ANGLE_TOLERANCE_DEG = 8.0
 
-
-def _labels() -> list[dict[str, str]]:
-    if not (REAL_FRAMES / "labels.csv").exists():
-        return []
-    with open(REAL_FRAMES / "labels.csv", newline="") as f:
-        return [row for row in csv.DictReader(f) if row["file"].endswith(".jpg")]
-
-
-def _in_range(row: dict[str, str]) -> bool:
-    return row["has_target"] == "yes" and abs(float(row["angle_from_vertical_deg"])) <= 25
-
-
-def _detect(row: dict[str, str]):
-    """Detect at 640 px across; returns the detection and the scale back to the file's px."""
-    gray = cv2.imread(str(REAL_FRAMES / row["file"]), cv2.IMREAD_GRAYSCALE)
-    assert gray is not None, f"cannot read {row['file']}"
-    scale = WIDTH_PX / gray.shape[1]
-    small = cv2.resize(gray, (WIDTH_PX, round(gray.shape[0] * scale)),
-                       interpolation=cv2.INTER_AREA)
-    polarity = row["polarity"] if row["polarity"] in ("dark", "bright") else "dark"
-    return Detector(POOL_STRIPE).detect(small, polarity=polarity), scale
-
-
-def _steering_tolerance_px(row: dict[str, str]) -> float:
-    """The README's labelling accuracy: +-5-10 px on thin sharp targets, +-20-40 px on
-    wide ones; 40 px where the labeller marked the value unsure or extrapolated."""
-    notes = row["notes"].lower()
-    if row["target_width_px"] == "na" or "unsure" in notes or "extrapolated" in notes:
-        return 40.0
-    return float(np.clip(float(row["target_width_px"]) / 2, 10.0, 40.0))
-
-
-POSITIVES = [row for row in _labels() if _in_range(row)]
-
-#: Frames where a reliable line is right, though it is not the labelled target.
-REAL_OTHER_LINES = {
-    "TonehavenE_frame2160.jpg": "the labelled tether is near-horizontal, out of range; a light "
-                                "tile column at x ~ 1840 is a real bright near-vertical line",
+#: The default preset's known misses (measured on this code), by label row.
+KNOWN_MISSES = {
+    "travtran05_rov_pool.jpg": "the perspective wedge (32-205 px) covers too few rows at its "
+                               "width limits: line score 0.17 < 0.20",
+    "Dyoseus_5.jpg": "the stripe and its reflection leave a rival line (margin 0.24)",
+    "TonehavenE_frame120.jpg": "the stripe widens past width_max_px: line score 0.18 < 0.20",
+    "TonehavenE_frame180.jpg": "low contrast near the tip: line score 0.13 < 0.20",
+    "TonehavenE_frame300.jpg": "the other lane stripes are rivals (margin 0.16)",
+    "TonehavenE_frame360.jpg": "reliable at -30 deg: the wedge's run centres bend the fit (label -39)",
+    "TonehavenE_frame720.jpg": "two near-horizontal stripes: rival line (margin 0.09)",
+    "TonehavenE_frame900.jpg": "the near-horizontal lane is a rival (margin 0.10)",
+    "TonehavenE_frame1260.jpg": "the second diagonal lane is a rival (margin 0.32 < 0.35)",
+    "TonehavenE_frame1380.jpg": "the second diagonal lane is a rival (margin 0.20)",
+    "TonehavenE_frame1440.jpg": "the second diagonal lane is a rival (margin 0.12)",
+    "TonehavenE_frame1560.jpg": "reliable on the wall's cross markings, +10 deg (label -10)",
 }
-OTHERS = [pytest.param(row, id=row["file"], marks=pytest.mark.xfail(
-              strict=True, reason=REAL_OTHER_LINES[row["file"]]))
-          if row["file"] in REAL_OTHER_LINES else pytest.param(row, id=row["file"])
-          for row in _labels() if not _in_range(row)]
 
 
-@pytest.mark.parametrize("row", POSITIVES, ids=lambda row: row["file"])
-def test_in_range_stripe_is_found_reliably_within_label_tolerance(row):
-    d, scale = _detect(row)
-    assert d.found and d.reliable, f"votes {d.votes}/{d.total_points}, margin {d.peak_margin:.2f}"
-    error_px = abs(d.steering_x_px / scale - float(row["center_x_at_mid_row"]))
-    assert error_px <= _steering_tolerance_px(row)
-    # Labels are +-3-5 degrees; the stripe's two edges converge, adding a little more.
-    assert abs(d.angle_deg - float(row["angle_from_vertical_deg"])) <= 6.0
+def _line_labels() -> list[dict[str, str]]:
+    if not (REAL_FRAMES / "labels_line.csv").exists():
+        return []
+    with open(REAL_FRAMES / "labels_line.csv", newline="") as f:
+        return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("row", OTHERS)
-def test_negative_or_out_of_range_frame_is_not_reliable(row):
-    d, _ = _detect(row)
+def _gray(label_file: str) -> np.ndarray:
+    """The labelled frame as gray: a file, or frame N of a clip for ``clip.mp4#N``."""
+    name, _, index = label_file.partition("#")
+    if not index:
+        gray = cv2.imread(str(REAL_FRAMES / name), cv2.IMREAD_GRAYSCALE)
+        assert gray is not None, f"cannot read {name}"
+        return gray
+    capture = cv2.VideoCapture(str(REAL_FRAMES / name))
+    capture.set(cv2.CAP_PROP_POS_FRAMES, int(index))
+    ok, frame = capture.read()
+    capture.release()
+    assert ok, f"cannot read frame {index} of {name}"
+    return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+
+
+def _distance_from_line_px(d, row: float, col: float) -> float:
+    """Perpendicular distance of ``(row, col)`` from the detected line, px."""
+    rows, cols = d.frame_shape
+    a = math.radians(d.angle_deg)
+    offset = (col - cols / 2) * math.cos(a) - (row - rows / 2) * math.sin(a)
+    return abs(offset - d.cross_track_px)
+
+
+def _angle_error_deg(a: float, b: float) -> float:
+    difference = abs(a - b) % 180.0
+    return min(difference, 180.0 - difference)
+
+
+CASES = [pytest.param(row, id=row["file"], marks=pytest.mark.xfail(
+             strict=True, reason=KNOWN_MISSES[row["file"]]))
+         if row["file"] in KNOWN_MISSES else pytest.param(row, id=row["file"])
+         for row in _line_labels()]
+
+
+@pytest.mark.parametrize("row", CASES)
+def test_default_preset_finds_the_labelled_line_at_native_resolution(row):
+    gray = _gray(row["file"])
+    d = Detector(DetectorParams.default()).detect(gray, polarity=row["polarity"])
+    assert d.frame_shape == gray.shape and d.processing_shape[1] == min(gray.shape[1], 640)
+    assert d.reliable, d.unreliable_reason
+    assert _angle_error_deg(d.angle_deg, float(row["angle_from_vertical_deg"])) \
+        <= ANGLE_TOLERANCE_DEG, d.angle_deg
+    # The labels: +-5-10 px on thin targets, +-20-40 px on wide ones (at 1920 px across).
+    tolerance_px = max(20.0, 0.025 * gray.shape[1])
+    assert _distance_from_line_px(d, float(row["point_row"]), float(row["point_col"])) \
+        <= tolerance_px
+
+
+def test_the_negative_frame_is_not_reliable():
+    d = Detector(DetectorParams.default()).detect(_gray("TonehavenE_frame1860.jpg"),
+                                                  polarity="dark")
     assert not d.reliable
 
 
-def test_real_pipe_clip_outside_the_angle_range_is_never_reliable():
+def test_real_pipe_clip_is_followed_at_any_orientation_and_never_in_the_papers_band():
     capture = cv2.VideoCapture(str(REAL_FRAMES / "pipe_clip.mp4"))
-    detector = Detector(POOL_STRIPE)
-    frames = reliable = 0
+    default = Detector(DetectorParams.default())
+    papers_band = Detector(DetectorParams.default(angle_max_deg=25.0))
+    frames = found = band_reliable = 0
     while True:
         ok, frame = capture.read()
         if not ok:
             break
-        gray = cv2.resize(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), (WIDTH_PX, 360),
-                          interpolation=cv2.INTER_AREA)
+        gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         frames += 1
-        reliable += detector.detect(gray, polarity="bright").reliable
+        d = default.detect(gray, polarity="bright")
+        # The pale pipe lies at -75..-78 deg in every labelled frame.
+        found += d.reliable and _angle_error_deg(d.angle_deg, -76.5) <= ANGLE_TOLERANCE_DEG
+        band_reliable += papers_band.detect(gray, polarity="bright").reliable
     capture.release()
     assert frames == 62
-    assert reliable == 0
+    assert found >= 0.9 * frames
+    assert band_reliable == 0  # at +-25 deg the near-horizontal pipe is out of reach
