@@ -58,7 +58,7 @@ class DetectorParams:
         "Longest gap bridged inside one run, px (0 = none, as in the paper)", min=0, max=64))
     drop_edge_runs: bool = field(default=True, metadata=_doc(
         "Ignore runs that touch the left or right frame edge (cut off, so off-centre)"))
-    noisy_row_max_points: int | None = field(default=6, metadata=_doc(
+    noisy_row_max_points: int | None = field(default=12, metadata=_doc(
         "Rows with more feature points than this are bypassed (None = never)", min=1, max=4096))
     row_step: int = field(default=1, metadata=_doc(
         "Process one row in row_step (and one column in row_step for steep angles)",
