@@ -98,7 +98,9 @@ class TrackerParams:
         Half-life of the prediction's rates (speed, acceleration) while coasting,
         s; 0 keeps them (the motion model's own extrapolation). The prediction then
         runs at most ``speed * half_life / ln 2`` past the last accepted line instead
-        of ``speed * coast time``. 0.5 s: about a quarter of a vehicle's sway period.
+        of ``speed * coast time``. 1 s: on ``evaluate --tracking --seed 1`` it halves
+        the coasting prediction's median error and raises its p90 a little (a faded
+        target that keeps swaying); 0.5 s and 2 s did worse on one or the other.
     gate_sigma : float
         Gate on the innovation, in standard deviations of the predicted measurement.
     gate_min_px, gate_min_deg : float
@@ -157,7 +159,7 @@ class TrackerParams:
 
     confirm_frames: int = field(default=3, metadata=_doc("frames to confirm", min=1, max=100))
     coast_frames: int = field(default=15, metadata=_doc("frames coasted before lost", min=0, max=10000))
-    coast_half_life_s: float = field(default=0.5, metadata=_doc(
+    coast_half_life_s: float = field(default=1.0, metadata=_doc(
         "half-life of the predicted rates while coasting, s (0 = kept)", min=0.0, max=1000.0))
     gate_sigma: float = field(default=4.0, metadata=_doc("gate, sigmas", min=0.5, max=100.0))
     gate_min_px: float = field(default=12.0, metadata=_doc("least gate, px", min=0.0, max=10000.0))

@@ -246,12 +246,12 @@ def test_coasting_damps_the_prediction_instead_of_extrapolating_it():
     """A target moving at 200 px/s that vanishes where it is (the vehicle stopped with it
     out of sight): the undamped track runs on at full speed until it is lost."""
     def coast(half_life_s: float) -> list:
-        tracker = Tracker(TrackerParams(coast_frames=30, coast_half_life_s=half_life_s))
+        tracker = Tracker(TrackerParams(coast_frames=60, coast_half_life_s=half_life_s))
         for k in range(30):
             tracker.update(fake(100.0 + 200.0 * DT_S * k), DT_S)
         last = tracker.update(fake(100.0 + 200.0 * DT_S * 30), DT_S).cross_track_px
         out = []
-        for _ in range(28):
+        for _ in range(58):
             s = tracker.update(fake(None), DT_S)
             assert s.state == "coasting"
             out.append((s.cross_track_px - last, tracker.prior()))
@@ -259,7 +259,7 @@ def test_coasting_damps_the_prediction_instead_of_extrapolating_it():
 
     half_life_s = TrackerParams().coast_half_life_s
     undamped, damped = coast(0.0), coast(half_life_s)
-    assert undamped[-1][0] == pytest.approx(200.0 * DT_S * 28, rel=0.05)
+    assert undamped[-1][0] == pytest.approx(200.0 * DT_S * 58, rel=0.05)
     assert damped[-1][0] < 0.65 * undamped[-1][0]
     assert damped[-1][0] < 200.0 * half_life_s / math.log(2)  # the geometric series' bound
     steps = np.diff([0.0] + [drift for drift, _ in damped])
