@@ -7,7 +7,10 @@ codec-smoothed bundled clips and the real JPEG frames (about 0.2-1.3); the
 header says which conditions and noise levels were timed.
 
 Methods: the paper and the default presets at ``row_step`` 1, 5 and 10, the
-paper preset without its noisy-row bypass ("full", the paper's starting point)
+default preset on the same scenes transposed ("default/across": the target lies
+near horizontal, so the row pass finds no reliable line and the column pass runs
+too; the default preset's dearer case), the paper preset without its noisy-row
+bypass ("full", the paper's starting point)
 and the OpenCV pipeline of ``evaluate`` (blur, Canny, ``cv2.HoughLines``):
 "opencv", THE baseline, with Canny thresholds from the gradient noise level;
 every speed-up and target is taken against it. "opencv_median", with the
@@ -45,6 +48,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 
 from .detect import Detector
@@ -66,11 +70,15 @@ ORDER_SEED = 0
 BASELINE = "opencv"                # noise-level Canny thresholds: the baseline
 MEDIAN_BASELINE = "opencv_median"  # median-rule Canny thresholds: a reference row
 PAPER_FULL = "paper/full"
+ACROSS = "default/across"
 
 #: Targets of issue 2, section 5 (checked on the first shape, every row).
 TARGET_PAPER_VS_BASELINE = 4.0
 TARGET_DEFAULT_VS_BASELINE = 2.0
 TARGET_DEFAULT_STEP10_VS_STEP1 = 6.0
+#: Issue 12: the default preset on native 1920x1080 frames against the baseline on the same.
+TARGET_DEFAULT_VS_BASELINE_HD = 8.0
+HD_SHAPE = (1080, 1920)
 
 
 @dataclass(frozen=True)
@@ -88,6 +96,8 @@ class MethodSpec:
         The preset's noisy-row limit, None when rows are never bypassed.
     canny_rule : str or None
         A baseline's Canny threshold rule; None for a preset.
+    transposed : bool
+        Run on the frames transposed (``ACROSS``).
     """
 
     key: str
@@ -95,13 +105,30 @@ class MethodSpec:
     row_step: int
     noisy_row_max_points: int | None
     canny_rule: str | None = None
+    transposed: bool = False
 
     def build(self) -> LineMethod:
         if self.preset is None:
             return OpenCVBaseline(self.canny_rule)
         params = DetectorParams.preset(self.preset, row_step=self.row_step,
                                        noisy_row_max_points=self.noisy_row_max_points)
-        return Detector(params)
+        return _OnTransposed(Detector(params)) if self.transposed else Detector(params)
+
+
+class _OnTransposed:
+    """A detector timed on each frame turned a right angle (transposed and resized back to
+    the frame's shape), made once per frame outside the timing."""
+
+    def __init__(self, detector: Detector):
+        self._detector = detector
+        self._transposed: dict[int, np.ndarray] = {}
+
+    def detect(self, gray: np.ndarray, polarity: str | None = None):
+        key = id(gray)
+        if key not in self._transposed:  # the scene turned a right angle, squeezed to the shape
+            self._transposed[key] = cv2.resize(np.ascontiguousarray(gray.T), gray.shape[::-1],
+                                               interpolation=cv2.INTER_AREA)
+        return self._detector.detect(self._transposed[key], polarity=polarity)
 
 
 def method_specs() -> list[MethodSpec]:
@@ -111,6 +138,8 @@ def method_specs() -> list[MethodSpec]:
     for preset in PRESET_NAMES:
         noisy = DetectorParams.preset(preset).noisy_row_max_points
         specs += [MethodSpec(f"{preset}/step{k}", preset, k, noisy) for k in ROW_STEPS]
+    specs.append(MethodSpec(ACROSS, "default", 1, DetectorParams.default().noisy_row_max_points,
+                            transposed=True))
     specs.append(MethodSpec(PAPER_FULL, "paper", 1, None))
     return specs
 
@@ -203,7 +232,7 @@ class BenchReport:
                 for key, label in labels]
 
     def targets(self) -> list[TargetCheck]:
-        """Issue 2's speed targets, on the first (smallest) shape."""
+        """Issue 2's speed targets, on the first (smallest) shape, and issue 12's at 1080p."""
         shape = self.shapes[0]
         base = self.row(shape, BASELINE)
         paper1, paper10 = self.row(shape, "paper/step1"), self.row(shape, "paper/step10")
@@ -218,7 +247,20 @@ class BenchReport:
                         TARGET_DEFAULT_STEP10_VS_STEP1),
             TargetCheck("paper row_step 10 vs row_step 1", paper1.total_ms / paper10.total_ms,
                         None, f"the paper's wall: threshold is {share:.0%} of the frame"),
-        ]
+            TargetCheck("default across (column pass too) vs opencv, every row",
+                        base.total_ms / self.row(shape, ACROSS).total_ms, None,
+                        "the same scenes transposed"),
+        ] + self._hd_targets()
+
+    def _hd_targets(self) -> list[TargetCheck]:
+        if HD_SHAPE not in self.shapes:
+            return []
+        base = self.row(HD_SHAPE, BASELINE)
+        return [TargetCheck("1920x1080: default vs opencv on the same native frames",
+                            base.total_ms / self.row(HD_SHAPE, "default/step1").total_ms,
+                            TARGET_DEFAULT_VS_BASELINE_HD),
+                TargetCheck("1920x1080: default across vs opencv",
+                            base.total_ms / self.row(HD_SHAPE, ACROSS).total_ms, None)]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe dict: rows, paper tables and target checks."""
@@ -362,7 +404,7 @@ def format_bench(report: BenchReport) -> str:
                           for label, row, speedup in report.paper_table(shape))
         lines.append(f"  {shape[1]}x{shape[0]}: {cells}")
     first = report.shapes[0]
-    lines += ["", f"targets at {first[1]}x{first[0]}"]
+    lines += ["", f"targets at {first[1]}x{first[0]} (and at 1920x1080 where named)"]
     for t in report.targets():
         verdict = "no target" if t.met is None else \
             f"target >= {t.target:g}x: {'met' if t.met else 'MISSED'}"

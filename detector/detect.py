@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from . import features, hough, linespace
+from . import downscale, features, hough, linespace
 from .clock import CLOCK_GETTIME, CLOCK_ID, monotonic_ns
 from .params import DetectorParams
 
@@ -663,16 +663,16 @@ class _Geometry:
         self.scale = linespace.frame_scale((rows, cols), processing)
         angles = linespace.pass_angles(params.angles_deg, params.angle_max_deg,
                                        params.angle_step_deg)
+        # A refined line may leave its pass's own angles towards the other pass's, which
+        # compared it with the rivals there: only the search's outer limit binds it.
         step = params.angle_step_deg
         self.workspaces: list[tuple[str, _Workspace]] = [
             (linespace.ROWS, _Workspace(params, *processing, angles.rows, 0.0,
-                                        min(params.angle_max_deg, linespace.PASS_HALF_RANGE_DEG)
-                                        + step))]
+                                        params.angle_max_deg + step))]
         if angles.columns:
             floor = max(0.0, 90.0 - params.angle_max_deg - step)
             self.workspaces.append((linespace.COLUMNS, _Workspace(
-                params, processing[1], processing[0], angles.columns, floor,
-                linespace.PASS_HALF_RANGE_DEG + step)))
+                params, processing[1], processing[0], angles.columns, floor, 90.0)))
         self._line_space: linespace.LineSpaceMap | None = None
         self._intercept_bin_px = params.intercept_bin_px
 
@@ -775,8 +775,7 @@ class Detector:
                 or geometry.scale.input_shape != gray.shape:
             geometry = self._geometry_for(params, *gray.shape)
         scale = geometry.scale
-        frame = gray if scale.processing_shape == gray.shape else cv2.resize(
-            gray, scale.processing_shape[::-1], interpolation=cv2.INTER_AREA)
+        frame = downscale.processing_frame(gray, scale.processing_shape)
         kernel_start = time.perf_counter()
         passes = self._run_passes(frame, code, prior, with_accumulator, geometry)
         chosen, rival = _choose(passes, params.intercept_window_bins * params.intercept_bin_px
