@@ -17,7 +17,7 @@ def quick_report():
 def test_quick_run_reports_every_method_at_every_shape(quick_report):
     keys = {s.key for s in bench.method_specs()}
     assert keys == {"opencv", "opencv_median", "paper/full", "paper/step1", "paper/step5", "paper/step10",
-                    "default/step1", "default/step5", "default/step10"}
+                    "default/step1", "default/step5", "default/step10", "default/across"}
     assert quick_report.shapes == list(bench.SHAPES)
     for shape in bench.SHAPES:
         for key in keys:
@@ -48,14 +48,26 @@ def test_row_steps_and_noisy_rows_are_what_the_keys_say():
     assert specs["default/step5"].build().params.row_step == 5
 
 
+def test_across_runs_the_column_pass_on_the_scene_turned_a_right_angle():
+    across = {s.key: s for s in bench.method_specs()}["default/across"].build()
+    gray, polarity = bench.bench_frames(bench.SHAPES[0], 1)[0]
+    d = across.detect(gray, polarity=polarity)
+    upright = bench.Detector().detect(gray, polarity=polarity)
+    assert d.frame_shape == gray.shape and upright.reliable and abs(upright.angle_deg) < 40
+    # Turned, the target lies within 45 deg of horizontal: only the column pass reaches it.
+    assert d.reliable and abs(d.angle_deg) > 45
+    assert d.rows_used + d.rows_bypassed > gray.shape[0]  # rows and columns were scanned
+
+
 def test_paper_table_and_targets(quick_report):
     table = quick_report.paper_table(bench.SHAPES[0])
     assert [label for label, _, _ in table] == ["full", "noisy rows bypassed", "one row in 5",
                                                 "one row in 10"]
     assert table[0][2] == pytest.approx(1.0) and all(s > 0 for _, _, s in table)
     targets = quick_report.targets()
-    assert [t.target for t in targets] == [4.0, 2.0, 6.0, None]
-    assert "threshold" in targets[-1].note
+    assert [t.target for t in targets] == [4.0, 2.0, 6.0, None, None, 8.0, None]
+    assert "threshold" in targets[3].note
+    assert targets[5].name.startswith("1920x1080: default vs opencv")
     assert [t.name for t in targets][:2] == ["paper vs opencv, every row",
                                              "default vs opencv, every row"]
     text = bench.format_bench(quick_report)
