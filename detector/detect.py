@@ -172,7 +172,8 @@ _SETTINGS_FIELDS = [
     ("contrast_min_gray", np.float64), ("contrast_noise_k", np.float64),
     ("background_window_px", np.int64),  # 0: the global (mean) threshold
     ("row_step", np.int64), ("width_min_px", np.int64), ("width_max_px", np.int64),
-    ("gap_max_px", np.int64), ("noisy_row_max_points", np.int64),  # 0: no bypass
+    ("gap_max_px", np.int64), ("bars_only", np.bool_),
+    ("noisy_row_max_points", np.int64),  # 0: no bypass
     ("drop_edge_runs", np.bool_),
     ("row_scale", np.float64), ("fixed_scale", np.float64), ("intercept_min_px", np.float64),
     ("intercept_bin_px", np.float64), ("intercept_window_bins", np.int64),
@@ -218,7 +219,7 @@ def _settings(params: DetectorParams, tables: hough.HoughTables, angle_floor_deg
         params.contrast_min_gray, params.contrast_noise_k,
         params.background_window_px if background else 0,
         params.row_step, params.width_min_px, params.width_max_px, params.gap_max_px,
-        params.noisy_row_max_points or 0, params.drop_edge_runs,
+        params.bars_only, params.noisy_row_max_points or 0, params.drop_edge_runs,
         tables.row_scale, tables.fixed_scale, tables.intercept_min_px,
         float(tables.intercept_bin_px), params.intercept_window_bins,
         REFINE_ITERATIONS if params.refine else 0, params.min_votes, params.min_vote_fraction,
@@ -588,7 +589,8 @@ def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, poin
     scan_start = monotonic_ns(s.clock_gettime, s.clock_id)
     n, rows_used, rows_bypassed = features.scan_rows(
         gray, s.row_step, features.DARK if candidate == 0 else features.BRIGHT, mean_level,
-        s.background_window_px > 0, offset, s.width_min_px, s.width_max_px, s.gap_max_px,
+        s.background_window_px > 0, offset, s.bars_only, s.width_min_px, s.width_max_px,
+        s.gap_max_px,
         s.noisy_row_max_points, s.drop_edge_runs, points[slot], levels)
     if prior[0]:
         n = _keep_band(points[slot], n, prior[1], prior[2], prior[3])

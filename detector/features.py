@@ -187,7 +187,27 @@ def running_mean_down(src, window, total, out):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok):
+def _background_resumes(pixels, reference, start, last, bright):
+    """A bar, not a step: a little beyond each end of the run ``[start, last]`` the row is
+    back at least half way from the run's centre level to its background. The dark side of
+    a step edge is a run too, as the running background there is still half way up the
+    step, but beyond its far end the row stays as dark as the run. An end too near the
+    frame's edge to look beyond passes."""
+    cols = pixels.shape[0]
+    reach = 2 + (last - start + 1) // 4
+    centre = np.int32(pixels[(start + last) // 2])
+    sign = np.int32(-1) if bright else np.int32(1)
+    for c in (start - reach, last + reach):
+        if 0 <= c < cols:
+            # dark: g(c) - centre >= (b(c) - centre) / 2, in integers
+            if sign * (2 * np.int32(pixels[c]) - centre - np.int32(reference[c])) < 0:
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok, pixels,
+          reference, bars_only, bright):
     # Written whether kept or not, and counted only if kept: whether a noisy run is
     # kept is a coin toss that a branch would mispredict half the time.
     if n >= points.shape[0]:
@@ -195,14 +215,16 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok):
     width = last - start + 1
     kept = ((width_min <= width) & (width <= width_max) & (start >= first_ok)
             & (last <= last_ok))
+    if kept and bars_only:
+        kept = _background_resumes(pixels, reference, start, last, bright)
     points[n, 0] = row
     points[n, 1] = 0.5 * (start + last)
     return n + kept
 
 
 @njit(cache=True, nogil=True)
-def _scan_rows(gray, row_step, levels, shift, bright, width_min, width_max, gap_max, noisy_max,
-               drop_edge_runs, points):
+def _scan_rows(gray, row_step, levels, shift, bars_only, bright, width_min, width_max,
+               gap_max, noisy_max, drop_edge_runs, points):
     rows, cols = gray.shape
     n_rows = -(-rows // row_step)
     words_per_row = -(-cols // 8)
@@ -268,7 +290,7 @@ def _scan_rows(gray, row_step, levels, shift, bright, width_min, width_max, gap_
                 if (word >> np.uint64(bit)) & one:
                     if start >= 0 and c - last - 1 > gap_max:
                         n = _emit(points, n, row, start, last, width_min, width_max, first_ok,
-                                  last_ok)
+                                  last_ok, pixels, reference, bars_only, bright)
                         start = -1
                     if start < 0:
                         start = c
@@ -279,7 +301,8 @@ def _scan_rows(gray, row_step, levels, shift, bright, width_min, width_max, gap_
         if scanned[words_per_row] >> high and w == words_per_row - 1:
             last = padded - 1  # the row ends on target: its last run closes at the edge
         if start >= 0:
-            n = _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok)
+            n = _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok,
+                      pixels, reference, bars_only, bright)
         if n - row_first_point > row_limit:
             n = row_first_point
             bypassed += 1
@@ -287,8 +310,9 @@ def _scan_rows(gray, row_step, levels, shift, bright, width_min, width_max, gap_
 
 
 @njit(cache=True, nogil=True)
-def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, width_min_px,
-              width_max_px, gap_max_px, noisy_row_max_points, drop_edge_runs, points, levels):
+def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, bars_only,
+              width_min_px, width_max_px, gap_max_px, noisy_row_max_points, drop_edge_runs,
+              points, levels):
     """Run centres of the target's pixels in the rows ``0, row_step, 2*row_step, ...``.
 
     A pixel is on target when it lies on the target's side of the global
@@ -308,6 +332,9 @@ def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, wid
         ``levels`` holds each processed row's running background.
     contrast_offset : float
         Least difference from the background, gray levels (>= 0).
+    bars_only : bool
+        With ``backgrounds``: keep a run only where the row is back at least half way to
+        its background a little beyond both ends (``_background_resumes``).
     width_min_px, width_max_px : int
         Inclusive limits on a run's length, px.
     gap_max_px : int
@@ -338,8 +365,9 @@ def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, wid
         # b - g > offset  <=>  b - g > floor(offset), and the same for g - b; past 254
         # no pixel is on target, which a shift of 255 gives too.
         shift = min(math.floor(contrast_offset), 255)
-    return _scan_rows(gray, row_step, levels, shift, sign == BRIGHT, width_min_px,
-                      width_max_px, gap_max_px, noisy_row_max_points, drop_edge_runs, points)
+    return _scan_rows(gray, row_step, levels, shift, bars_only and backgrounds, sign == BRIGHT,
+                      width_min_px, width_max_px, gap_max_px, noisy_row_max_points,
+                      drop_edge_runs, points)
 
 
 def scan_line_backgrounds(lines_across: np.ndarray, window: int, total: np.ndarray,

@@ -56,6 +56,9 @@ class DetectorParams:
         "Longest run kept, px; allows for range and forward-scatter spreading", min=2, max=1024))
     gap_max_px: int = field(default=2, metadata=_doc(
         "Longest gap bridged inside one run, px (0 = none, as in the paper)", min=0, max=64))
+    bars_only: bool = field(default=True, metadata=_doc(
+        "Keep a run only where the background resumes a little beyond both its ends: a bar, "
+        "not the dark (bright) side of a step edge such as a horizon (background mode)"))
     drop_edge_runs: bool = field(default=True, metadata=_doc(
         "Ignore runs that touch the left or right frame edge (cut off, so off-centre)"))
     noisy_row_max_points: int | None = field(default=12, metadata=_doc(
@@ -87,7 +90,7 @@ class DetectorParams:
         "Fewest voters for a reliable line", min=2, max=100000))
     min_vote_fraction: float = field(default=0.3, metadata=_doc(
         "Fewest voters per processed row for a reliable line", min=0.0, max=1.0))
-    min_peak_margin: float = field(default=0.35, metadata=_doc(
+    min_peak_margin: float = field(default=0.3, metadata=_doc(
         "Least relative margin of the peak over the best line among the other points",
         min=0.0, max=1.0))
     min_line_score: float = field(default=0.2, metadata=_doc(
@@ -111,7 +114,7 @@ class DetectorParams:
         """
         base = dict(
             polarity="dark", threshold_mode="mean", threshold_rows="all",
-            gap_max_px=0, drop_edge_runs=False, noisy_row_max_points=6, row_step=1,
+            gap_max_px=0, bars_only=False, drop_edge_runs=False, noisy_row_max_points=6, row_step=1,
             processing_width_px=None, angle_max_deg=25.0, angle_step_deg=1.0, intercept_bin_px=8,
             intercept_window_bins=1, refine=False,
             min_votes=12, min_vote_fraction=0.0, min_peak_margin=0.0, min_line_score=0.0,

@@ -130,11 +130,26 @@ def test_row_step_processes_one_row_in_n(row_step):
 def test_gap_tolerance_joins_split_runs():
     frame = line_frame(0.0, 320.0, width_px=10, noise_sigma=0.0)
     frame[:, 320] = 150  # a 1-px bright split down the middle of the cable
-    plain = Detector(DetectorParams.default(gap_max_px=0)).detect(frame)
+    plain = Detector(DetectorParams.default(gap_max_px=0, bars_only=False)).detect(frame)
     bridged = Detector(DetectorParams.default(gap_max_px=2)).detect(frame)
     assert plain.total_points == 2 * ROWS
     assert bridged.total_points == ROWS
     assert abs(bridged.steering_x_px - 320.0) <= 0.5
+    # Unbridged, neither half is a bar: beyond its inner end lies the other half.
+    assert Detector(DetectorParams.default(gap_max_px=0)).detect(frame).total_points == 0
+
+
+def test_the_dark_side_of_a_step_edge_is_no_line_but_a_bar_on_it_is():
+    step = np.full((ROWS, COLS), 150.0)
+    step[:, 330:] = 125.0  # a horizon-like step: its dark side is a run next to the edge
+    frame = np.clip(step + np.random.default_rng(5).normal(0, 2, step.shape), 0, 255)
+    frame = frame.astype(np.uint8)
+    assert Detector(DetectorParams.default(bars_only=False)).detect(frame).reliable
+    assert not Detector(DetectorParams.default()).detect(frame).reliable
+    with_cable = frame.copy()
+    with_cable[:, 200:206] = 60
+    d = Detector(DetectorParams.default()).detect(with_cable)
+    assert d.reliable and abs(d.steering_x_px - 202.5) <= 1.0
 
 
 def test_background_threshold_survives_strong_gradient_where_paper_fails():

@@ -431,17 +431,16 @@ def test_an_int_too_large_for_a_float_is_a_field_error_not_a_crash(fuzz_server):
 
 
 def test_params_that_need_a_huge_accumulator_are_refused_not_allocated(fuzz_server):
-    huge = {"angle_max_deg": 89.0, "angle_step_deg": 0.05, "intercept_bin_px": 1}
-    # legal one by one, but 3561 slopes x 55523 bins at 640x480 would be 3 buffers of 790 MB
+    huge = {"processing_width_px": None, "angle_max_deg": 90.0, "angle_step_deg": 0.05,
+            "intercept_bin_px": 1}
+    # legal one by one, but 1801 slopes x 9841 bins for a native 4K frame's column pass would
+    # be 3 buffers of 71 MB
     with pytest.raises(ValueError, match="accumulator.*cell limit"):
-        Detector(DetectorParams.default(**huge)).detect(np.zeros((480, 640), np.uint8))
-    image = _png(np.full((480, 640), 120, np.uint8))
+        Detector(DetectorParams.default(**huge)).detect(np.zeros((2160, 3840), np.uint8))
+    image = _png(np.full((2160, 3840), 120, np.uint8))
     response = fuzz_server.client.post("/api/detect", params=huge, content=image)
     assert response.status_code == 422 and "intercept_bin_px" in {e["loc"][-1] for e in response.json()["detail"]}
-    # live: refused up front, the params stay, the server keeps serving (more in test_security.py)
-    version = fuzz_server.client.get("/api/params").json()["version"]
-    assert fuzz_server.client.patch("/api/params", json=huge).status_code == 422
-    assert fuzz_server.client.get("/api/params").json()["version"] == version
+    # the server keeps serving (the live refusal is in test_security.py)
     assert_streaming(fuzz_server)
 
 
