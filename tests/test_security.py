@@ -401,7 +401,12 @@ def test_before_any_frame_params_are_checked_against_1080p(token_server):
 
 
 # Routes that take POST but change nothing: they stay open like every read.
-READ_ONLY = {("POST", "/api/detect"): "runs the detector on the upload with the live params, stores nothing"}
+READ_ONLY = {("POST", "/api/detect"): "runs the detector on the upload with the live params, stores nothing",
+             ("POST", "/api/calibrate"): "proposes params from the newest frame and applies nothing: "
+                                         "confirming is PATCH /api/params, which needs the token"}
+# A request each read-only POST answers (its status is checked: open, and no server error).
+READ_ONLY_EXAMPLES = {("POST", "/api/detect"): {"content": png(np.full((48, 64), 99, np.uint8))},
+                      ("POST", "/api/calibrate"): {"json": {"x": 320, "y": 240}}}
 # Catch-alls that answer 404 for every method and path the API does not have.
 NOT_ROUTES = {"/api", "/api/{path:path}"}
 # One real request per state-changing route, in an order in which each can succeed.
@@ -464,7 +469,8 @@ def test_every_state_changing_route_needs_the_token(token_server):
                  "/api/health", "/api/metrics", "/api/ui", "/api/params/fields", "/api/source/samples"):
         assert client.get(path).status_code == 200, path
     for (method, path), why in READ_ONLY.items():
-        assert client.request(method, path, content=png(np.full((48, 64), 99, np.uint8))).status_code == 200, why
+        response = client.request(method, path, **READ_ONLY_EXAMPLES[method, path])
+        assert response.status_code in (200, 422), (why, response.status_code, response.text)
 
 
 def test_default_host_is_loopback(monkeypatch):
