@@ -473,7 +473,7 @@ class _Candidate(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _detect_frame(gray, polarity, prior, given_stats, with_accumulator, record, counts, levels,
+def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
                   points, masks, accumulators, row_bins, slopes):
     """One frame, from the threshold to the chosen line.
 
@@ -487,8 +487,6 @@ def _detect_frame(gray, polarity, prior, given_stats, with_accumulator, record, 
     given_stats : (2,) float64 array
         ``(mean_level, noise_sigma)`` of this frame from an earlier pass, or NaNs to
         measure them here (the column pass scans the same pixels as the row pass).
-    with_accumulator : bool
-        Return a copy of the chosen line's accumulator.
     record, counts, levels, points, masks, accumulators, row_bins, slopes
         ``_Workspace.kernel_args``: the (1,) ``_KERNEL_RECORD`` (the settings,
         and the frame's fields, written here), the workspace's buffers and the
@@ -500,14 +498,14 @@ def _detect_frame(gray, polarity, prior, given_stats, with_accumulator, record, 
     -------
     histogram : (256,) int64 array
         All zero when ``given_stats`` are used.
-    accumulator : (n_slopes, n_intercepts) int32 array, or (0, 0) without ``with_accumulator``
     features : (n, 2) float32 array
     voter_mask : (n,) bool array
         The arrays a ``Detection`` owns, made here (each numpy call in Python
         costs microseconds when its code is out of the cache); the voter flags
         are all False when no line is found. Everything else is in ``record``:
         a returned named tuple costs more to box for Python than the whole
-        Hough stage at ``row_step=10``.
+        Hough stage at ``row_step=10``. The chosen line's votes stay in
+        ``accumulators[slot]`` until the next frame.
     """
     s = record[0]
     start = monotonic_ns(s.clock_gettime, s.clock_id)
@@ -552,13 +550,6 @@ def _detect_frame(gray, polarity, prior, given_stats, with_accumulator, record, 
         hough_ns = dark.hough_ns + bright.hough_ns
     slot = chosen.slot
     line = chosen.line
-    chosen_counts = accumulators[slot]
-    accumulator = np.empty(chosen_counts.shape if with_accumulator else (0, 0), np.int32)
-    if with_accumulator:
-        # Element by element: numba's whole-array assignment across dtypes does not vectorize.
-        for i in range(chosen_counts.shape[0]):
-            for j in range(chosen_counts.shape[1]):
-                accumulator[i, j] = chosen_counts[i, j]
     n = chosen.n_points
     found_points = points[slot, :n].copy()
     voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
@@ -579,7 +570,7 @@ def _detect_frame(gray, polarity, prior, given_stats, with_accumulator, record, 
     s.threshold_ns = threshold_end - start
     s.features_ns = features_ns
     s.hough_ns = hough_ns
-    return histogram, accumulator, found_points, voters
+    return histogram, found_points, voters
 
 
 @njit(cache=True, nogil=True)
@@ -626,7 +617,7 @@ class _PassResult(NamedTuple):
     axis: str
     fields: Any  # the kernel record's frame fields (``_frame_fields``)
     histogram: np.ndarray
-    accumulator: np.ndarray
+    accumulator: np.ndarray  # the chosen slot's votes (the workspace's, until the next frame)
     points: np.ndarray  # (n, 2) float32, input px
     voters: np.ndarray  # (n,) bool
     line: linespace.Line | None
@@ -779,7 +770,7 @@ class Detector:
         scale = geometry.scale
         frame = downscale.processing_frame(gray, scale.processing_shape)
         kernel_start = time.perf_counter()
-        passes = self._run_passes(frame, code, prior, with_accumulator, geometry)
+        passes = self._run_passes(frame, code, prior, geometry)
         chosen, rival = _choose(passes, params.intercept_window_bins * params.intercept_bin_px
                                 * scale.col_px, scale.input_shape)
         detection = self._report(params, polarity, code, passes, chosen, rival, geometry,
@@ -807,7 +798,7 @@ class Detector:
         return geometry
 
     @staticmethod
-    def _run_passes(frame: np.ndarray, code: int, prior: Any, with_accumulator: bool,
+    def _run_passes(frame: np.ndarray, code: int, prior: Any,
                     geometry: _Geometry) -> list[_PassResult]:
         """Each pass's kernel on ``frame`` (the column pass on its transpose)."""
         scale = geometry.scale
@@ -832,12 +823,12 @@ class Detector:
             prepare_ns = time.perf_counter_ns() - prepare_start
             prior_vector = _NO_PRIOR if band is None and contrast is None and preferred is None \
                 else _prior_vector(band, contrast, preferred)
-            histogram, accumulator, points, mask = _detect_frame(
-                scanned, code, prior_vector, stats, with_accumulator, *ws.kernel_args)
+            histogram, points, mask = _detect_frame(scanned, code, prior_vector, stats,
+                                                    *ws.kernel_args)
             r = _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes))
             line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
                 if r.votes >= MIN_LINE_POINTS else None
-            out.append(_PassResult(axis, r, histogram, accumulator,
+            out.append(_PassResult(axis, r, histogram, ws.accumulators[r.slot],
                                    linespace.input_points(axis, points, scale), mask, line,
                                    ws.angle_range_deg, prepare_ns))
             if band is None and r.reliable and \
@@ -891,10 +882,7 @@ class Detector:
         accumulator = None
         axes = geometry.line_space.axes if with_accumulator else _EMPTY_AXES
         if with_accumulator:
-            by_axis = {p.axis: p.accumulator for p in passes}
-            accumulator = geometry.line_space.heatmap(
-                [by_axis.get(axis, np.zeros(ws.tables.shape, np.int32))
-                 for axis, ws in geometry.workspaces])
+            accumulator = geometry.line_space.heatmap({p.axis: p.accumulator for p in passes})
         mean_level, contrast_offset = first.mean_level, first.contrast_offset
         return _new_frozen(Detection, {
             "found": position["angle_deg"] is not None, "reliable": reliable, **position,

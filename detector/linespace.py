@@ -15,7 +15,7 @@ right; the line's unit normal is ``n = (cos a, -sin a)`` in (col, row), and the
 cross-track offset is ``(P - C) . n`` for a point P on the line and the frame
 centre ``C = (cols / 2, rows / 2)``.
 
-Pure: numpy only.
+Pure: numpy, and numba for the heatmap's gather.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 ROWS, COLUMNS = "rows", "columns"
 """The two passes: scanning rows (steep lines) and scanning columns (shallow lines)."""
@@ -231,7 +232,8 @@ class LineSpaceMap:
         bin_px = intercept_bin_px * scale.col_px
         half = int(math.ceil(math.hypot(rows, cols) / 2 / bin_px))
         offsets = np.arange(-half, half + 1) * bin_px
-        targets, sources, base = [], [], 0
+        # Per pass, each accumulator cell's heatmap cell: (target, source) pairs.
+        self._pairs: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for axis, slopes_deg, slopes, intercepts in passes:
             s_index, b_index = np.meshgrid(np.arange(len(slopes)), np.arange(len(intercepts)),
                                            indexing="ij")
@@ -241,25 +243,10 @@ class LineSpaceMap:
             row = np.searchsorted(nominal, np.round(angle, 9))
             col = np.rint(offset / bin_px).astype(np.int64) + half
             inside = (col >= 0) & (col < len(offsets))
-            targets.append((row * len(offsets) + col)[inside])
-            sources.append((base + s_index * len(intercepts) + b_index)[inside])
-            base += len(slopes) * len(intercepts)
-        target = np.concatenate(targets)
-        source = np.concatenate(sources)
-        order = np.argsort(target, kind="stable")
-        target, source = target[order], source[order]
-        cells = len(nominal) * len(offsets)
-        counts = np.bincount(target, minlength=cells)
-        width = max(int(counts.max()), 1)
-        rank = np.arange(len(target)) - np.repeat(np.cumsum(counts) - counts, counts)
-        # One index array per rank (a max over a short axis is slow in numpy); empty slots
-        # read the extra zero cell at the end of the gathered votes.
-        gather = np.full((width, cells), base, np.int64)
-        gather[rank, target] = source
-        self._gather = list(gather)
+            self._pairs[axis] = ((row * len(offsets) + col)[inside],
+                                 (s_index * len(intercepts) + b_index)[inside])
         self._shape = (len(nominal), len(offsets))
         self.axes = HeatmapAxes(nominal, offsets)
-        self.source_cells = base
 
     @staticmethod
     def _offsets(axis, slope, intercept, angle_deg, scale: FrameScale) -> np.ndarray:
@@ -272,10 +259,20 @@ class LineSpaceMap:
         row = (slope * scale.row_px / scale.col_px) * (cols / 2) + intercept * scale.row_px
         return -(row - rows / 2) * np.sin(a)
 
-    def heatmap(self, accumulators: list[np.ndarray]) -> np.ndarray:
-        """The (n_angles, n_offsets) int32 heatmap of the passes' accumulators, in pass order."""
-        votes = np.concatenate([a.ravel() for a in accumulators] + [np.zeros(1, np.int32)])
-        heatmap = votes[self._gather[0]]
-        for index in self._gather[1:]:
-            np.maximum(heatmap, votes[index], out=heatmap)
-        return heatmap.reshape(self._shape)
+    def heatmap(self, accumulators: dict[str, np.ndarray]) -> np.ndarray:
+        """The (n_angles, n_offsets) int32 heatmap of the accumulators of the passes that ran,
+        by axis; a pass that did not run leaves its angles at 0."""
+        heatmap = np.zeros(self._shape, np.int32)
+        flat = heatmap.reshape(-1)
+        for axis, accumulator in accumulators.items():
+            targets, sources = self._pairs[axis]
+            _gather_max(flat, accumulator.reshape(-1), targets, sources)
+        return heatmap
+
+
+@njit(cache=True, nogil=True)
+def _gather_max(heatmap, votes, targets, sources):
+    """``heatmap[t] = max(heatmap[t], votes[s])`` for each pair."""
+    for k in range(targets.shape[0]):
+        t = targets[k]
+        heatmap[t] = max(heatmap[t], votes[sources[k]])
