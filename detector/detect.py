@@ -286,8 +286,8 @@ class _Workspace:
         self.background_total = np.zeros(scanned_rows, np.int32)
         self.levels = np.zeros((scanned_rows, cols), np.uint8)
         # The column pass's frame: the processing frame transposed, of which only the
-        # scanned rows are ever written.
-        self.transposed = np.zeros((rows, cols), np.uint8)
+        # scanned rows are ever written; made on the column pass's first frame.
+        self.transposed: np.ndarray | None = None
         self.use(params)
 
     def prepare(self, frame: np.ndarray, axis: str) -> np.ndarray:
@@ -300,6 +300,8 @@ class _Workspace:
                 if self.background_window_px else None
         else:
             lines = np.ascontiguousarray(frame[:, ::step]) if step > 1 else frame
+            if self.transposed is None:
+                self.transposed = np.zeros(self.shape, np.uint8)
             scanned = self.transposed
             if step > 1:
                 scanned[::step] = cv2.transpose(lines)
