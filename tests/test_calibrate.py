@@ -194,16 +194,22 @@ def server(tmp_path_factory):
     server.kill()
 
 
-def paused_frame(server) -> tuple[dict, dict]:
-    """Pause the clip; the steering answer of the frame it holds, and that frame's truth."""
+def paused_frame(server, params_version: int) -> tuple[dict, dict]:
+    """Once a frame was detected with ``params_version``, pause the clip; the steering answer
+    of the frame it holds, and that frame's truth. (A frame detected just before a change
+    would otherwise be held with the params before it.)"""
+    server.wait_for(lambda: server.steering()["params_version"] == params_version,
+                    what=f"a frame detected with params version {params_version}")
     server.client.post("/api/source/control", json={"action": "pause"}).raise_for_status()
     steering = server.wait_for(lambda: (s := server.steering())["frame_index"] is not None and s, what="a frame")
+    assert steering["params_version"] == params_version
     return steering, sample_truth()[steering["source_frame"]]
 
 
 def test_calibrate_proposes_previews_and_applies_only_on_confirm(server):
-    server.client.patch("/api/params", json={**WRONG, "polarity": "bright"}).raise_for_status()
-    steering, truth = paused_frame(server)
+    wrong = server.client.patch("/api/params", json={**WRONG, "polarity": "bright"})
+    wrong.raise_for_status()
+    steering, truth = paused_frame(server, wrong.json()["version"])
     before = server.client.get("/api/params").json()
     rows = steering["frame_shape"][0]
     response = server.client.post("/api/calibrate", json={"x": truth["steering_x_px"], "y": rows / 2})
@@ -253,7 +259,7 @@ def test_bad_clicks_get_4xx_with_a_message(server, body, status, words):
 
 
 def test_a_click_on_plain_seabed_says_there_is_no_target(server):
-    steering, truth = paused_frame(server)
+    steering, truth = paused_frame(server, server.client.get("/api/params").json()["version"])
     rows, cols = steering["frame_shape"]
     x = (truth["steering_x_px"] + cols / 2) % cols  # half a frame away from the cable
     response = server.client.post("/api/calibrate", json={"x": x, "y": rows / 2})
