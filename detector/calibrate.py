@@ -29,6 +29,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .linespace import angle_difference_deg
 from .params import DetectorParams
 
 #: The measurement runs on the frame scaled to at most this width (or the processing
@@ -208,7 +209,7 @@ def _direction(frame: np.ndarray, centre_cr: tuple[float, float], half_across: i
     best = float(coarse[int(np.argmax([score(a) for a in coarse]))])
     fine = best + np.arange(-COARSE_STEP_DEG, COARSE_STEP_DEG + 1e-9, FINE_STEP_DEG)
     best = float(fine[int(np.argmax([score(a) for a in fine]))])
-    return (best + 90.0) % 180.0 - 90.0
+    return angle_difference_deg(best, 0.0)
 
 
 def _run_around(deviation: np.ndarray, seed: int, sign: int, level: float) -> tuple[int, int]:

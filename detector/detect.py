@@ -288,6 +288,10 @@ class _Workspace:
         # The column pass's frame: the processing frame transposed, of which only the
         # scanned rows are ever written; made on the column pass's first frame.
         self.transposed: np.ndarray | None = None
+        # The scanned lines as the columns of one buffer, (line length, lines), and their
+        # running means: the backgrounds' input and scratch (``prepare``).
+        self.lines = np.empty((cols, scanned_rows), np.uint8)
+        self.means = np.empty_like(self.lines)
         self.use(params)
 
     def prepare(self, frame: np.ndarray, axis: str) -> np.ndarray:
@@ -296,20 +300,22 @@ class _Workspace:
         step = self.row_step
         if axis == linespace.ROWS:
             scanned = frame
-            lines = cv2.transpose(frame[::step] if step > 1 else frame) \
-                if self.background_window_px else None
+            if self.background_window_px:
+                lines = cv2.transpose(frame[::step] if step > 1 else frame, self.lines)
         else:
-            lines = np.ascontiguousarray(frame[:, ::step]) if step > 1 else frame
             if self.transposed is None:
                 self.transposed = np.zeros(self.shape, np.uint8)
             scanned = self.transposed
             if step > 1:
-                scanned[::step] = cv2.transpose(lines)
+                lines = self.lines
+                np.copyto(lines, frame[:, ::step])
+                scanned[::step] = lines.T
             else:
+                lines = frame
                 cv2.transpose(frame, scanned)
         if self.background_window_px:
             features.scan_line_backgrounds(lines, self.background_window_px,
-                                           self.background_total, self.levels)
+                                           self.background_total, self.means, self.levels)
         return scanned
 
     def use(self, params: DetectorParams) -> None:
@@ -891,10 +897,8 @@ class Detector:
             "total_points": len(features_all),
             "threshold": mean_level - POLARITY_SIGNS[polarity] * contrast_offset,
             "contrast_offset": contrast_offset, "polarity_used": polarity,
-            "rows_used": first.rows_used if len(passes) == 1
-            else sum(p.fields.rows_used for p in passes),
-            "rows_bypassed": first.rows_bypassed if len(passes) == 1
-            else sum(p.fields.rows_bypassed for p in passes),
+            "rows_used": sum(p.fields.rows_used for p in passes),
+            "rows_bypassed": sum(p.fields.rows_bypassed for p in passes),
             "vote_fraction": r.vote_fraction if position["votes"] else 0.0,
             "peak_margin": margin, "reliability_checks": checks,
             "unreliable_reason": None if reliable else _unreliable_reason(checks),
@@ -933,8 +937,8 @@ def _choose(passes: list[_PassResult], same_line_px: float,
     if not rivals:
         return chosen, None
     other = rivals[0]
-    difference = abs(other.line.angle_deg - chosen.line.angle_deg) % 180.0
-    same = (min(difference, 180.0 - difference) <= SAME_LINE_ANGLE_DEG
+    difference = abs(linespace.angle_difference_deg(other.line.angle_deg, chosen.line.angle_deg))
+    same = (difference <= SAME_LINE_ANGLE_DEG
             and abs(linespace.cross_track_px(other.line, shape)
                     - linespace.cross_track_px(chosen.line, shape)) <= same_line_px)
     return chosen, None if same else other

@@ -371,7 +371,7 @@ def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, bar
 
 
 def scan_line_backgrounds(lines_across: np.ndarray, window: int, total: np.ndarray,
-                          out: np.ndarray) -> np.ndarray:
+                          means: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Running background of scan lines: the mean of a ``window``-px long window centred on
     each pixel along its line, rounded to whole gray levels.
 
@@ -386,9 +386,9 @@ def scan_line_backgrounds(lines_across: np.ndarray, window: int, total: np.ndarr
     window : int
         Background length, px (more than the widest target, so the target barely moves it).
     total : (n_lines,) int32 scratch array
+    means : (length, n_lines) uint8 scratch array
     out : (n_lines, length) uint8 array
         Receives the backgrounds, one row per scan line; returned.
     """
-    means = np.empty_like(lines_across)
     running_mean_down(lines_across, window, total, means)
     return cv2.transpose(means, out)

@@ -66,6 +66,17 @@ def pass_angles(angles_deg: tuple[float, ...], angle_max_deg: float,
     return PassAngles(rows, columns)
 
 
+def wrap_angle_deg(angle_deg: float) -> float:
+    """``angle_deg`` moved by a multiple of 180 into (-90, 90]."""
+    wrapped = (angle_deg + 90.0) % 180.0 - 90.0
+    return 90.0 if wrapped == -90.0 else wrapped
+
+
+def angle_difference_deg(a_deg: float, b_deg: float) -> float:
+    """``a - b`` for line angles, which repeat every 180 deg: in [-90, 90)."""
+    return (a_deg - b_deg + 90.0) % 180.0 - 90.0
+
+
 def input_angle_deg(axis: str, pass_angle_deg: float) -> float:
     """The angle from vertical, in (-90, 90], of a pass's table angle."""
     if axis == ROWS:

@@ -45,13 +45,10 @@ def _base_params(rng: np.random.Generator, shape: tuple[int, int]) -> dict:
     )
 
 
-def _sea_state(rng: np.random.Generator, shape: tuple[int, int]) -> dict:
-    """Mild effects that most frames at sea show a few of, each drawn independently."""
-    cols = shape[1]
-    k = cols / 640
-    p: dict = dict(noise_sigma=rng.uniform(1.5, 4.0), blur_px=rng.uniform(0.3, 1.6))
-    if rng.random() < 0.6:
-        p.update(gradient=rng.uniform(12.0, 32.0), gradient_angle_deg=rng.uniform(-180.0, 180.0))
+def _water_effects(rng: np.random.Generator, k: float, p: dict) -> None:
+    """Vignetting, backscatter, marine snow (``k`` = cols / 640 scales its count with the
+    area), JPEG and fish, each drawn independently into ``p``, in this order: both scene
+    sets draw them alike, so their seeded streams stay as they were."""
     if rng.random() < 0.5:
         p["vignette"] = rng.uniform(0.1, 0.3)
     if rng.random() < 0.6:
@@ -62,6 +59,16 @@ def _sea_state(rng: np.random.Generator, shape: tuple[int, int]) -> dict:
         p["jpeg_quality"] = int(rng.integers(55, 91))
     if rng.random() < 0.15:
         p["fish"] = int(rng.integers(1, 3))
+
+
+def _sea_state(rng: np.random.Generator, shape: tuple[int, int]) -> dict:
+    """Mild effects that most frames at sea show a few of, each drawn independently."""
+    cols = shape[1]
+    k = cols / 640
+    p: dict = dict(noise_sigma=rng.uniform(1.5, 4.0), blur_px=rng.uniform(0.3, 1.6))
+    if rng.random() < 0.6:
+        p.update(gradient=rng.uniform(12.0, 32.0), gradient_angle_deg=rng.uniform(-180.0, 180.0))
+    _water_effects(rng, k, p)
     if rng.random() < 0.12:
         p["dark_patches"] = 1
     if rng.random() < 0.25:
@@ -294,16 +301,7 @@ def _field_sea_state(rng: np.random.Generator, shape: tuple[int, int]) -> dict:
                    gradient=rng.uniform(0.0, 12.0), gradient_angle_deg=rng.uniform(-180.0, 180.0))
     if rng.random() < 0.6:
         p.update(gradient=rng.uniform(12.0, 35.0))
-    if rng.random() < 0.5:
-        p["vignette"] = rng.uniform(0.1, 0.3)
-    if rng.random() < 0.6:
-        p["backscatter"] = rng.uniform(0.05, 0.3)
-    if rng.random() < 0.6:
-        p["marine_snow"] = int(rng.integers(5, 80) * k * k)
-    if rng.random() < 0.15:
-        p["jpeg_quality"] = int(rng.integers(55, 91))
-    if rng.random() < 0.15:
-        p["fish"] = int(rng.integers(1, 3))
+    _water_effects(rng, k, p)
     return p
 
 

@@ -44,6 +44,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .clips import ClipSource
+from .linespace import angle_difference_deg
 from .scene import SceneTruth
 from .stats import CONFIDENCE, clopper_pearson_upper, percentile, rate
 
@@ -225,11 +226,6 @@ def truth_line(truth: SceneTruth, shape: tuple[int, int]) -> LineGeometry:
     if cross is None:
         cross = (truth.steering_x_px - shape[1] / 2) * math.cos(math.radians(truth.angle_deg))
     return LineGeometry(truth.angle_deg, cross, truth.ends_px)
-
-
-def angle_difference_deg(a_deg: float, b_deg: float) -> float:
-    """``a - b`` for line angles, which repeat every 180 deg: in [-90, 90)."""
-    return (a_deg - b_deg + 90.0) % 180.0 - 90.0
 
 
 @dataclass(frozen=True)

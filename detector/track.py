@@ -74,6 +74,7 @@ from typing import Any
 import numpy as np
 
 from . import linespace
+from .linespace import wrap_angle_deg
 from .detect import Detection
 
 STATES: tuple[str, ...] = ("searching", "tracking", "coasting", "lost")
@@ -326,12 +327,6 @@ class TrackState:
 
 
 # --- line geometry --------------------------------------------------------------------
-
-def wrap_angle_deg(angle_deg: float) -> float:
-    """``angle_deg`` moved by a multiple of 180 into (-90, 90]."""
-    wrapped = (angle_deg + 90.0) % 180.0 - 90.0
-    return 90.0 if wrapped == -90.0 else wrapped
-
 
 def aligned(angle_deg: float, cross_track_px: float, reference_deg: float) -> tuple[float, float]:
     """The same line as ``(angle_deg + 180 k, (-1)^k cross_track_px)``, with the angle

@@ -28,6 +28,27 @@ def sample_truth(name: str = SAMPLE_CLIP) -> list[dict]:
     return json.loads((ROOT / "sample_videos" / f"{name}.json").read_text())["frames"]
 
 
+def frames_after(server: "ServerProcess", version: int, n: int, timeout_s: float = 10.0) -> list[dict]:
+    """The next ``n`` distinct frames (from /api/steering) made with params ``version`` or later."""
+    seen: dict[int, dict] = {}
+
+    def enough():
+        s = server.steering()
+        if s["params_version"] is not None and s["params_version"] >= version:
+            seen[s["frame_index"]] = s
+        return len(seen) >= n
+    server.wait_for(enough, timeout_s=timeout_s, what=f"{n} frames with params version {version}")
+    return list(seen.values())
+
+
+def on_the_cable(frames: list[dict], tolerance_px: float = 8.0) -> int:
+    """How many of the sample clip's steering answers are reliable and within ``tolerance_px``
+    of the truth's steering column."""
+    truths = sample_truth()
+    return sum(s["reliable"] and abs(s["steering_x_px"] - truths[s["source_frame"]]["steering_x_px"])
+               < tolerance_px for s in frames)
+
+
 class ServerProcess:
     """``cabletrack serve`` with its own data dir; ``stop`` ends it with SIGTERM (as Ctrl-C would)."""
 

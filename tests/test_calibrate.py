@@ -10,7 +10,7 @@ import pytest
 
 from cabletrack.detector import Detector, DetectorParams
 from cabletrack.detector.calibrate import processing_scale, propose
-from conftest import SAMPLE_CLIP, ServerProcess, sample_truth
+from conftest import SAMPLE_CLIP, ServerProcess, frames_after, on_the_cable, sample_truth
 
 # Params set wrong the way a new camera finds them: runs far too short for the target, a contrast
 # far above its own. Each case adds the wrong polarity.
@@ -231,18 +231,8 @@ def test_calibrate_proposes_previews_and_applies_only_on_confirm(server):
     assert state["version"] == before["version"] + 1
     assert all(state["params"][k] == v for k, v in proposal["changes"].items())
     server.client.post("/api/source/control", json={"action": "resume"}).raise_for_status()
-    truths = sample_truth()
-    seen: dict[int, dict] = {}
-
-    def thirty_frames():
-        s = server.steering()
-        if s["params_version"] == state["version"]:
-            seen[s["frame_index"]] = s
-        return len(seen) >= 30
-    server.wait_for(thirty_frames, timeout_s=20, what="30 frames with the calibrated params")
-    right = [s["reliable"] and abs(s["steering_x_px"] - truths[s["source_frame"]]["steering_x_px"]) < 8
-             for s in seen.values()]
-    assert sum(right) >= 27, f"{sum(right)}/30 frames reliable and on the cable"
+    right = on_the_cable(frames_after(server, state["version"], 30, timeout_s=20))
+    assert right >= 27, f"{right}/30 frames reliable and on the cable"
 
 
 @pytest.mark.parametrize("body, status, words", [

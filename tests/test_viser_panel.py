@@ -24,7 +24,7 @@ from websockets.sync.client import ClientConnection, connect
 from cabletrack.app.settings import Settings
 from cabletrack.app.sinks.viser_panel import FRAME_NODE, frame_click_px, frame_point_world, frame_rotation, refusal
 from cabletrack.detector.params import FIELD_NAMES
-from conftest import SAMPLE_CLIP, ServerProcess, free_port, sample_truth
+from conftest import SAMPLE_CLIP, ServerProcess, free_port, frames_after, on_the_cable, sample_truth
 
 HEADER_BYTES = 16
 CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -8.0, 5.0], "fov": 1.0,
@@ -242,18 +242,8 @@ def test_a_click_on_the_frame_proposes_and_confirm_applies(server, client):
     assert state["params"]["width_max_px"] > 3 and state["params"]["contrast_min_gray"] < 60
     client.wait_for(pushed_value(controls["polarity"]["uuid"], "dark"), what="the polarity control at dark")
     server.client.post("/api/source/control", json={"action": "resume"}).raise_for_status()
-    truths = sample_truth()
-    seen: dict[int, dict] = {}
-
-    def twenty_frames():
-        s = server.steering()
-        if s["params_version"] == state["version"]:
-            seen[s["frame_index"]] = s
-        return len(seen) >= 20
-    server.wait_for(twenty_frames, what="20 frames with the calibrated params")
-    right = [s["reliable"] and abs(s["steering_x_px"] - truths[s["source_frame"]]["steering_x_px"]) < 8
-             for s in seen.values()]
-    assert sum(right) >= 18, f"{sum(right)}/20 frames reliable and on the cable"
+    right = on_the_cable(frames_after(server, state["version"], 20))
+    assert right >= 18, f"{right}/20 frames reliable and on the cable"
     server.client.post("/api/presets/default/apply").raise_for_status()
 
 

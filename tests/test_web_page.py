@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import pytest
 
-from conftest import ROOT, SAMPLE_CLIP, ServerProcess, sample_truth
+from conftest import ROOT, SAMPLE_CLIP, ServerProcess, frames_after, on_the_cable, sample_truth
 
 pytestmark = pytest.mark.browser
 CHROMIUM = Path("/usr/bin/chromium")
@@ -55,19 +55,6 @@ def defaults_and_no_script_errors(server, page):
 def frame_index(page) -> int:
     text = page.locator("#frame-index").inner_text()
     return int(text) if text.isdigit() else -1
-
-
-def frames_after(server, version: int, n: int) -> list[dict]:
-    """The next ``n`` distinct frames (from /api/steering) made with params ``version`` or later."""
-    seen: dict[int, dict] = {}
-
-    def enough():
-        s = server.steering()
-        if s["params_version"] is not None and s["params_version"] >= version:
-            seen[s["frame_index"]] = s
-        return len(seen) >= n
-    server.wait_for(enough, what=f"{n} frames with params version {version}")
-    return list(seen.values())
 
 
 def test_page_loads_and_frames_keep_arriving(page):
@@ -209,11 +196,8 @@ def test_click_to_calibrate_makes_a_wrongly_tuned_line_reliable(page, server):
     page.wait_for_function("() => document.querySelector('[data-param=polarity][value=dark]').checked")
     page.wait_for_function("() => document.getElementById('calibrate-status').textContent.startsWith('Applied')")
     server.client.post("/api/source/control", json={"action": "resume"}).raise_for_status()
-    frames = frames_after(server, applied["version"], 20)
-    truths = sample_truth()
-    right = [s["reliable"] and abs(s["steering_x_px"] - truths[s["source_frame"]]["steering_x_px"]) < 8
-             for s in frames]
-    assert sum(right) >= 18, f"{sum(right)}/20 frames reliable and on the cable"
+    right = on_the_cable(frames_after(server, applied["version"], 20))
+    assert right >= 18, f"{right}/20 frames reliable and on the cable"
     page.wait_for_function("() => document.getElementById('reliable-light').textContent === 'RELIABLE'")
 
 
