@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from . import downscale, features, hough, linespace
+from . import axis, downscale, features, hough, linespace
 from .clock import CLOCK_GETTIME, CLOCK_ID, monotonic_ns
 from .params import DetectorParams
 
@@ -318,9 +318,30 @@ class _Workspace:
                                            self.background_total, self.means, self.levels)
         return scanned
 
+    def centred(self, scanned: np.ndarray, code: int, fields: Any) -> Any:
+        """``fields`` with the line moved onto a wide, half-shaded target's centre line
+        (``axis.centre_wide_target``), its ends on the new line at the same rows; as
+        they are when ``centre_wide_targets`` is off, the target is thin or no line
+        was found."""
+        if not self.centre_wide_targets or fields.votes < MIN_LINE_POINTS:
+            return fields
+        dark = code == 0 or (code == _AUTO and fields.slot == 0)
+        shift = min(math.floor(fields.contrast_offset), 255) if self.background_window_px else 0
+        centred = axis.centre_wide_target(scanned, self.levels, self.row_step,
+                                          bool(self.background_window_px), fields.slope,
+                                          fields.intercept_px, fields.first_row, fields.last_row,
+                                          dark, shift)
+        if centred is None:
+            return fields
+        return fields._replace(
+            slope=centred.slope, intercept_px=centred.intercept_px,
+            first_col=centred.slope * fields.first_row + centred.intercept_px,
+            last_col=centred.slope * fields.last_row + centred.intercept_px)
+
     def use(self, params: DetectorParams) -> None:
         """Take the thresholds of ``params`` (whose tables and buffers these are)."""
         self.row_step = params.row_step
+        self.centre_wide_targets = params.centre_wide_targets
         self.background_window_px = params.background_window_px \
             if params.threshold_mode == "background" else 0
         # The kernel's arguments after the per-frame ones: one attribute for detect to read.
@@ -833,7 +854,7 @@ class Detector:
                 else _prior_vector(band, contrast, preferred)
             histogram, points, mask = _detect_frame(scanned, code, prior_vector, stats,
                                                     *ws.kernel_args)
-            r = _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes))
+            r = ws.centred(scanned, code, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)))
             line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
                 if r.votes >= MIN_LINE_POINTS else None
             out.append(_PassResult(axis, r, histogram, ws.accumulators[r.slot],

@@ -1,0 +1,367 @@
+"""The centre line of a wide, half-shaded target (a pipe) from its cross-section.
+
+A pipe lit from one side is a run only on its shadowed half (or, in spotlight, its lit
+half): the other half fades smoothly towards the background and may cross it. The run
+centres then follow a line about a quarter of the pipe's width off its axis. Both of the
+pipe's outlines are still sharp steps, while the fading half is a slow ramp, so the
+cross-section tells which side fades and where the pipe's far outline lies.
+
+The line is corrected in chunks along its visible length: each chunk's rows are
+sampled across the line and averaged, which lowers the noise by the square root of
+the rows, and the chunk's centre is the midpoint of the two outlines. A line through
+the chunk centres follows a tapering pipe too. A target whose two run ends are both
+sharp (a cable, a rope, a chain, a uniform pipe) is left as it is.
+
+Coordinates are the scanned frame's: rows down, columns across, the line
+``c = slope * r + intercept_px``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+#: Chunks along the line, each centred on its own.
+CHUNKS = 4
+#: A chunk holds at least this many scanned rows.
+MIN_CHUNK_ROWS = 3
+#: A run narrower than this (median over rows, px) is a thin target: left as it is.
+MIN_WIDE_RUN_PX = 12
+#: Levels of the transition at a run end, as fractions from background to the target's
+#: extreme: the 25-75 % distance tells a sharp outline from a fading half.
+SOFT_RAMP_MIN_PX = 6.0
+#: The fading side's 25-75 % distance is at least this many times the sharp side's.
+SOFT_RAMP_RATIO = 2.5
+#: The far outline lies at most this many run widths beyond the sharp one: the fading
+#: half of a cylinder is never much wider than the half that makes the run.
+MAX_WIDTH_PER_RUN = 3.5
+#: The far outline: the outermost sample that differs from the background beyond it
+#: by this fraction of the target's depth (and by at least ``NOISE_K`` noise sigmas).
+OUTLINE_FRACTION = 0.15
+NOISE_K = 4.0
+#: The outline is a step: the mean level changes by at least this share of the outline
+#: threshold between the ``OUTLINE_STEP_PX`` samples inside it and those outside.
+OUTLINE_STEP_SHARE = 0.6
+OUTLINE_STEP_PX = 4
+#: A correction is at most this many degrees of rotation; more is clutter, not a pipe.
+MAX_TURN_DEG = 4.0
+
+
+class CentredLine(NamedTuple):
+    """A wide target's corrected line, in the scanned frame.
+
+    Attributes
+    ----------
+    slope : float
+        Column px per row px.
+    intercept_px : float
+        Column at row 0, px.
+    width_px : float
+        The target's median width across the scan rows between its outlines, px.
+    chunks : int
+        Chunks whose two outlines were found and agree.
+    """
+
+    slope: float
+    intercept_px: float
+    width_px: float
+    chunks: int
+
+
+@njit(cache=True, nogil=True)
+def _run_width(pixels, level, column, sign, shift):
+    """Width of the on-target run through ``column`` (0 when it is off): the kernel's
+    test, ``sign * (level - pixel) > shift``, with ``sign`` +1 for dark targets."""
+    cols = pixels.shape[0]
+    if not 0 <= column < cols or sign * (np.int32(level[column]) - np.int32(pixels[column])) <= shift:
+        return 0
+    left = column
+    while left > 0 and sign * (np.int32(level[left - 1]) - np.int32(pixels[left - 1])) > shift:
+        left -= 1
+    right = column
+    while right < cols - 1 and sign * (np.int32(level[right + 1]) - np.int32(pixels[right + 1])) > shift:
+        right += 1
+    return right - left + 1
+
+
+@njit(cache=True, nogil=True)
+def median_run_width_px(frame, levels, row_step, per_line_levels, slope, intercept, first_row,
+                        last_row, sign, shift):
+    """Median width of the on-target runs the line passes through, px.
+
+    Parameters
+    ----------
+    frame : (rows, cols) uint8 array
+        The scanned frame; only rows ``k * row_step`` are read.
+    levels : (n_lines, cols) uint8 array
+        Each scanned line's reference level (``per_line_levels``), or the threshold in
+        row 0 for every line.
+    row_step : int
+    per_line_levels : bool
+    slope, intercept : float
+        The line ``c = slope * r + intercept``.
+    first_row, last_row : float
+        The line's voters span these rows.
+    sign : int
+        +1 for a dark target, -1 for a bright one.
+    shift : int
+        A pixel is on target when ``sign * (level - pixel) > shift``.
+
+    Returns
+    -------
+    float
+        0 when fewer than ``MIN_CHUNK_ROWS`` rows are on target.
+    """
+    k0 = max(0, int(math.ceil(min(first_row, last_row) / row_step)))
+    k1 = min(levels.shape[0] - 1, int(math.floor(max(first_row, last_row) / row_step)))
+    widths = np.empty(max(0, k1 - k0 + 1), np.int32)
+    n = 0
+    for k in range(k0, k1 + 1):
+        r = k * row_step
+        column = int(round(slope * r + intercept))
+        width = _run_width(frame[r], levels[k if per_line_levels else 0], column, sign, shift)
+        if width > 0:
+            widths[n] = width
+            n += 1
+    if n < MIN_CHUNK_ROWS:
+        return 0.0
+    return float(np.median(widths[:n]))
+
+
+@njit(cache=True, nogil=True)
+def chunk_profiles(frame, row_step, slope, intercept, first_row, last_row, reach, high_sign):
+    """Mean cross-sections of the target along the line, one per chunk.
+
+    Parameters
+    ----------
+    frame : (rows, cols) uint8 array
+        The scanned frame; only rows ``k * row_step`` are read.
+    row_step : int
+    slope, intercept : float
+    first_row, last_row : float
+    reach : int
+        Samples run from ``-reach`` to ``reach`` px across the line, along the rows.
+    high_sign : float
+        +1 for a bright target, -1 for a dark one: profiles are ``high_sign * gray``,
+        so the target is high.
+
+    Returns
+    -------
+    profiles : (CHUNKS, 2 * reach + 1) float64 array
+        NaN where fewer than half the chunk's rows have a sample inside the frame.
+    chunk_rows : (CHUNKS,) float64 array
+        Each chunk's middle row; NaN for a chunk of fewer than ``MIN_CHUNK_ROWS`` rows.
+    """
+    cols = frame.shape[1]
+    k0 = max(0, int(math.ceil(min(first_row, last_row) / row_step)))
+    k1 = min((frame.shape[0] - 1) // row_step, int(math.floor(max(first_row, last_row) / row_step)))
+    n_rows = max(0, k1 - k0 + 1)
+    width = 2 * reach + 1
+    profiles = np.full((CHUNKS, width), np.nan)
+    chunk_rows = np.full(CHUNKS, np.nan)
+    sums = np.zeros(width)
+    counts = np.zeros(width, np.int32)
+    for chunk in range(CHUNKS):
+        a = k0 + (n_rows * chunk) // CHUNKS
+        b = k0 + (n_rows * (chunk + 1)) // CHUNKS
+        if b - a < MIN_CHUNK_ROWS:
+            continue
+        sums[:] = 0.0
+        counts[:] = 0
+        for k in range(a, b):
+            r = k * row_step
+            centre = int(round(slope * r + intercept))
+            pixels = frame[r]
+            lo = max(0, centre - reach)
+            hi = min(cols - 1, centre + reach)
+            for c in range(lo, hi + 1):
+                sums[c - centre + reach] += pixels[c]
+                counts[c - centre + reach] += 1
+        for i in range(width):
+            if 2 * counts[i] >= b - a:
+                profiles[chunk, i] = high_sign * sums[i] / counts[i]
+        chunk_rows[chunk] = 0.5 * ((a + b - 1) * row_step)
+    return profiles, chunk_rows
+
+
+@njit(cache=True, nogil=True)
+def _crossing(profile, start, step, level):
+    """First index from ``start`` in direction ``step`` where ``profile`` falls below
+    ``level``, linearly interpolated; NaN if it never does (or meets a NaN)."""
+    i = start
+    while 0 <= i + step < profile.shape[0]:
+        following = profile[i + step]
+        if math.isnan(following):
+            return np.nan
+        if following < level:
+            here = profile[i]
+            fraction = (here - level) / max(here - following, 1e-9)
+            return i + step * fraction
+        i += step
+    return np.nan
+
+
+@njit(cache=True, nogil=True)
+def _step_across(profile, last, step):
+    """|mean of the ``OUTLINE_STEP_PX`` samples ending at ``last`` - mean of those just
+    beyond it| in direction ``step``: a pipe's outline is a step, while a background
+    that merely slopes away changes little over a few px."""
+    inside = 0.0
+    outside = 0.0
+    n_inside = 0
+    n_outside = 0
+    for j in range(OUTLINE_STEP_PX):
+        i, o = last - step * j, last + step * (j + 1)
+        if 0 <= i < profile.shape[0] and not math.isnan(profile[i]):
+            inside += profile[i]
+            n_inside += 1
+        if 0 <= o < profile.shape[0] and not math.isnan(profile[o]):
+            outside += profile[o]
+            n_outside += 1
+    if n_inside == 0 or n_outside == 0:
+        return 0.0
+    return abs(inside / n_inside - outside / n_outside)
+
+
+@njit(cache=True, nogil=True)
+def _median_of(values):
+    finite = values[~np.isnan(values)]
+    return np.median(finite) if finite.size else np.nan
+
+
+@njit(cache=True, nogil=True)
+def chunk_centre(profile, run_width_px):
+    """The target's centre in one chunk's cross-section, where one side fades.
+
+    Parameters
+    ----------
+    profile : (2 * reach + 1,) float64 array
+        Mean cross-section, target high (``chunk_profiles``); index ``reach`` is the line.
+    run_width_px : float
+        Median run width (``median_run_width_px``).
+
+    Returns
+    -------
+    centre_px : float
+        Offset of the centre from the line along the rows, px; NaN when the outlines
+        are not both found or both run ends are sharp (nothing to correct).
+    width_px : float
+        Distance between the outlines, px (NaN as ``centre_px``).
+    fading_side : int
+        +1 when the fading side lies towards higher columns, -1 lower, 0 with NaNs.
+    """
+    size = profile.shape[0]
+    reach = size // 2
+    edge = max(3, int(run_width_px) // 2)
+    low_background = _median_of(profile[:edge])
+    high_background = _median_of(profile[size - edge:])
+    deviations = np.concatenate((profile[:edge] - low_background, profile[size - edge:] - high_background))
+    deviations = deviations[~np.isnan(deviations)]
+    if math.isnan(low_background) or math.isnan(high_background) or deviations.size < 4:
+        return np.nan, np.nan, 0
+    sigma = max(1.4826 * np.median(np.abs(deviations)), 0.25)
+    window = int(run_width_px) // 2 + 2
+    peak = max(0, reach - window)
+    for i in range(peak, min(size, reach + window + 1)):
+        if not math.isnan(profile[i]) and (math.isnan(profile[peak]) or profile[i] > profile[peak]):
+            peak = i
+    top = profile[peak]
+    ramps = np.empty(2)
+    halves = np.empty(2)
+    quarters = np.empty(2)
+    for side in range(2):
+        step = -1 if side == 0 else 1
+        background = low_background if side == 0 else high_background
+        depth = top - background
+        if math.isnan(top) or depth < NOISE_K * sigma:
+            return np.nan, np.nan, 0
+        three_quarters = _crossing(profile, peak, step, background + 0.75 * depth)
+        halves[side] = _crossing(profile, peak, step, background + 0.5 * depth)
+        quarters[side] = _crossing(profile, peak, step, background + 0.25 * depth)
+        if math.isnan(three_quarters) or math.isnan(quarters[side]):
+            return np.nan, np.nan, 0
+        ramps[side] = abs(quarters[side] - three_quarters)
+    fading = 0 if ramps[0] > ramps[1] else 1
+    sharp = 1 - fading
+    if ramps[fading] < SOFT_RAMP_MIN_PX or ramps[fading] < SOFT_RAMP_RATIO * max(ramps[sharp], 1.0):
+        return np.nan, np.nan, 0
+    step = -1 if fading == 0 else 1
+    background = low_background if fading == 0 else high_background
+    threshold = max(OUTLINE_FRACTION * (top - background), NOISE_K * sigma)
+    # The outermost sample off the background, short of the background window itself.
+    outline = np.nan
+    quarter = int(quarters[fading])
+    inner, outer = (edge, quarter) if fading == 0 else (quarter, size - edge - 1)
+    for i in range(inner, outer + 1):
+        if not math.isnan(profile[i]) and abs(profile[i] - background) >= threshold:
+            if math.isnan(outline) or (i - outline) * step > 0:
+                outline = i + 0.5 * step
+    near = halves[sharp]
+    run = abs(halves[fading] - near)
+    if math.isnan(outline) or abs(outline - near) > MAX_WIDTH_PER_RUN * run + 2.0 \
+            or _step_across(profile, int(outline - 0.5 * step), step) < OUTLINE_STEP_SHARE * threshold:
+        return np.nan, np.nan, 0
+    return 0.5 * (near + outline) - reach, abs(outline - near), 1 if fading == 1 else -1
+
+
+def centre_wide_target(frame: np.ndarray, levels: np.ndarray, row_step: int, per_line_levels: bool,
+                       slope: float, intercept_px: float, first_row: float, last_row: float,
+                       dark: bool, shift: int) -> CentredLine | None:
+    """The centre line of a wide target that is a run on one half only.
+
+    Parameters
+    ----------
+    frame : (rows, cols) uint8 array
+        The scanned frame (a pass's frame: rows ``k * row_step`` were scanned).
+    levels : (n_lines, cols) uint8 array
+        The scan's reference levels (see ``median_run_width_px``).
+    row_step : int
+    per_line_levels : bool
+        One level row per scanned line (background mode), else row 0 for all.
+    slope, intercept_px : float
+        The line from the run centres, ``c = slope * r + intercept_px``.
+    first_row, last_row : float
+        Rows of its first and last voters.
+    dark : bool
+        The target is darker than its background.
+    shift : int
+        The scan's contrast offset, whole gray levels.
+
+    Returns
+    -------
+    CentredLine or None
+        None when the target is thin, both its run ends are sharp, or its outlines are
+        not found in at least two chunks that agree on the fading side.
+    """
+    sign = 1 if dark else -1
+    run_width = median_run_width_px(frame, levels, row_step, per_line_levels, slope, intercept_px,
+                                    first_row, last_row, sign, shift)
+    if run_width < MIN_WIDE_RUN_PX:
+        return None
+    reach = int(min(3 * run_width + 4, frame.shape[1] // 2))
+    profiles, chunk_rows = chunk_profiles(frame, row_step, slope, intercept_px, first_row, last_row,
+                                          reach, -float(sign))
+    rows, centres, widths, sides = [], [], [], []
+    for profile, row in zip(profiles, chunk_rows):
+        if math.isnan(row):
+            continue
+        centre, width, side = chunk_centre(profile, run_width)
+        if side:
+            rows.append(row)
+            centres.append(centre)
+            widths.append(width)
+            sides.append(side)
+    if len(sides) < 2 or abs(sum(sides)) != len(sides):
+        return None
+    turn = 0.0
+    offset = float(np.mean(centres))
+    if len(set(rows)) >= 2:
+        turn, at_zero = np.polyfit(rows, centres, 1)
+        if abs(math.degrees(math.atan(slope + turn) - math.atan(slope))) <= MAX_TURN_DEG:
+            offset = float(at_zero)
+        else:
+            turn = 0.0
+    return CentredLine(slope + float(turn), intercept_px + offset, float(np.median(widths)), len(sides))

@@ -1,0 +1,92 @@
+"""A half-shaded pipe's line on its centre, not on its shadowed half (detector/axis.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cabletrack.detector import Detector, DetectorParams
+from cabletrack.detector.axis import centre_wide_target
+from cabletrack.detector.scene import SceneSpec, render_scene
+
+from test_detector import line_frame
+
+CENTRED = Detector(DetectorParams.default())
+RUN_CENTRES = Detector(DetectorParams.default(centre_wide_targets=False))
+
+
+def line_error_px(detection, truth) -> float:
+    """Farther of the true visible segment's two ends from the detected line, px."""
+    rows, cols = detection.frame_shape
+    a = math.radians(detection.angle_deg)
+    return max(abs((c - cols / 2) * math.cos(a) - (r - rows / 2) * math.sin(a) - detection.cross_track_px)
+               for r, c in truth.ends_px)
+
+
+def pipe(**changes) -> SceneSpec:
+    base = SceneSpec(target="pipe", angle_deg=12.0, cross_track_px=-30.0, width_px=64.0, contrast=45.0,
+                     pipe_shading=0.5, pipe_lit_side=1, pipe_specular=25.0, noise_sigma=2.5, seed=3)
+    return dataclasses.replace(base, **changes)
+
+
+@pytest.mark.parametrize("changes", [
+    {}, {"pipe_lit_side": -1}, {"pipe_shading": 0.4, "pipe_specular": 0.0},
+    {"angle_deg": -35.0, "pipe_growth": 0.2}, {"angle_deg": 80.0, "cross_track_px": 40.0},
+    {"taper": 0.5}, {"shape": (1080, 1920), "width_px": 190.0, "cross_track_px": -90.0},
+])
+def test_half_shaded_pipe_is_found_on_its_axis_where_run_centres_are_not(changes):
+    spec = pipe(**changes)
+    gray, truth = render_scene(spec)
+    tolerance = 0.02 * spec.shape[1]       # the field set's hit tolerance
+    plain = RUN_CENTRES.detect(gray, polarity="dark")
+    centred = CENTRED.detect(gray, polarity="dark")
+    assert centred.reliable, centred.unreliable_reason
+    assert line_error_px(centred, truth) <= tolerance
+    # The shadowed half alone puts the line about a quarter of the width off the axis.
+    assert line_error_px(plain, truth) > tolerance
+    assert abs(centred.angle_deg - plain.angle_deg) <= 4.0 and centred.votes == plain.votes
+
+
+@pytest.mark.parametrize("frame", [
+    line_frame(8.0, 300.0, width_px=6.0),       # a cable
+    line_frame(-15.0, 260.0, width_px=30.0),    # a uniform wide bar: both run ends sharp
+], ids=["cable", "uniform bar"])
+def test_targets_with_two_sharp_run_ends_keep_their_run_centre_line(frame):
+    assert CENTRED.detect(frame).to_dict() | {"timings_ms": None} == \
+        RUN_CENTRES.detect(frame).to_dict() | {"timings_ms": None}
+
+
+def test_a_background_that_slopes_away_beside_a_bar_is_not_its_fading_half():
+    rows, cols = 480, 640
+    frame = line_frame(0.0, 320.0, width_px=24.0, contrast=60.0, noise_sigma=1.0).astype(np.float64)
+    # A smooth rise of the floor towards the right, starting at the bar's right edge.
+    ramp = np.clip((np.arange(cols) - 332.0) / 40.0, 0.0, 1.0) * -25.0
+    frame = np.clip(frame + ramp[None, :], 0, 255).astype(np.uint8)
+    assert CENTRED.detect(frame).cross_track_px == RUN_CENTRES.detect(frame).cross_track_px
+
+
+def test_paper_preset_reports_run_centres():
+    assert DetectorParams.paper().centre_wide_targets is False
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rows=st.integers(4, 200), cols=st.integers(4, 260), seed=st.integers(0, 2**16),
+       slope=st.floats(-1.2, 1.2), intercept=st.floats(-300, 600), rows_span=st.tuples(
+           st.floats(-50, 250), st.floats(-50, 250)), row_step=st.integers(1, 9),
+       dark=st.booleans(), shift=st.integers(0, 40), per_line=st.booleans())
+def test_any_line_on_any_frame_gives_a_centre_or_none_and_never_fails(
+        rows, cols, seed, slope, intercept, rows_span, row_step, dark, shift, per_line):
+    rng = np.random.default_rng(seed)
+    frame = rng.integers(0, 256, (rows, cols), dtype=np.uint8)
+    # Wide dark and bright blocks so that some lines do cross runs wider than the minimum.
+    frame[:, cols // 4: cols // 2] //= 4
+    levels = rng.integers(0, 256, (-(-rows // row_step), cols), dtype=np.uint8)
+    result = centre_wide_target(frame, levels, row_step, per_line, slope, intercept, *rows_span, dark, shift)
+    if result is not None:
+        assert math.isfinite(result.slope) and math.isfinite(result.intercept_px)
+        assert result.width_px > 0 and result.chunks >= 2
