@@ -164,6 +164,7 @@ def running_mean_down(src, window, total, out):
         Receives the means, rounded to whole gray levels and clipped to 0..255.
     """
     n = src.shape[0]
+    m = total.shape[0]
     left = window // 2
     right = window - 1 - left
     entering = np.empty_like(total)
@@ -171,17 +172,24 @@ def running_mean_down(src, window, total, out):
     total[:] = 0
     for j in range(-left, right + 1):
         row = _extended_row(src, j, entering)
-        for c in range(total.shape[0]):
+        for c in range(m):
             total[c] += row[c]
     inverse = np.float32(1.0 / window)
     for i in range(n):
-        if i > 0:
+        out_row = out[i]
+        if i > 0 and i - 1 - left >= 0 and i + right < n:
+            # Both rows inside the frame, as for all but a window's length of rows: no
+            # copy of either row.
+            new_row = src[i + right]
+            old_row = src[i - 1 - left]
+            for c in range(m):
+                total[c] += np.int32(new_row[c]) - np.int32(old_row[c])
+        elif i > 0:
             new = _extended_row(src, i + right, entering)
             old = _extended_row(src, i - 1 - left, leaving)
-            for c in range(total.shape[0]):
+            for c in range(m):
                 total[c] += new[c] - old[c]
-        out_row = out[i]
-        for c in range(total.shape[0]):
+        for c in range(m):
             value = np.float32(total[c]) * inverse + np.float32(0.5)
             out_row[c] = np.uint8(min(max(value, np.float32(0.0)), np.float32(255.0)))
 
