@@ -35,9 +35,16 @@ MIN_WIDE_RUN_PX = 12
 SOFT_RAMP_MIN_PX = 6.0
 #: The fading side's 25-75 % distance is at least this many times the sharp side's.
 SOFT_RAMP_RATIO = 2.5
-#: The far outline lies at most this many run widths beyond the sharp one: the fading
-#: half of a cylinder is never much wider than the half that makes the run.
+#: The far outline lies at most this many run widths (between the run's half-depth
+#: crossings) beyond the sharp one: the fading half of a cylinder is never much wider
+#: than the half that makes the run.
 MAX_WIDTH_PER_RUN = 3.5
+#: ... and at least this many: a fading half narrower than that is a soft edge of a bar,
+#: and would move the line less than the run's own scatter.
+MIN_WIDTH_PER_RUN = 1.3
+#: Cross-sections reach this many run widths to each side of the line: the far outline
+#: at ``MAX_WIDTH_PER_RUN`` with background beyond it.
+REACH_PER_RUN = 3
 #: The far outline: the outermost sample that differs from the background beyond it
 #: by this fraction of the target's depth (and by at least ``NOISE_K`` noise sigmas).
 OUTLINE_FRACTION = 0.15
@@ -227,19 +234,14 @@ def _step_across(profile, last, step):
 
 
 @njit(cache=True, nogil=True)
-def _median_of(values):
-    finite = values[~np.isnan(values)]
-    return np.median(finite) if finite.size else np.nan
-
-
-@njit(cache=True, nogil=True)
 def chunk_centre(profile, run_width_px):
     """The target's centre in one chunk's cross-section, where one side fades.
 
     Parameters
     ----------
     profile : (2 * reach + 1,) float64 array
-        Mean cross-section, target high (``chunk_profiles``); index ``reach`` is the line.
+        Mean cross-section, target high (``chunk_profiles``); index ``reach`` is the
+        line. NaNs (beyond the frame) may only lie at its ends.
     run_width_px : float
         Median run width (``median_run_width_px``).
 
@@ -253,20 +255,23 @@ def chunk_centre(profile, run_width_px):
     fading_side : int
         +1 when the fading side lies towards higher columns, -1 lower, 0 with NaNs.
     """
-    size = profile.shape[0]
-    reach = size // 2
+    finite = np.nonzero(~np.isnan(profile))[0]
     edge = max(3, int(run_width_px) // 2)
-    low_background = _median_of(profile[:edge])
-    high_background = _median_of(profile[size - edge:])
-    deviations = np.concatenate((profile[:edge] - low_background, profile[size - edge:] - high_background))
-    deviations = deviations[~np.isnan(deviations)]
-    if math.isnan(low_background) or math.isnan(high_background) or deviations.size < 4:
+    if finite.size < 6 * edge:
         return np.nan, np.nan, 0
+    line = profile.shape[0] // 2 - finite[0]
+    profile = profile[finite[0]:finite[-1] + 1]
+    size = profile.shape[0]
+    if not 2 * edge <= line < size - 2 * edge or np.isnan(profile).any():
+        return np.nan, np.nan, 0
+    low_background = np.median(profile[:edge])
+    high_background = np.median(profile[size - edge:])
+    deviations = np.concatenate((profile[:edge] - low_background, profile[size - edge:] - high_background))
     sigma = max(1.4826 * np.median(np.abs(deviations)), 0.25)
     window = int(run_width_px) // 2 + 2
-    peak = max(0, reach - window)
-    for i in range(peak, min(size, reach + window + 1)):
-        if not math.isnan(profile[i]) and (math.isnan(profile[peak]) or profile[i] > profile[peak]):
+    peak = max(0, line - window)
+    for i in range(peak, min(size, line + window + 1)):
+        if profile[i] > profile[peak]:
             peak = i
     top = profile[peak]
     ramps = np.empty(2)
@@ -276,7 +281,7 @@ def chunk_centre(profile, run_width_px):
         step = -1 if side == 0 else 1
         background = low_background if side == 0 else high_background
         depth = top - background
-        if math.isnan(top) or depth < NOISE_K * sigma:
+        if depth < NOISE_K * sigma:
             return np.nan, np.nan, 0
         three_quarters = _crossing(profile, peak, step, background + 0.75 * depth)
         halves[side] = _crossing(profile, peak, step, background + 0.5 * depth)
@@ -291,20 +296,26 @@ def chunk_centre(profile, run_width_px):
     step = -1 if fading == 0 else 1
     background = low_background if fading == 0 else high_background
     threshold = max(OUTLINE_FRACTION * (top - background), NOISE_K * sigma)
-    # The outermost sample off the background, short of the background window itself.
+    # The outermost sample off the background, short of the background's own window.
     outline = np.nan
     quarter = int(quarters[fading])
     inner, outer = (edge, quarter) if fading == 0 else (quarter, size - edge - 1)
     for i in range(inner, outer + 1):
-        if not math.isnan(profile[i]) and abs(profile[i] - background) >= threshold:
+        if abs(profile[i] - background) >= threshold:
             if math.isnan(outline) or (i - outline) * step > 0:
                 outline = i + 0.5 * step
+    if math.isnan(outline):
+        return np.nan, np.nan, 0
     near = halves[sharp]
     run = abs(halves[fading] - near)
-    if math.isnan(outline) or abs(outline - near) > MAX_WIDTH_PER_RUN * run + 2.0 \
+    width = abs(outline - near)
+    # A target still off the background this near the background's own window runs on
+    # beyond the profile (a widening wedge, the next stripe): no outline in sight.
+    in_sight = 2 * edge <= outline <= size - 1 - 2 * edge
+    if not in_sight or not MIN_WIDTH_PER_RUN * run <= width <= MAX_WIDTH_PER_RUN * run + 2.0 \
             or _step_across(profile, int(outline - 0.5 * step), step) < OUTLINE_STEP_SHARE * threshold:
         return np.nan, np.nan, 0
-    return 0.5 * (near + outline) - reach, abs(outline - near), 1 if fading == 1 else -1
+    return 0.5 * (near + outline) - line, width, 1 if fading == 1 else -1
 
 
 def centre_wide_target(frame: np.ndarray, levels: np.ndarray, row_step: int, per_line_levels: bool,
@@ -341,7 +352,7 @@ def centre_wide_target(frame: np.ndarray, levels: np.ndarray, row_step: int, per
                                     first_row, last_row, sign, shift)
     if run_width < MIN_WIDE_RUN_PX:
         return None
-    reach = int(min(3 * run_width + 4, frame.shape[1] // 2))
+    reach = int(min(REACH_PER_RUN * run_width + 4, frame.shape[1]))
     profiles, chunk_rows = chunk_profiles(frame, row_step, slope, intercept_px, first_row, last_row,
                                           reach, -float(sign))
     rows, centres, widths, sides = [], [], [], []
