@@ -24,6 +24,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+#: Points within this many run widths of a wide target's run-centre line are its own
+#: (``detect`` leaves them out of the runner-up): a pipe's runs lie anywhere across it.
+TARGET_BAND_PER_RUN = 1.5
 #: Chunks along the line, each centred on its own.
 CHUNKS = 4
 #: A chunk holds at least this many scanned rows.
@@ -318,28 +321,24 @@ def chunk_centre(profile, run_width_px):
     return 0.5 * (near + outline) - line, width, 1 if fading == 1 else -1
 
 
-def centre_wide_target(frame: np.ndarray, levels: np.ndarray, row_step: int, per_line_levels: bool,
-                       slope: float, intercept_px: float, first_row: float, last_row: float,
-                       dark: bool, shift: int) -> CentredLine | None:
+def centre_wide_target(frame: np.ndarray, row_step: int, slope: float, intercept_px: float,
+                       first_row: float, last_row: float, dark: bool,
+                       run_width_px: float) -> CentredLine | None:
     """The centre line of a wide target that is a run on one half only.
 
     Parameters
     ----------
     frame : (rows, cols) uint8 array
         The scanned frame (a pass's frame: rows ``k * row_step`` were scanned).
-    levels : (n_lines, cols) uint8 array
-        The scan's reference levels (see ``median_run_width_px``).
     row_step : int
-    per_line_levels : bool
-        One level row per scanned line (background mode), else row 0 for all.
     slope, intercept_px : float
         The line from the run centres, ``c = slope * r + intercept_px``.
     first_row, last_row : float
         Rows of its first and last voters.
     dark : bool
         The target is darker than its background.
-    shift : int
-        The scan's contrast offset, whole gray levels.
+    run_width_px : float
+        Median width of the runs the line passes through (``median_run_width_px``).
 
     Returns
     -------
@@ -347,14 +346,12 @@ def centre_wide_target(frame: np.ndarray, levels: np.ndarray, row_step: int, per
         None when the target is thin, both its run ends are sharp, or its outlines are
         not found in at least two chunks that agree on the fading side.
     """
-    sign = 1 if dark else -1
-    run_width = median_run_width_px(frame, levels, row_step, per_line_levels, slope, intercept_px,
-                                    first_row, last_row, sign, shift)
+    run_width = run_width_px
     if run_width < MIN_WIDE_RUN_PX:
         return None
     reach = int(min(REACH_PER_RUN * run_width + 4, frame.shape[1]))
     profiles, chunk_rows = chunk_profiles(frame, row_step, slope, intercept_px, first_row, last_row,
-                                          reach, -float(sign))
+                                          reach, -1.0 if dark else 1.0)
     rows, centres, widths, sides = [], [], [], []
     for profile, row in zip(profiles, chunk_rows):
         if math.isnan(row):

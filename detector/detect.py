@@ -172,7 +172,7 @@ _SETTINGS_FIELDS = [
     ("contrast_min_gray", np.float64), ("contrast_noise_k", np.float64),
     ("background_window_px", np.int64),  # 0: the global (mean) threshold
     ("row_step", np.int64), ("width_min_px", np.int64), ("width_max_px", np.int64),
-    ("gap_max_px", np.int64), ("bars_only", np.bool_),
+    ("gap_max_px", np.int64), ("bars_only", np.bool_), ("wide_targets", np.bool_),
     ("noisy_row_max_points", np.int64),  # 0: no bypass
     ("drop_edge_runs", np.bool_),
     ("row_scale", np.float64), ("fixed_scale", np.float64), ("intercept_min_px", np.float64),
@@ -194,6 +194,7 @@ _FRAME_FIELDS = [
     ("reliable", np.bool_), ("vote_fraction", np.float64), ("peak_margin", np.float64),
     ("votes", np.int64), ("slope", np.float64), ("intercept_px", np.float64),
     ("noise_sigma", np.float64),
+    ("run_width_px", np.float64),  # median run width at the line with wide_targets, else 0
     ("first_row", np.float64), ("first_col", np.float64),  # ends_px, in scan order
     ("last_row", np.float64), ("last_col", np.float64),
     ("threshold_ns", np.int64), ("features_ns", np.int64), ("hough_ns", np.int64),
@@ -219,7 +220,7 @@ def _settings(params: DetectorParams, tables: hough.HoughTables, angle_floor_deg
         params.contrast_min_gray, params.contrast_noise_k,
         params.background_window_px if background else 0,
         params.row_step, params.width_min_px, params.width_max_px, params.gap_max_px,
-        params.bars_only, params.noisy_row_max_points or 0, params.drop_edge_runs,
+        params.bars_only, params.wide_targets, params.noisy_row_max_points or 0, params.drop_edge_runs,
         tables.row_scale, tables.fixed_scale, tables.intercept_min_px,
         float(tables.intercept_bin_px), params.intercept_window_bins,
         REFINE_ITERATIONS if params.refine else 0, params.min_votes, params.min_vote_fraction,
@@ -321,16 +322,14 @@ class _Workspace:
     def centred(self, scanned: np.ndarray, code: int, fields: Any) -> Any:
         """``fields`` with the line moved onto a wide, half-shaded target's centre line
         (``axis.centre_wide_target``), its ends on the new line at the same rows; as
-        they are when ``centre_wide_targets`` is off, the target is thin or no line
-        was found."""
-        if not self.centre_wide_targets or fields.votes < MIN_LINE_POINTS:
+        they are when the kernel measured no wide target (``run_width_px``: always so
+        with ``wide_targets`` off, or without a line)."""
+        if fields.run_width_px < axis.MIN_WIDE_RUN_PX:
             return fields
         dark = code == 0 or (code == _AUTO and fields.slot == 0)
-        shift = min(math.floor(fields.contrast_offset), 255) if self.background_window_px else 0
-        centred = axis.centre_wide_target(scanned, self.levels, self.row_step,
-                                          bool(self.background_window_px), fields.slope,
-                                          fields.intercept_px, fields.first_row, fields.last_row,
-                                          dark, shift)
+        centred = axis.centre_wide_target(scanned, self.row_step, fields.slope, fields.intercept_px,
+                                          fields.first_row, fields.last_row, dark,
+                                          fields.run_width_px)
         if centred is None:
             return fields
         return fields._replace(
@@ -341,7 +340,6 @@ class _Workspace:
     def use(self, params: DetectorParams) -> None:
         """Take the thresholds of ``params`` (whose tables and buffers these are)."""
         self.row_step = params.row_step
-        self.centre_wide_targets = params.centre_wide_targets
         self.background_window_px = params.background_window_px \
             if params.threshold_mode == "background" else 0
         # The kernel's arguments after the per-frame ones: one attribute for detect to read.
@@ -497,6 +495,7 @@ class _Candidate(NamedTuple):
     vote_fraction: float
     peak_margin: float
     line: hough.Link
+    run_width_px: float
     features_ns: int
     hough_ns: int
 
@@ -584,6 +583,7 @@ def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
     voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
     s.mean_level = mean_level
     s.noise_sigma = sigma
+    s.run_width_px = chosen.run_width_px
     s.contrast_offset = offset
     s.slot = slot
     s.total_points = n
@@ -619,11 +619,42 @@ def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, poin
                       s.intercept_min_px, s.intercept_bin_px, accumulators[slot],
                       accumulators[2], s.intercept_window_bins, s.refine_iterations,
                       masks[slot])
-    reliable, fraction, margin = _reliability(s, line.votes, line.runner_up, line.slope,
+    runner_up = line.runner_up
+    run_width = 0.0
+    if s.wide_targets and line.votes >= MIN_LINE_POINTS:
+        background = s.background_window_px > 0
+        shift = min(math.floor(offset), 255) if background else 0
+        (first_row, _), (last_row, _) = line.ends_px
+        run_width = axis.median_run_width_px(gray, levels, s.row_step, background, line.slope,
+                                             line.intercept_px, first_row, last_row,
+                                             1 if candidate == 0 else -1, shift)
+        if run_width >= axis.MIN_WIDE_RUN_PX:
+            runner_up = _rival_beyond_target(points[slot], n, line, run_width, row_bins, s,
+                                             accumulators[slot], accumulators[2])
+    reliable, fraction, margin = _reliability(s, line.votes, runner_up, line.slope,
                                               rows_used + rows_bypassed)
     hough_end = monotonic_ns(s.clock_gettime, s.clock_id)
-    return _Candidate(slot, n, rows_used, rows_bypassed, reliable, fraction, margin, line,
+    return _Candidate(slot, n, rows_used, rows_bypassed, reliable, fraction, margin, line, run_width,
                       hough_start - scan_start, hough_end - hough_start)
+
+
+@njit(cache=True, nogil=True)
+def _rival_beyond_target(points, n, line, run_width_px, row_bins, s, accumulator, scratch):
+    """The runner-up's votes among the points beyond a wide target's own band.
+
+    A pipe's runs scatter across its width (growth splits them, its halves differ), and
+    those off the run-centre line vote for lines parallel to it inside the pipe: the
+    same target, not a rival. Points within ``axis.TARGET_BAND_PER_RUN`` run widths of
+    the line are left out, as the voters are.
+    """
+    band = np.empty(n, np.bool_)
+    half = axis.TARGET_BAND_PER_RUN * run_width_px
+    inside = 0
+    for k in range(n):
+        band[k] = abs(points[k, 1] - (line.slope * points[k, 0] + line.intercept_px)) <= half
+        inside += band[k]
+    return hough.runner_up(points, n, band, inside, row_bins, s.row_scale, s.fixed_scale,
+                           accumulator, scratch, s.intercept_window_bins)
 
 
 #: A prior's band is searched by each pass whose angles lie within this of the prior's

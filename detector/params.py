@@ -59,9 +59,9 @@ class DetectorParams:
     bars_only: bool = field(default=True, metadata=_doc(
         "Keep a run only where the background resumes a little beyond both its ends: a bar, "
         "not the dark (bright) side of a step edge such as a horizon (background mode)"))
-    centre_wide_targets: bool = field(default=True, metadata=_doc(
-        "Put a wide target's line on its centre when its runs cover only one half (a pipe "
-        "shaded from one side): the far outline is found in the line's mean cross-section"))
+    wide_targets: bool = field(default=True, metadata=_doc(
+        "A wide target (a pipe) is one target: its line goes on its centre when its runs "
+        "cover only one half (shaded from one side), and its own other runs are no rival line"))
     drop_edge_runs: bool = field(default=True, metadata=_doc(
         "Ignore runs that touch the left or right frame edge (cut off, so off-centre)"))
     noisy_row_max_points: int | None = field(default=12, metadata=_doc(
@@ -117,7 +117,7 @@ class DetectorParams:
         """
         base = dict(
             polarity="dark", threshold_mode="mean", threshold_rows="all",
-            gap_max_px=0, bars_only=False, centre_wide_targets=False, drop_edge_runs=False, noisy_row_max_points=6, row_step=1,
+            gap_max_px=0, bars_only=False, wide_targets=False, drop_edge_runs=False, noisy_row_max_points=6, row_step=1,
             processing_width_px=None, angle_max_deg=25.0, angle_step_deg=1.0, intercept_bin_px=8,
             intercept_window_bins=1, refine=False,
             min_votes=12, min_vote_fraction=0.0, min_peak_margin=0.0, min_line_score=0.0,

@@ -11,13 +11,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cabletrack.detector import Detector, DetectorParams
-from cabletrack.detector.axis import centre_wide_target
+from cabletrack.detector.axis import centre_wide_target, median_run_width_px
 from cabletrack.detector.scene import SceneSpec, render_scene
 
 from test_detector import line_frame
 
 CENTRED = Detector(DetectorParams.default())
-RUN_CENTRES = Detector(DetectorParams.default(centre_wide_targets=False))
+RUN_CENTRES = Detector(DetectorParams.default(wide_targets=False))
 
 
 def line_error_px(detection, truth) -> float:
@@ -71,7 +71,7 @@ def test_a_background_that_slopes_away_beside_a_bar_is_not_its_fading_half():
 
 
 def test_paper_preset_reports_run_centres():
-    assert DetectorParams.paper().centre_wide_targets is False
+    assert DetectorParams.paper().wide_targets is False
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -86,7 +86,10 @@ def test_any_line_on_any_frame_gives_a_centre_or_none_and_never_fails(
     # Wide dark and bright blocks so that some lines do cross runs wider than the minimum.
     frame[:, cols // 4: cols // 2] //= 4
     levels = rng.integers(0, 256, (-(-rows // row_step), cols), dtype=np.uint8)
-    result = centre_wide_target(frame, levels, row_step, per_line, slope, intercept, *rows_span, dark, shift)
+    width = median_run_width_px(frame, levels, row_step, per_line, slope, intercept, *rows_span,
+                                1 if dark else -1, shift)
+    assert width == 0 or 1 <= width <= cols
+    result = centre_wide_target(frame, row_step, slope, intercept, *rows_span, dark, max(width, 12.0))
     if result is not None:
         assert math.isfinite(result.slope) and math.isfinite(result.intercept_px)
         assert result.width_px > 0 and result.chunks >= 2
