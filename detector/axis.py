@@ -24,9 +24,6 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-#: Points within this many run widths of a wide target's run-centre line are its own
-#: (``detect`` leaves them out of the runner-up): a pipe's runs lie anywhere across it.
-TARGET_BAND_PER_RUN = 1.5
 #: Chunks along the line, each centred on its own.
 CHUNKS = 4
 #: A chunk holds at least this many scanned rows.
@@ -314,7 +311,7 @@ def chunk_centre(profile, run_width_px):
     width = abs(outline - near)
     # A target still off the background this near the background's own window runs on
     # beyond the profile (a widening wedge, the next stripe): no outline in sight.
-    in_sight = 2 * edge <= outline <= size - 1 - 2 * edge
+    in_sight = edge <= outline <= size - 1 - edge
     if not in_sight or not MIN_WIDTH_PER_RUN * run <= width <= MAX_WIDTH_PER_RUN * run + 2.0 \
             or _step_across(profile, int(outline - 0.5 * step), step) < OUTLINE_STEP_SHARE * threshold:
         return np.nan, np.nan, 0

@@ -619,42 +619,20 @@ def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, poin
                       s.intercept_min_px, s.intercept_bin_px, accumulators[slot],
                       accumulators[2], s.intercept_window_bins, s.refine_iterations,
                       masks[slot])
-    runner_up = line.runner_up
     run_width = 0.0
     if s.wide_targets and line.votes >= MIN_LINE_POINTS:
+        # Measured here, where the scan's levels are at hand, for ``_Workspace.centred``.
         background = s.background_window_px > 0
         shift = min(math.floor(offset), 255) if background else 0
         (first_row, _), (last_row, _) = line.ends_px
         run_width = axis.median_run_width_px(gray, levels, s.row_step, background, line.slope,
                                              line.intercept_px, first_row, last_row,
                                              1 if candidate == 0 else -1, shift)
-        if run_width >= axis.MIN_WIDE_RUN_PX:
-            runner_up = _rival_beyond_target(points[slot], n, line, run_width, row_bins, s,
-                                             accumulators[slot], accumulators[2])
-    reliable, fraction, margin = _reliability(s, line.votes, runner_up, line.slope,
+    reliable, fraction, margin = _reliability(s, line.votes, line.runner_up, line.slope,
                                               rows_used + rows_bypassed)
     hough_end = monotonic_ns(s.clock_gettime, s.clock_id)
     return _Candidate(slot, n, rows_used, rows_bypassed, reliable, fraction, margin, line, run_width,
                       hough_start - scan_start, hough_end - hough_start)
-
-
-@njit(cache=True, nogil=True)
-def _rival_beyond_target(points, n, line, run_width_px, row_bins, s, accumulator, scratch):
-    """The runner-up's votes among the points beyond a wide target's own band.
-
-    A pipe's runs scatter across its width (growth splits them, its halves differ), and
-    those off the run-centre line vote for lines parallel to it inside the pipe: the
-    same target, not a rival. Points within ``axis.TARGET_BAND_PER_RUN`` run widths of
-    the line are left out, as the voters are.
-    """
-    band = np.empty(n, np.bool_)
-    half = axis.TARGET_BAND_PER_RUN * run_width_px
-    inside = 0
-    for k in range(n):
-        band[k] = abs(points[k, 1] - (line.slope * points[k, 0] + line.intercept_px)) <= half
-        inside += band[k]
-    return hough.runner_up(points, n, band, inside, row_bins, s.row_scale, s.fixed_scale,
-                           accumulator, scratch, s.intercept_window_bins)
 
 
 #: A prior's band is searched by each pass whose angles lie within this of the prior's

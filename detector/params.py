@@ -60,8 +60,8 @@ class DetectorParams:
         "Keep a run only where the background resumes a little beyond both its ends: a bar, "
         "not the dark (bright) side of a step edge such as a horizon (background mode)"))
     wide_targets: bool = field(default=True, metadata=_doc(
-        "A wide target (a pipe) is one target: its line goes on its centre when its runs "
-        "cover only one half (shaded from one side), and its own other runs are no rival line"))
+        "Put a wide target's line on its centre when its runs cover only one half (a pipe "
+        "shaded from one side): the far outline is found in the line's mean cross-section"))
     drop_edge_runs: bool = field(default=True, metadata=_doc(
         "Ignore runs that touch the left or right frame edge (cut off, so off-centre)"))
     noisy_row_max_points: int | None = field(default=12, metadata=_doc(
