@@ -319,11 +319,19 @@ class _Workspace:
                                            self.background_total, self.means, self.levels)
         return scanned
 
-    def centred(self, scanned: np.ndarray, code: int, fields: Any) -> Any:
+    def centred(self, scanned: np.ndarray, code: int, fields: Any, points: np.ndarray,
+                voters: np.ndarray) -> Any:
         """``fields`` with the line moved onto a wide, half-shaded target's centre line
         (``axis.centre_wide_target``), its ends on the new line at the same rows; as
         they are when the kernel measured no wide target (``run_width_px``: always so
-        with ``wide_targets`` off, or without a line)."""
+        with ``wide_targets`` off, or without a line).
+
+        A centred target's own runs scatter across its measured width (growth splits
+        them, its halves differ), and those off the run-centre line vote for lines
+        parallel to it inside it: the same pipe, no rival. The runner-up is taken again
+        among the points outside it, and ``reliable`` judged again with that margin.
+        ``points`` and ``voters`` are the pass's, in its own px.
+        """
         if fields.run_width_px < axis.MIN_WIDE_RUN_PX:
             return fields
         dark = code == 0 or (code == _AUTO and fields.slot == 0)
@@ -332,10 +340,16 @@ class _Workspace:
                                           fields.run_width_px)
         if centred is None:
             return fields
+        record = self.kernel_args[0]
+        reliable, _, margin = _judge_without_target(
+            record, points, voters, centred.slope, centred.intercept_px, 0.5 * centred.width_px,
+            fields.votes, fields.rows_used + fields.rows_bypassed, self.tables.row_bins,
+            self.accumulators[fields.slot], self.accumulators[2])
         return fields._replace(
             slope=centred.slope, intercept_px=centred.intercept_px,
             first_col=centred.slope * fields.first_row + centred.intercept_px,
-            last_col=centred.slope * fields.last_row + centred.intercept_px)
+            last_col=centred.slope * fields.last_row + centred.intercept_px,
+            peak_margin=margin, reliable=reliable)
 
     def use(self, params: DetectorParams) -> None:
         """Take the thresholds of ``params`` (whose tables and buffers these are)."""
@@ -469,6 +483,25 @@ def _reliability(settings, votes, runner_up, slope, rows_scanned):
                 and margin >= settings.min_peak_margin
                 and fraction * margin >= settings.min_line_score)
     return reliable, fraction, margin
+
+
+@njit(cache=True, nogil=True)
+def _judge_without_target(record, points, voters, slope, intercept, half_width_px, votes,
+                          scan_lines, row_bins, accumulator, scratch):
+    """``_reliability`` of a centred wide target's line, its runner-up taken among the
+    points beyond ``half_width_px`` (plus the voters' tolerance) of its axis
+    ``c = slope * r + intercept``, and never among its voters."""
+    s = record[0]
+    n = points.shape[0]
+    own = np.empty(n, np.bool_)
+    reach = half_width_px + 0.5 * s.intercept_window_bins * s.intercept_bin_px
+    count = 0
+    for k in range(n):
+        own[k] = voters[k] or abs(points[k, 1] - (slope * points[k, 0] + intercept)) <= reach
+        count += own[k]
+    second = hough.runner_up(points, n, own, count, row_bins, s.row_scale, s.fixed_scale,
+                             accumulator, scratch, s.intercept_window_bins)
+    return _reliability(s, votes, second, slope, scan_lines)
 
 
 class _Candidate(NamedTuple):
@@ -863,7 +896,8 @@ class Detector:
                 else _prior_vector(band, contrast, preferred)
             histogram, points, mask = _detect_frame(scanned, code, prior_vector, stats,
                                                     *ws.kernel_args)
-            r = ws.centred(scanned, code, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)))
+            r = ws.centred(scanned, code, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)),
+                           points, mask)
             line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
                 if r.votes >= MIN_LINE_POINTS else None
             out.append(_PassResult(axis, r, histogram, ws.accumulators[r.slot],

@@ -238,8 +238,13 @@ def _voters(points, n_points, row_bins, row_scale, fixed_scale, slope_index, fir
 
 
 @njit(cache=True, nogil=True)
-def _runner_up(points, n_points, mask, votes, row_bins, row_scale, fixed_scale, accumulator,
-               scratch, window):
+def runner_up(points, n_points, mask, votes, row_bins, row_scale, fixed_scale, accumulator,
+              scratch, window):
+    """Peak votes (``window`` bins summed) of the points not flagged in ``mask``.
+
+    ``accumulator`` holds every point's votes and is left as it was; ``scratch`` is all
+    zero and left all zero; ``votes`` is the number of flagged points.
+    """
     # Either vote the other points into the scratch accumulator and take them out again,
     # which leaves it zero for the next frame without clearing it (it is usually out of
     # the cache), or take the line's votes out of the accumulator and put them back:
@@ -371,12 +376,12 @@ def link(points, n_points, row_bins, row_scale, fixed_scale, slopes, intercept_m
         tolerance_px = window_bins * intercept_bin_px / 2
         slope, intercept, votes = _refine(points, n_points, mask, slope, intercept, tolerance_px,
                                           refine_iterations)
-    runner_up = 0
+    second = 0
     first = 0
     last = 0
     if votes >= 2:
-        runner_up = _runner_up(points, n_points, mask, votes, row_bins, row_scale, fixed_scale,
-                               accumulator, scratch, window_bins)
+        second = runner_up(points, n_points, mask, votes, row_bins, row_scale, fixed_scale,
+                           accumulator, scratch, window_bins)
         first = -1
         for k in range(n_points):
             if mask[k]:
@@ -385,4 +390,4 @@ def link(points, n_points, row_bins, row_scale, fixed_scale, slopes, intercept_m
                 last = k
     ends = ((np.float64(points[first, 0]), np.float64(points[first, 1])),
             (np.float64(points[last, 0]), np.float64(points[last, 1])))
-    return Link(peak_votes, s, b, votes, slope, intercept, runner_up, ends)
+    return Link(peak_votes, s, b, votes, slope, intercept, second, ends)

@@ -12,7 +12,9 @@ from hypothesis import strategies as st
 
 from cabletrack.detector import Detector, DetectorParams
 from cabletrack.detector.axis import centre_wide_target, median_run_width_px
+from cabletrack.detector.sampling import field_cases
 from cabletrack.detector.scene import SceneSpec, render_scene
+from cabletrack.detector.scoring import controller_polarity
 
 from test_detector import line_frame
 
@@ -93,3 +95,16 @@ def test_any_line_on_any_frame_gives_a_centre_or_none_and_never_fails(
     if result is not None:
         assert math.isfinite(result.slope) and math.isfinite(result.intercept_px)
         assert result.width_px > 0 and result.chunks >= 2
+
+
+def test_a_centred_pipes_own_scattered_runs_are_no_rival_line():
+    # A field-set pipe (tuning seeds, 1280x720, open water): its runs off the run-centre
+    # line vote for lines inside the pipe, which alone would leave it unreliable.
+    case = field_cases(164, "tuning")[163]
+    assert case.target == "pipe"
+    gray, truth = render_scene(case.spec)
+    plain = RUN_CENTRES.detect(gray, polarity=controller_polarity(truth))
+    assert not next(c for c in plain.reliability_checks if c["name"] == "peak_margin")["passed"]
+    centred = CENTRED.detect(gray, polarity=controller_polarity(truth))
+    assert centred.reliable, centred.unreliable_reason
+    assert line_error_px(centred, truth) <= 0.02 * gray.shape[1]
