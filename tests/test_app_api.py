@@ -106,7 +106,8 @@ def test_invalid_params_list_every_field_and_change_nothing(server):
     assert set(errors) == {"row_step", "width_max_px", "polarity"}
     errors = errors_by_field(server.client.patch("/api/params", json={"row_step": "many", "no_such": 1}))
     assert {"row_step", "no_such"} <= set(errors)
-    errors = errors_by_field(server.client.patch("/api/params", json={"width_min_px": 50}))  # > width_max_px
+    errors = errors_by_field(server.client.patch("/api/params", json={
+        "width_min_px": before["params"]["width_max_px"] + 1}))
     assert "width_max_px" in errors["width_min_px"]
     assert server.client.get("/api/params").json() == before
 
