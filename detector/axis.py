@@ -30,10 +30,11 @@ CHUNKS = 4
 MIN_CHUNK_ROWS = 3
 #: A run narrower than this (median over rows, px) is a thin target: left as it is.
 MIN_WIDE_RUN_PX = 12
-#: Levels of the transition at a run end, as fractions from background to the target's
-#: extreme: the 25-75 % distance tells a sharp outline from a fading half.
+#: A run end's ramp is the distance between where the cross-section is 75 % and 25 % of
+#: the way from the target's extreme to the background. A fading half's ramp is at least
+#: this long, px, ...
 SOFT_RAMP_MIN_PX = 6.0
-#: The fading side's 25-75 % distance is at least this many times the sharp side's.
+#: ... and at least this many times the sharp side's.
 SOFT_RAMP_RATIO = 2.5
 #: The far outline lies at most this many run widths (between the run's half-depth
 #: crossings) beyond the sharp one: the fading half of a cylinder is never much wider
@@ -42,8 +43,9 @@ MAX_WIDTH_PER_RUN = 3.5
 #: ... and at least this many: a fading half narrower than that is a soft edge of a bar,
 #: and would move the line less than the run's own scatter.
 MIN_WIDTH_PER_RUN = 1.3
-#: Cross-sections reach this many run widths to each side of the line: the far outline
-#: at ``MAX_WIDTH_PER_RUN`` with background beyond it.
+#: Cross-sections reach this many run widths (and 4 px) to each side of the line. Of 3, 4
+#: and 5, 3 was best on the first 72 tuning-seed pipes: a farther background window takes in
+#: other structure.
 REACH_PER_RUN = 3
 #: The far outline: the outermost sample that differs from the background beyond it
 #: by this fraction of the target's depth (and by at least ``NOISE_K`` noise sigmas).

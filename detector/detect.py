@@ -91,7 +91,8 @@ class Detection:
         vertical, else columns).
     peak_margin : float
         ``1 - runner_up / votes``, the runner-up being the best line among the
-        non-voters, in either pass; 0 when there is no peak.
+        non-voters (for a pipe centred by ``wide_targets``, among the points beyond
+        its outlines), in either pass; 0 when there is no peak.
     reliability_checks : list of dict
         ``{"name", "value", "limit", "passed"}``, one per test that decides ``reliable``.
     unreliable_reason : str or None
