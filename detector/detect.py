@@ -342,11 +342,12 @@ class _Workspace:
         if centred is None:
             return fields
         record = self.kernel_args[0]
-        reliable, _, margin = _judge_without_target(
+        reliable, fraction, margin = _judge_without_target(
             record, points, voters, centred.slope, centred.intercept_px, 0.5 * centred.width_px,
-            fields.votes, fields.rows_used + fields.rows_bypassed, self.tables.row_bins,
-            self.accumulators[fields.slot], self.accumulators[2])
-        return fields._replace(
+            fields.votes, crossed_lines(centred.slope, centred.intercept_px, *scanned.shape,
+                                        self.row_step),
+            self.tables.row_bins, self.accumulators[fields.slot], self.accumulators[2])
+        return fields._replace(vote_fraction=fraction,
             slope=centred.slope, intercept_px=centred.intercept_px,
             first_col=centred.slope * fields.first_row + centred.intercept_px,
             last_col=centred.slope * fields.last_row + centred.intercept_px,
@@ -484,6 +485,21 @@ def _reliability(settings, votes, runner_up, slope, rows_scanned):
                 and margin >= settings.min_peak_margin
                 and fraction * margin >= settings.min_line_score)
     return reliable, fraction, margin
+
+
+@njit(cache=True, nogil=True)
+def crossed_lines(slope, intercept, rows, cols, row_step):
+    """Scan lines (rows ``k * row_step``) on which the line ``c = slope * r + intercept``
+    lies inside the ``rows`` x ``cols`` frame: the most voters it can have. At least 1."""
+    if abs(slope) < 1e-12:
+        return -(-rows // row_step) if 0.0 <= intercept <= cols - 1 else 1
+    a = -intercept / slope
+    b = (cols - 1 - intercept) / slope
+    low = max(0.0, min(a, b))
+    high = min(rows - 1.0, max(a, b))
+    if high < low:
+        return 1
+    return max(1, int(math.floor(high / row_step)) - int(math.ceil(low / row_step)) + 1)
 
 
 @njit(cache=True, nogil=True)
@@ -662,8 +678,9 @@ def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, poin
         run_width = axis.median_run_width_px(gray, levels, s.row_step, background, line.slope,
                                              line.intercept_px, first_row, last_row,
                                              1 if candidate == 0 else -1, shift)
-    reliable, fraction, margin = _reliability(s, line.votes, line.runner_up, line.slope,
-                                              rows_used + rows_bypassed)
+    reliable, fraction, margin = _reliability(
+        s, line.votes, line.runner_up, line.slope,
+        crossed_lines(line.slope, line.intercept_px, gray.shape[0], gray.shape[1], s.row_step))
     hough_end = monotonic_ns(s.clock_gettime, s.clock_id)
     return _Candidate(slot, n, rows_used, rows_bypassed, reliable, fraction, margin, line, run_width,
                       hough_start - scan_start, hough_end - hough_start)

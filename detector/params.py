@@ -52,7 +52,7 @@ class DetectorParams:
         min=0.0, max=20.0))
     width_min_px: int = field(default=2, metadata=_doc(
         "Shortest run kept, px; at least 2 to drop single-pixel noise", min=2, max=1024))
-    width_max_px: int = field(default=50, metadata=_doc(
+    width_max_px: int = field(default=40, metadata=_doc(
         "Longest run kept, px; allows for range and forward-scatter spreading", min=2, max=1024))
     gap_max_px: int = field(default=2, metadata=_doc(
         "Longest gap bridged inside one run, px (0 = none, as in the paper)", min=0, max=64))

@@ -98,9 +98,10 @@ def test_any_line_on_any_frame_gives_a_centre_or_none_and_never_fails(
 
 
 def test_a_centred_pipes_own_scattered_runs_are_no_rival_line():
-    # A field-set pipe (tuning seeds, 1280x720, open water): its runs off the run-centre
-    # line vote for lines inside the pipe, which alone would leave it unreliable.
-    case = field_cases(164, "tuning")[163]
+    # A field-set pipe (tuning seeds, 1920x1080, patchy floor, 76 px wide at 640): its runs
+    # off the run-centre line vote for lines inside the pipe, which alone would leave it
+    # unreliable (margin 0.09).
+    case = field_cases(48, "tuning")[47]
     assert case.target == "pipe"
     gray, truth = render_scene(case.spec)
     plain = RUN_CENTRES.detect(gray, polarity=controller_polarity(truth))

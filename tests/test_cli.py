@@ -103,7 +103,7 @@ def test_overview_lists_every_command_and_rejects_an_unknown_one():
 
 
 def wide_pipe_frame(tmp_path) -> Path:
-    """A 70-px-wide dark target: wider than the default preset's width_max_px (50)."""
+    """A 70-px-wide dark target: wider than the default preset's width_max_px (40)."""
     path = tmp_path / "pipe.png"
     cv2.imwrite(str(path), line_frame(4.0, 300.0, width_px=70.0))
     return path

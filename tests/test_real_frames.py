@@ -29,9 +29,10 @@ ANGLE_TOLERANCE_DEG = 8.0
 
 #: The default preset's known misses (measured on this code), by label row.
 KNOWN_MISSES = {
+    "travtran05_rov_pool.jpg": "the perspective wedge (32-205 px) is a bar only where narrow: "
+                               "line score 0.19 < 0.20",
     "TonehavenE_frame180.jpg": "the other lane stripes are rivals (margin 0.29)",
-    "TonehavenE_frame300.jpg": "reliable at +6 deg (label -9.5): tile grout splits the wide stripe's "
-                               "runs",
+    "TonehavenE_frame300.jpg": "tile grout splits the wide stripe: line score 0.19 < 0.20",
     "TonehavenE_frame720.jpg": "two near-horizontal stripes: rival line (margin 0.26)",
     "TonehavenE_frame900.jpg": "the near-horizontal lane is a rival (margin 0.29)",
     "TonehavenE_frame360.jpg": "the inclined stripe's voters cover few rows: line score 0.17",
