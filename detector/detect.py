@@ -88,7 +88,8 @@ class Detection:
         Scan lines (rows, and columns) kept, and dropped as noisy.
     vote_fraction : float
         ``votes`` per scan line of the line's pass (rows for a line within 45 deg of
-        vertical, else columns).
+        vertical, else columns) that the line crosses inside the frame
+        (``crossed_lines``): the share of the votes it could have.
     peak_margin : float
         ``1 - runner_up / votes``, the runner-up being the best line among the
         non-voters (for a pipe centred by ``wide_targets``, among the points beyond
