@@ -345,17 +345,16 @@ def centre_wide_target(frame: np.ndarray, row_step: int, slope: float, intercept
         None when the target is thin, both its run ends are sharp, or its outlines are
         not found in at least two chunks that agree on the fading side.
     """
-    run_width = run_width_px
-    if run_width < MIN_WIDE_RUN_PX:
+    if run_width_px < MIN_WIDE_RUN_PX:
         return None
-    reach = int(min(REACH_PER_RUN * run_width + 4, frame.shape[1]))
+    reach = int(min(REACH_PER_RUN * run_width_px + 4, frame.shape[1]))
     profiles, chunk_rows = chunk_profiles(frame, row_step, slope, intercept_px, first_row, last_row,
                                           reach, -1.0 if dark else 1.0)
     rows, centres, widths, sides = [], [], [], []
     for profile, row in zip(profiles, chunk_rows):
         if math.isnan(row):
             continue
-        centre, width, side = chunk_centre(profile, run_width)
+        centre, width, side = chunk_centre(profile, run_width_px)
         if side:
             rows.append(row)
             centres.append(centre)

@@ -512,7 +512,7 @@ def _judge_without_target(record, points, voters, slope, intercept, half_width_p
     s = record[0]
     n = points.shape[0]
     own = np.empty(n, np.bool_)
-    reach = half_width_px + 0.5 * s.intercept_window_bins * s.intercept_bin_px
+    reach = half_width_px + hough.voter_tolerance_px(s.intercept_window_bins, s.intercept_bin_px)
     count = 0
     for k in range(n):
         own[k] = voters[k] or abs(points[k, 1] - (slope * points[k, 0] + intercept)) <= reach
@@ -674,7 +674,7 @@ def _candidate(gray, s, candidate, slot, mean_level, offset, prior, levels, poin
     if s.wide_targets and line.votes >= MIN_LINE_POINTS:
         # Measured here, where the scan's levels are at hand, for ``_Workspace.centred``.
         background = s.background_window_px > 0
-        shift = min(math.floor(offset), 255) if background else 0
+        shift = features.contrast_shift(offset) if background else 0
         (first_row, _), (last_row, _) = line.ends_px
         run_width = axis.median_run_width_px(gray, levels, s.row_step, background, line.slope,
                                              line.intercept_px, first_row, last_row,

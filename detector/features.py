@@ -317,6 +317,14 @@ def _scan_rows(gray, row_step, levels, shift, bars_only, bright, width_min, widt
     return n, n_rows - bypassed, bypassed
 
 
+@njit(cache=True, nogil=True, inline="always")
+def contrast_shift(contrast_offset):
+    """The whole gray levels a pixel must differ from its background by, more than:
+    ``b - g > offset  <=>  b - g > floor(offset)`` (and the same for ``g - b``); past 254
+    no pixel is on target, which a shift of 255 gives too."""
+    return min(math.floor(contrast_offset), 255)
+
+
 @njit(cache=True, nogil=True)
 def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, bars_only,
               width_min_px, width_max_px, gap_max_px, noisy_row_max_points, drop_edge_runs,
@@ -370,9 +378,7 @@ def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, bar
         shift = 0
         levels = levels[:1]
     else:
-        # b - g > offset  <=>  b - g > floor(offset), and the same for g - b; past 254
-        # no pixel is on target, which a shift of 255 gives too.
-        shift = min(math.floor(contrast_offset), 255)
+        shift = contrast_shift(contrast_offset)
     return _scan_rows(gray, row_step, levels, shift, bars_only and backgrounds, sign == BRIGHT,
                       width_min_px, width_max_px, gap_max_px, noisy_row_max_points,
                       drop_edge_runs, points)

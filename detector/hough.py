@@ -260,6 +260,13 @@ def runner_up(points, n_points, mask, votes, row_bins, row_scale, fixed_scale, a
     return best
 
 
+@njit(cache=True, nogil=True, inline="always")
+def voter_tolerance_px(window_bins, intercept_bin_px):
+    """How far from a refined line (px, along the row) a point still votes for it: half
+    the peak window."""
+    return window_bins * intercept_bin_px / 2
+
+
 @njit(cache=True, nogil=True)
 def _refine(points, n_points, mask, slope, intercept, tolerance, iterations):
     for _ in range(iterations):
@@ -373,7 +380,7 @@ def link(points, n_points, row_bins, row_scale, fixed_scale, slopes, intercept_m
     slope = slopes[s]
     intercept = intercept_min_px + (b + window_bins / 2) * intercept_bin_px
     if refine_iterations > 0 and votes >= 2:
-        tolerance_px = window_bins * intercept_bin_px / 2
+        tolerance_px = voter_tolerance_px(window_bins, intercept_bin_px)
         slope, intercept, votes = _refine(points, n_points, mask, slope, intercept, tolerance_px,
                                           refine_iterations)
     second = 0
