@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from . import axis, downscale, features, hough, linespace
+from . import axis, downscale, features, hough, letterbox, linespace
 from .clock import CLOCK_GETTIME, CLOCK_ID, monotonic_ns
 from .params import DetectorParams
 
@@ -107,7 +107,8 @@ class Detection:
     histogram : (256,) int64 array
         Gray-level counts of the processing frame's rows the threshold was taken from.
     frame_shape, processing_shape : (rows, cols)
-        The input frame, and the frame the detector ran on (``processing_width_px``).
+        The input frame, and the frame the detector ran on: the picture inside any
+        black bars (``letterbox``), averaged down to ``processing_width_px``.
     timings_ms : dict
         ``threshold`` (downscaling, histogram and noise estimate), ``features``
         (running background, segmentation and run scan), ``hough`` (votes, peak,
@@ -739,11 +740,13 @@ def accumulator_cells(params: DetectorParams, rows: int, cols: int) -> int:
 
 
 class _Geometry:
-    """The passes' workspaces and the heatmap map for one (params, input shape)."""
+    """The passes' workspaces and the heatmap map for one (params, input shape, picture box)."""
 
-    def __init__(self, params: DetectorParams, rows: int, cols: int):
-        processing = processing_shape(params, rows, cols)
-        self.scale = linespace.frame_scale((rows, cols), processing)
+    def __init__(self, params: DetectorParams, shape: tuple[int, int],
+                 picture: letterbox.PictureBox):
+        processing = processing_shape(params, *picture.shape)
+        self.picture = picture
+        self.scale = linespace.frame_scale(shape, processing, picture)
         angles = linespace.pass_angles(params.angles_deg, params.angle_max_deg,
                                        params.angle_step_deg)
         # A refined line may leave its pass's own angles towards the other pass's, which
@@ -853,12 +856,13 @@ class Detector:
         if code is None:
             raise ValueError(f"polarity must be dark, bright or auto, got {polarity!r}")
         gray = as_gray(image)
+        picture = letterbox.picture_box(gray)
         geometry = self._geometry
         if geometry is None or params is not self._geometry_params \
-                or geometry.scale.input_shape != gray.shape:
-            geometry = self._geometry_for(params, *gray.shape)
+                or geometry.scale.input_shape != gray.shape or geometry.picture != picture:
+            geometry = self._geometry_for(params, gray.shape, picture)
         scale = geometry.scale
-        frame = downscale.processing_frame(gray, scale.processing_shape)
+        frame = downscale.processing_frame(letterbox.picture(gray, picture), scale.processing_shape)
         kernel_start = time.perf_counter()
         passes = self._run_passes(frame, code, prior, geometry)
         chosen, rival = _choose(passes, params.intercept_window_bins * params.intercept_bin_px
@@ -874,12 +878,14 @@ class Detector:
         return detection
 
     # --- internals ------------------------------------------------------------------
-    def _geometry_for(self, params: DetectorParams, rows: int, cols: int) -> _Geometry:
-        """The geometry for new params or a new frame shape (``detect`` keeps the last)."""
-        key = (rows, cols, params.processing_width_px, params.angles_deg, params.angle_max_deg,
+    def _geometry_for(self, params: DetectorParams, shape: tuple[int, int],
+                      picture: letterbox.PictureBox) -> _Geometry:
+        """The geometry for new params, a new frame shape or new black bars (``detect`` keeps
+        the last)."""
+        key = (shape, picture, params.processing_width_px, params.angles_deg, params.angle_max_deg,
                params.intercept_bin_px, params.row_step, params.width_min_px)
         if self._geometry_key != key:
-            geometry = self._geometry = _Geometry(params, rows, cols)
+            geometry = self._geometry = _Geometry(params, shape, picture)
             self._geometry_key = key
         else:  # same tables and buffers, other thresholds
             geometry = self._geometry

@@ -92,18 +92,28 @@ class FrameScale(NamedTuple):
     input_shape, processing_shape : (rows, cols)
     row_px, col_px : float
         Input px per processing px down and across.
+    origin_px : (row, col)
+        Input px of the processing frame's (0, 0): the picture's corner inside black
+        bars (``letterbox``), else (0, 0).
     """
 
     input_shape: tuple[int, int]
     processing_shape: tuple[int, int]
     row_px: float
     col_px: float
+    origin_px: tuple[float, float] = (0.0, 0.0)
 
 
-def frame_scale(input_shape: tuple[int, int], processing_shape: tuple[int, int]) -> FrameScale:
-    """The ``FrameScale`` of a frame of ``input_shape`` detected at ``processing_shape``."""
-    return FrameScale(input_shape, processing_shape, input_shape[0] / processing_shape[0],
-                      input_shape[1] / processing_shape[1])
+def frame_scale(input_shape: tuple[int, int], processing_shape: tuple[int, int],
+                picture: tuple[int, int, int, int] | None = None) -> FrameScale:
+    """The ``FrameScale`` of a frame of ``input_shape`` detected at ``processing_shape``.
+
+    ``picture`` is the ``(top, bottom, left, right)`` input-px box that was detected
+    (``letterbox.PictureBox``); None is the whole frame.
+    """
+    top, bottom, left, right = picture or (0, input_shape[0], 0, input_shape[1])
+    return FrameScale(input_shape, processing_shape, (bottom - top) / processing_shape[0],
+                      (right - left) / processing_shape[1], (float(top), float(left)))
 
 
 class Line(NamedTuple):
@@ -131,37 +141,42 @@ def input_line(axis: str, slope: float, intercept_px: float, scale: FrameScale) 
     The column pass's frame is the transposed processing frame: its rows are the
     processing frame's columns.
     """
+    row0, col0 = scale.origin_px
     if axis == ROWS:
         input_slope = slope * scale.col_px / scale.row_px
-        intercept = intercept_px * scale.col_px
-        return Line(math.degrees(math.atan(input_slope)), input_slope, intercept, (0.0, intercept))
-    # row = m * col + b in the input frame
+        col_at_row0 = col0 + intercept_px * scale.col_px
+        return Line(math.degrees(math.atan(input_slope)), input_slope,
+                    col_at_row0 - input_slope * row0, (row0, col_at_row0))
+    # row = m * (col - col0) + b in the input frame
     m = slope * scale.row_px / scale.col_px
-    b = intercept_px * scale.row_px
+    b = row0 + intercept_px * scale.row_px
     angle = math.degrees(math.atan2(1.0, m))
     if angle > 90.0:
         angle -= 180.0
     if m == 0.0:
-        return Line(90.0, None, None, (b, 0.0))
-    return Line(angle, 1.0 / m, -b / m, (b, 0.0))
+        return Line(90.0, None, None, (b, col0))
+    return Line(angle, 1.0 / m, col0 - b / m, (b, col0))
 
 
 def input_point(axis: str, row: float, col: float, scale: FrameScale) -> tuple[float, float]:
     """A pass frame's ``(row, col)`` as input px ``(row, col)``."""
     if axis == COLUMNS:
         row, col = col, row
-    return row * scale.row_px, col * scale.col_px
+    return scale.origin_px[0] + row * scale.row_px, scale.origin_px[1] + col * scale.col_px
 
 
 def input_points(axis: str, points: np.ndarray, scale: FrameScale) -> np.ndarray:
     """``input_point`` for an (N, 2) float32 array of ``(row, col)``: a new float32 array, or
     ``points`` itself where they are input px already (the row pass at native size)."""
-    if axis == ROWS and scale.input_shape == scale.processing_shape:
+    row0, col0 = scale.origin_px
+    if axis == ROWS and scale.input_shape == scale.processing_shape and not (row0 or col0):
         return points
     out = np.empty_like(points)
     row, col = (1, 0) if axis == COLUMNS else (0, 1)
     np.multiply(points[:, row], np.float32(scale.row_px), out=out[:, 0])
     np.multiply(points[:, col], np.float32(scale.col_px), out=out[:, 1])
+    if row0 or col0:
+        out += np.array([row0, col0], np.float32)
     return out
 
 
@@ -197,8 +212,9 @@ def pass_band(axis: str, angle_deg: float, cross_track: float, half_width_px: fl
     cannot hold it (the line runs along its scan lines)."""
     a = math.radians(angle_deg)
     rows, cols = scale.input_shape
-    p_col = cols / 2 + cross_track * math.cos(a)
-    p_row = rows / 2 - cross_track * math.sin(a)
+    # A point of the line, from the picture's corner (the processing frame's origin).
+    p_col = cols / 2 + cross_track * math.cos(a) - scale.origin_px[1]
+    p_row = rows / 2 - cross_track * math.sin(a) - scale.origin_px[0]
     if axis == ROWS:
         if abs(math.cos(a)) < 1e-6:
             return None
@@ -262,12 +278,15 @@ class LineSpaceMap:
     @staticmethod
     def _offsets(axis, slope, intercept, angle_deg, scale: FrameScale) -> np.ndarray:
         rows, cols = scale.input_shape
+        row0, col0 = scale.origin_px
         a = np.radians(angle_deg)
         if axis == ROWS:
             # The line's column at the middle row, c - cols/2 along the normal.
-            col = (slope * scale.col_px / scale.row_px) * (rows / 2) + intercept * scale.col_px
+            col = col0 + (slope * scale.col_px / scale.row_px) * (rows / 2 - row0) \
+                + intercept * scale.col_px
             return (col - cols / 2) * np.cos(a)
-        row = (slope * scale.row_px / scale.col_px) * (cols / 2) + intercept * scale.row_px
+        row = row0 + (slope * scale.row_px / scale.col_px) * (cols / 2 - col0) \
+            + intercept * scale.row_px
         return -(row - rows / 2) * np.sin(a)
 
     def heatmap(self, accumulators: dict[str, np.ndarray]) -> np.ndarray:
