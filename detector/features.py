@@ -213,6 +213,38 @@ def _background_resumes(pixels, reference, start, last, bright):
     return True
 
 
+#: An outline: the mean of the 3 px just inside a run end differs from that of the 3 px
+#: just outside it by at least this share of the difference 6-8 px inside and 7-9 px
+#: outside. A blurred outline passes (the step is over within a few px); haze, shading
+#: and seabed patches ramp over tens of px and fail.
+OUTLINE_SHARE = 0.5
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _mean3(pixels, first, step):
+    return (np.int32(pixels[first]) + np.int32(pixels[first + step])
+            + np.int32(pixels[first + 2 * step])) / 3.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _outline_at(pixels, end, outward):
+    """The run end ``end`` is a sharp step, looking ``outward`` (-1 left, +1 right); False
+    where the frame's edge is too near to look."""
+    cols = pixels.shape[0]
+    if not 0 <= end - 8 * outward < cols or not 0 <= end + 9 * outward < cols:
+        return False
+    near = abs(_mean3(pixels, end, -outward) - _mean3(pixels, end + outward, outward))
+    far = abs(_mean3(pixels, end - 6 * outward, -outward) - _mean3(pixels, end + 7 * outward, outward))
+    return far > 0.0 and near >= OUTLINE_SHARE * far
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _has_outline(pixels, start, last):
+    """Both ends of the run ``[start, last]`` are sharp steps: the outlines of a stripe or
+    a pipe's shaded half. A glow or haze band beside a sharp horizon has one."""
+    return _outline_at(pixels, start, -1) and _outline_at(pixels, last, 1)
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok, pixels,
           reference, bars_only, bright):
@@ -224,7 +256,10 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok, 
     kept = ((width_min <= width) & (width <= width_max) & (start >= first_ok)
             & (last <= last_ok))
     if kept and bars_only:
-        kept = _background_resumes(pixels, reference, start, last, bright)
+        # Past half the width limit, bands of haze, glow and seabed shading are as wide as
+        # targets; of those only targets have an outline at both ends.
+        kept = _background_resumes(pixels, reference, start, last, bright) and (
+            2 * width <= width_max or _has_outline(pixels, start, last))
     points[n, 0] = row
     points[n, 1] = 0.5 * (start + last)
     return n + kept
@@ -350,7 +385,9 @@ def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, bar
         Least difference from the background, gray levels (>= 0).
     bars_only : bool
         With ``backgrounds``: keep a run only where the row is back at least half way to
-        its background a little beyond both ends (``_background_resumes``).
+        its background a little beyond both ends (``_background_resumes``), and a run
+        longer than ``width_max_px / 2`` only where both its ends are sharp steps
+        (``_has_outline``).
     width_min_px, width_max_px : int
         Inclusive limits on a run's length, px.
     gap_max_px : int

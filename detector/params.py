@@ -52,13 +52,15 @@ class DetectorParams:
         min=0.0, max=20.0))
     width_min_px: int = field(default=2, metadata=_doc(
         "Shortest run kept, px; at least 2 to drop single-pixel noise", min=2, max=1024))
-    width_max_px: int = field(default=40, metadata=_doc(
-        "Longest run kept, px; allows for range and forward-scatter spreading", min=2, max=1024))
+    width_max_px: int = field(default=80, metadata=_doc(
+        "Longest run kept, px; allows for range and forward-scatter spreading (with bars_only, "
+        "runs over half of it need a sharp outline at both ends)", min=2, max=1024))
     gap_max_px: int = field(default=2, metadata=_doc(
         "Longest gap bridged inside one run, px (0 = none, as in the paper)", min=0, max=64))
     bars_only: bool = field(default=True, metadata=_doc(
         "Keep a run only where the background resumes a little beyond both its ends: a bar, "
-        "not the dark (bright) side of a step edge such as a horizon (background mode)"))
+        "not the dark (bright) side of a step edge such as a horizon; and a run over half of "
+        "width_max_px only where both its ends are sharp outlines (background mode)"))
     wide_targets: bool = field(default=True, metadata=_doc(
         "Put a wide target's line on its centre when its runs cover only one half (a pipe "
         "shaded from one side): the far outline is found in the line's mean cross-section"))

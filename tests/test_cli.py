@@ -102,10 +102,14 @@ def test_overview_lists_every_command_and_rejects_an_unknown_one():
     assert unknown.returncode == 2 and "invalid choice: 'nonsense'" in unknown.stderr
 
 
+#: A dark target this wide is past the default preset's width_max_px; the tuned widths take it.
+WIDE_TARGET_PX = DetectorParams.default().width_max_px + 30
+TUNED_WIDTHS = {"width_max_px": 2 * WIDE_TARGET_PX + 10, "background_window_px": 4 * WIDE_TARGET_PX + 1}
+
+
 def wide_pipe_frame(tmp_path) -> Path:
-    """A 70-px-wide dark target: wider than the default preset's width_max_px (40)."""
     path = tmp_path / "pipe.png"
-    cv2.imwrite(str(path), line_frame(4.0, 300.0, width_px=70.0))
+    cv2.imwrite(str(path), line_frame(4.0, 300.0, width_px=float(WIDE_TARGET_PX)))
     return path
 
 
@@ -113,13 +117,13 @@ def test_detect_takes_single_params_and_a_saved_preset_file(tmp_path):
     image = wide_pipe_frame(tmp_path)
     plain = json.loads(run_cli("detect", str(image), "--json").stdout)
     assert not plain["reliable"]
-    tuned = run_cli("detect", str(image), "--param", "width_max_px=110",
-                    "--param", "background_window_px=301", "--json")
+    tuned = run_cli("detect", str(image), *[arg for name, value in TUNED_WIDTHS.items()
+                                            for arg in ("--param", f"{name}={value}")], "--json")
     assert tuned.returncode == 0, tuned.stderr
     tuned = json.loads(tuned.stdout)
     assert tuned["reliable"] and abs(tuned["steering_x_px"] - 300.0) <= 2.0
     # The file the server writes for a saved preset: every field of DetectorParams.to_dict().
-    saved = DetectorParams.default(width_max_px=110, background_window_px=301)
+    saved = DetectorParams.default(**TUNED_WIDTHS)
     preset_file = tmp_path / "pool.json"
     preset_file.write_text(json.dumps(saved.to_dict(), indent=2))
     from_file = json.loads(run_cli("detect", str(image), "--preset-file", str(preset_file), "--json").stdout)

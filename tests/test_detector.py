@@ -152,6 +152,21 @@ def test_the_dark_side_of_a_step_edge_is_no_line_but_a_bar_on_it_is():
     assert d.reliable and abs(d.steering_x_px - 202.5) <= 1.0
 
 
+def test_a_wide_run_is_kept_only_with_an_outline_at_both_ends():
+    cols = np.arange(COLS, dtype=np.float64)
+    sharp = np.where(np.abs(cols - 320) <= 30, 90.0, 150.0)  # a 61 px stripe
+    # A band as deep and as wide at its half-depth, whose sides ramp over 40 px.
+    soft = 150.0 - 60.0 * np.clip((50 - np.abs(cols - 320)) / 40.0, 0.0, 1.0)
+    rng = np.random.default_rng(8)
+    for profile, kept in ((sharp, True), (soft, False)):
+        frame = np.clip(profile + rng.normal(0, 1.5, (ROWS, COLS)), 0, 255).astype(np.uint8)
+        d = Detector(DetectorParams.default()).detect(frame)
+        assert DetectorParams.default().width_max_px >= 61
+        near = np.abs(d.features[:, 1] - 320) < 10 if d.total_points else np.zeros(0, bool)
+        assert bool(near.sum() > ROWS / 2) is kept, (kept, d.total_points)
+        assert d.reliable is kept
+
+
 def test_background_threshold_survives_strong_gradient_where_paper_fails():
     r, c = np.mgrid[0:ROWS, 0:COLS]
     # The cable lies where the background is darker than the frame's mean.

@@ -29,19 +29,14 @@ ANGLE_TOLERANCE_DEG = 8.0
 
 #: The default preset's known misses (measured on this code), by label row.
 KNOWN_MISSES = {
-    "travtran05_rov_pool.jpg": "the perspective wedge (32-205 px) is a bar only where narrow: "
+    "TonehavenE_frame180.jpg": "the stripe is found at -27 deg (label -20), its far end faint: "
                                "line score 0.19 < 0.20",
-    "TonehavenE_frame180.jpg": "the other lane stripes are rivals (margin 0.29)",
     "TonehavenE_frame300.jpg": "tile grout splits the wide stripe: line score 0.19 < 0.20",
+    "TonehavenE_frame360.jpg": "a near-horizontal wall line outscores the inclined stripe, and is "
+                               "itself unreliable: line score 0.17",
     "TonehavenE_frame720.jpg": "two near-horizontal stripes: rival line (margin 0.26)",
-    "TonehavenE_frame900.jpg": "the near-horizontal lane is a rival (margin 0.29)",
-    "TonehavenE_frame360.jpg": "the inclined stripe's voters cover few rows: line score 0.17",
-    "TonehavenE_frame1260.jpg": "the second diagonal lane lowers the margin: line score 0.18",
-    "TonehavenE_frame1380.jpg": "the second diagonal lane is a rival (margin 0.28)",
-    "TonehavenE_frame1440.jpg": "the second diagonal lane is a rival (margin 0.23)",
-    "TonehavenE_frame1560.jpg": "reliable at +9 deg (label -10): the stripe's wedge and the wall's "
-                                "crosses",
-    "pipe_clip.mp4#61": "the pale pipe's voters cover 28% of the columns, under min_vote_fraction",
+    "TonehavenE_frame1380.jpg": "a wall line is found instead of the widening stripe, with a "
+                                "rival (margin 0.28)",
 }
 
 
