@@ -43,32 +43,18 @@ class PictureBox(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _bar_row(gray, r, left, right, max_gray):
-    for c in range(left, right):
-        if gray[r, c] > max_gray:
-            return False
-    return True
-
-
-@njit(cache=True, nogil=True)
-def _bar_column(gray, c, top, bottom, max_gray):
-    for r in range(top, bottom):
-        if gray[r, c] > max_gray:
-            return False
-    return True
-
-
-@njit(cache=True, nogil=True)
 def _picture_bounds(gray, max_gray):
     rows, cols = gray.shape
     top, bottom, left, right = 0, rows, 0, cols
-    while top < bottom and _bar_row(gray, top, 0, cols, max_gray):
+    while top < bottom and gray[top].max() <= max_gray:
         top += 1
-    while bottom > top and _bar_row(gray, bottom - 1, 0, cols, max_gray):
+    while bottom > top and gray[bottom - 1].max() <= max_gray:
         bottom -= 1
-    while left < right and _bar_column(gray, left, top, bottom, max_gray):
+    if top == bottom:
+        return 0, rows, 0, cols  # all black: no picture to cut out
+    while left < right and gray[top:bottom, left].max() <= max_gray:
         left += 1
-    while right > left and _bar_column(gray, right - 1, top, bottom, max_gray):
+    while right > left and gray[top:bottom, right - 1].max() <= max_gray:
         right -= 1
     return top, bottom, left, right
 
