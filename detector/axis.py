@@ -320,10 +320,10 @@ def chunk_centre(profile, run_width_px):
     return 0.5 * (near + outline) - line, width, 1 if fading == 1 else -1
 
 
-def centre_wide_target(frame: np.ndarray, row_step: int, slope: float, intercept_px: float,
-                       first_row: float, last_row: float, dark: bool,
-                       run_width_px: float) -> CentredLine | None:
-    """The centre line of a wide target that is a run on one half only.
+@njit(cache=True, nogil=True)
+def chunk_centres(frame, row_step, slope, intercept_px, first_row, last_row, dark, run_width_px,
+                  out):
+    """Each chunk's centre of a wide target that is a run on one half only.
 
     Parameters
     ----------
@@ -338,30 +338,57 @@ def centre_wide_target(frame: np.ndarray, row_step: int, slope: float, intercept
         The target is darker than its background.
     run_width_px : float
         Median width of the runs the line passes through (``median_run_width_px``).
+    out : (3, CHUNKS) float64 array
+        Receives, in its first ``n`` columns, each centred chunk's middle row, its
+        centre's offset from the line along the rows (px) and the width between its
+        outlines (px), in chunk order.
 
     Returns
     -------
-    CentredLine or None
-        None when the target is thin, both its run ends are sharp, or its outlines are
-        not found in at least two chunks that agree on the fading side.
+    n : int
+        Chunks whose outlines were found, when at least two are and all agree on the
+        fading side; else 0: the target is thin, both its run ends are sharp, or its
+        outlines are not found in two chunks that agree.
     """
     if run_width_px < MIN_WIDE_RUN_PX:
-        return None
+        return 0
     reach = int(min(REACH_PER_RUN * run_width_px + 4, frame.shape[1]))
     profiles, chunk_rows = chunk_profiles(frame, row_step, slope, intercept_px, first_row, last_row,
                                           reach, -1.0 if dark else 1.0)
-    rows, centres, widths, sides = [], [], [], []
-    for profile, row in zip(profiles, chunk_rows):
-        if math.isnan(row):
+    n = 0
+    sides = 0
+    for chunk in range(CHUNKS):
+        if math.isnan(chunk_rows[chunk]):
             continue
-        centre, width, side = chunk_centre(profile, run_width_px)
+        centre, width, side = chunk_centre(profiles[chunk], run_width_px)
         if side:
-            rows.append(row)
-            centres.append(centre)
-            widths.append(width)
-            sides.append(side)
-    if len(sides) < 2 or abs(sum(sides)) != len(sides):
-        return None
+            out[0, n] = chunk_rows[chunk]
+            out[1, n] = centre
+            out[2, n] = width
+            n += 1
+            sides += side
+    if n < 2 or abs(sides) != n:
+        return 0
+    return n
+
+
+def fit_centres(slope: float, intercept_px: float, chunks: np.ndarray) -> CentredLine:
+    """The centre line through the chunk centres of ``chunk_centres``.
+
+    Parameters
+    ----------
+    slope, intercept_px : float
+        The line from the run centres, ``c = slope * r + intercept_px``.
+    chunks : (3, n) float64 array
+        ``chunk_centres``' ``out[:, :n]``, ``n >= 2``: rows, centre offsets (px) and widths (px).
+
+    Returns
+    -------
+    CentredLine
+        Turned through the centres where they span two rows or more and the turn is at
+        most ``MAX_TURN_DEG``, else moved by their mean offset.
+    """
+    rows, centres, widths = chunks
     turn = 0.0
     offset = float(np.mean(centres))
     if len(set(rows)) >= 2:
@@ -370,4 +397,27 @@ def centre_wide_target(frame: np.ndarray, row_step: int, slope: float, intercept
             offset = float(at_zero)
         else:
             turn = 0.0
-    return CentredLine(slope + float(turn), intercept_px + offset, float(np.median(widths)), len(sides))
+    return CentredLine(slope + float(turn), intercept_px + offset, float(np.median(widths)),
+                       chunks.shape[1])
+
+
+def centre_wide_target(frame: np.ndarray, row_step: int, slope: float, intercept_px: float,
+                       first_row: float, last_row: float, dark: bool,
+                       run_width_px: float) -> CentredLine | None:
+    """The centre line of a wide target that is a run on one half only.
+
+    Parameters
+    ----------
+    frame, row_step, slope, intercept_px, first_row, last_row, dark, run_width_px
+        As for ``chunk_centres``.
+
+    Returns
+    -------
+    CentredLine or None
+        None when the target is thin, both its run ends are sharp, or its outlines are
+        not found in at least two chunks that agree on the fading side.
+    """
+    chunks = np.empty((3, CHUNKS))
+    n = chunk_centres(frame, row_step, slope, intercept_px, first_row, last_row, dark,
+                      run_width_px, chunks)
+    return fit_centres(slope, intercept_px, chunks[:, :n]) if n else None

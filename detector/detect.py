@@ -197,6 +197,7 @@ _FRAME_FIELDS = [
     ("votes", np.int64), ("slope", np.float64), ("intercept_px", np.float64),
     ("noise_sigma", np.float64),
     ("run_width_px", np.float64),  # median run width at the line with wide_targets, else 0
+    ("centre_chunks", np.int64),  # a wide target's agreeing chunk centres (axis.chunk_centres)
     ("first_row", np.float64), ("first_col", np.float64),  # ends_px, in scan order
     ("last_row", np.float64), ("last_col", np.float64),
     ("threshold_ns", np.int64), ("features_ns", np.int64), ("hough_ns", np.int64),
@@ -295,6 +296,8 @@ class _Workspace:
         # running means: the backgrounds' input and scratch (``prepare``).
         self.lines = np.empty((cols, scanned_rows), np.uint8)
         self.means = np.empty_like(self.lines)
+        # A wide target's chunk centres, as the kernel found them (``axis.chunk_centres``).
+        self.chunks = np.zeros((3, axis.CHUNKS))
         self.use(params)
 
     def prepare(self, frame: np.ndarray, axis: str) -> np.ndarray:
@@ -321,12 +324,12 @@ class _Workspace:
                                            self.background_total, self.means, self.levels)
         return scanned
 
-    def centred(self, scanned: np.ndarray, code: int, fields: Any, points: np.ndarray,
+    def centred(self, scanned: np.ndarray, fields: Any, points: np.ndarray,
                 voters: np.ndarray) -> Any:
         """``fields`` with the line moved onto a wide, half-shaded target's centre line
-        (``axis.centre_wide_target``), its ends on the new line at the same rows; as
-        they are when the kernel measured no wide target (``run_width_px``: always so
-        with ``wide_targets`` off, or without a line).
+        (``axis.fit_centres`` through the chunk centres the kernel found), its ends on the
+        new line at the same rows; as they are when the kernel found none
+        (``centre_chunks`` 0: always so with ``wide_targets`` off, or without a line).
 
         A centred target's own runs scatter across its measured width (growth splits
         them, its halves differ), and those off the run-centre line vote for lines
@@ -334,14 +337,10 @@ class _Workspace:
         among the points outside it, and ``reliable`` judged again with that margin.
         ``points`` and ``voters`` are the pass's, in its own px.
         """
-        if fields.run_width_px < axis.MIN_WIDE_RUN_PX:
+        if not fields.centre_chunks:
             return fields
-        dark = code == 0 or (code == _AUTO and fields.slot == 0)
-        centred = axis.centre_wide_target(scanned, self.row_step, fields.slope, fields.intercept_px,
-                                          fields.first_row, fields.last_row, dark,
-                                          fields.run_width_px)
-        if centred is None:
-            return fields
+        centred = axis.fit_centres(fields.slope, fields.intercept_px,
+                                   self.chunks[:, :fields.centre_chunks])
         record = self.kernel_args[0]
         reliable, fraction, margin = _judge_without_target(
             record, points, voters, centred.slope, centred.intercept_px, 0.5 * centred.width_px,
@@ -363,7 +362,8 @@ class _Workspace:
         record = _settings(params, self.tables, *self.angle_range_deg)
         self.record_bytes = record.view(np.uint8).data  # for _FRAME_LAYOUT.unpack_from
         self.kernel_args = (record, self.counts, self.levels, self.points, self.masks,
-                            self.accumulators, self.tables.row_bins, self.tables.slopes)
+                            self.accumulators, self.tables.row_bins, self.tables.slopes,
+                            self.chunks)
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
@@ -553,7 +553,7 @@ class _Candidate(NamedTuple):
 
 @njit(cache=True, nogil=True)
 def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
-                  points, masks, accumulators, row_bins, slopes):
+                  points, masks, accumulators, row_bins, slopes, chunks):
     """One frame, from the threshold to the chosen line.
 
     Parameters
@@ -566,12 +566,13 @@ def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
     given_stats : (2,) float64 array
         ``(mean_level, noise_sigma)`` of this frame from an earlier pass, or NaNs to
         measure them here (the column pass scans the same pixels as the row pass).
-    record, counts, levels, points, masks, accumulators, row_bins, slopes
+    record, counts, levels, points, masks, accumulators, row_bins, slopes, chunks
         ``_Workspace.kernel_args``: the (1,) ``_KERNEL_RECORD`` (the settings,
         and the frame's fields, written here), the workspace's buffers and the
         ``HoughTables`` fields. ``points``, ``masks`` and ``accumulators``
         have a leading axis of one slot per polarity (``accumulators`` one more,
-        the runner-up's scratch).
+        the runner-up's scratch). ``chunks`` receives a wide target's chunk
+        centres (``axis.chunk_centres``, counted in the record's ``centre_chunks``).
 
     Returns
     -------
@@ -630,11 +631,23 @@ def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
     slot = chosen.slot
     line = chosen.line
     n = chosen.n_points
+    centre_chunks = 0
+    if chosen.run_width_px >= axis.MIN_WIDE_RUN_PX:
+        # Here rather than from Python: on most wide targets no chunk is centred, and
+        # five compiled calls and their Python cost more than the Hough stage at row_step 10.
+        centre_start = monotonic_ns(s.clock_gettime, s.clock_id)
+        (first_row, _), (last_row, _) = line.ends_px
+        dark = polarity == 0 or (polarity == _AUTO and slot == 0)
+        centre_chunks = axis.chunk_centres(gray, s.row_step, line.slope, line.intercept_px,
+                                           first_row, last_row, dark, chosen.run_width_px,
+                                           chunks)
+        hough_ns += monotonic_ns(s.clock_gettime, s.clock_id) - centre_start
     found_points = points[slot, :n].copy()
     voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
     s.mean_level = mean_level
     s.noise_sigma = sigma
     s.run_width_px = chosen.run_width_px
+    s.centre_chunks = centre_chunks
     s.contrast_offset = offset
     s.slot = slot
     s.total_points = n
@@ -915,7 +928,7 @@ class Detector:
                 else _prior_vector(band, contrast, preferred)
             histogram, points, mask = _detect_frame(scanned, code, prior_vector, stats,
                                                     *ws.kernel_args)
-            r = ws.centred(scanned, code, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)),
+            r = ws.centred(scanned, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)),
                            points, mask)
             line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
                 if r.votes >= MIN_LINE_POINTS else None

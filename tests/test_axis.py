@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cabletrack.detector import Detector, DetectorParams
+from cabletrack.detector import axis
 from cabletrack.detector.axis import centre_wide_target, median_run_width_px
 from cabletrack.detector.sampling import field_cases
 from cabletrack.detector.scene import SceneSpec, render_scene
@@ -95,6 +96,40 @@ def test_any_line_on_any_frame_gives_a_centre_or_none_and_never_fails(
     if result is not None:
         assert math.isfinite(result.slope) and math.isfinite(result.intercept_px)
         assert result.width_px > 0 and result.chunks >= 2
+
+
+def reference_chunk_centres(frame, row_step, slope, intercept, first_row, last_row, dark,
+                            run_width_px):
+    """``axis.chunk_centres`` as Python over its compiled parts: (rows, centres, widths)
+    of the chunks with a fading side, or None unless two or more agree on it."""
+    if run_width_px < axis.MIN_WIDE_RUN_PX:
+        return None
+    reach = int(min(axis.REACH_PER_RUN * run_width_px + 4, frame.shape[1]))
+    profiles, chunk_rows = axis.chunk_profiles(frame, row_step, slope, intercept, first_row,
+                                               last_row, reach, -1.0 if dark else 1.0)
+    found = [(row, *axis.chunk_centre(profile, run_width_px))
+             for profile, row in zip(profiles, chunk_rows) if not math.isnan(row)]
+    found = [(row, centre, width, side) for row, centre, width, side in found if side]
+    if len(found) < 2 or abs(sum(side for *_, side in found)) != len(found):
+        return None
+    return [[row for row, *_ in found], [c for _, c, _, _ in found], [w for _, _, w, _ in found]]
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**16), angle=st.floats(-30, 30), offset=st.floats(-150, 150),
+       row_step=st.integers(1, 10), dark=st.booleans(), width=st.floats(12, 40))
+def test_compiled_chunk_centres_equal_their_parts_run_from_python(seed, angle, offset, row_step,
+                                                                   dark, width):
+    gray, _ = render_scene(pipe(angle_deg=angle, cross_track_px=offset, seed=seed,
+                                pipe_lit_side=1 if dark else -1))
+    slope = math.tan(math.radians(angle))
+    intercept = 320.0 + offset / math.cos(math.radians(angle)) - slope * 240.0
+    out = np.full((3, axis.CHUNKS), np.nan)
+    n = axis.chunk_centres(gray, row_step, slope, intercept, 0.0, 479.0, dark, width, out)
+    expected = reference_chunk_centres(gray, row_step, slope, intercept, 0.0, 479.0, dark, width)
+    assert (n == 0) == (expected is None)
+    if expected is not None:
+        assert out[:, :n].tolist() == expected
 
 
 def test_a_centred_pipes_own_scattered_runs_are_no_rival_line():
