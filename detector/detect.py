@@ -438,6 +438,9 @@ def _new_frozen(cls: type, values: dict[str, Any]) -> Any:
 #: polarity (0 none, 1 dark, 2 bright).
 _NO_PRIOR = np.array([0.0, 0.0, 0.0, 0.0, math.nan, 0.0])
 
+#: ``heatmap`` and ``cells`` of ``_detect_frame`` for a frame without the heatmap.
+_NO_HEATMAP = np.zeros((0, 0), np.int32)
+
 #: ``given_stats`` of ``_detect_frame`` that asks it to measure the frame itself.
 _MEASURE_STATS = np.array([math.nan, math.nan])
 
@@ -552,7 +555,7 @@ class _Candidate(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
+def _detect_frame(gray, polarity, prior, given_stats, heatmap, cells, record, counts, levels,
                   points, masks, accumulators, row_bins, slopes, chunks):
     """One frame, from the threshold to the chosen line.
 
@@ -566,6 +569,11 @@ def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
     given_stats : (2,) float64 array
         ``(mean_level, noise_sigma)`` of this frame from an earlier pass, or NaNs to
         measure them here (the column pass scans the same pixels as the row pass).
+    heatmap : (n_angles, n_offsets) int32 array
+        The frame's line-space heatmap, which takes the chosen slot's votes
+        (``linespace.gather_max``); a (0, 0) array for none.
+    cells : (n_slopes, n_intercepts) int32 array
+        This pass's ``linespace.LineSpaceMap.cells``; (0, 0) without a heatmap.
     record, counts, levels, points, masks, accumulators, row_bins, slopes, chunks
         ``_Workspace.kernel_args``: the (1,) ``_KERNEL_RECORD`` (the settings,
         and the frame's fields, written here), the workspace's buffers and the
@@ -642,6 +650,8 @@ def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
                                            first_row, last_row, dark, chosen.run_width_px,
                                            chunks)
         hough_ns += monotonic_ns(s.clock_gettime, s.clock_id) - centre_start
+    if heatmap.size:
+        linespace.gather_max(heatmap, accumulators[slot], cells)
     found_points = points[slot, :n].copy()
     voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
     s.mean_level = mean_level
@@ -720,7 +730,6 @@ class _PassResult(NamedTuple):
     axis: str
     fields: Any  # the kernel record's frame fields (``_frame_fields``)
     histogram: np.ndarray
-    accumulator: np.ndarray  # the chosen slot's votes (the workspace's, until the next frame)
     points: np.ndarray  # (n, 2) float32, input px
     voters: np.ndarray  # (n,) bool
     line: linespace.Line | None
@@ -873,11 +882,14 @@ class Detector:
         scale = geometry.scale
         frame = downscale.processing_frame(gray, scale.processing_shape)
         kernel_start = time.perf_counter()
-        passes = self._run_passes(frame, code, prior, geometry)
+        # Each pass gathers its votes into the heatmap in its kernel; a pass that does not
+        # run leaves its angles at 0.
+        heatmap = np.zeros(geometry.line_space.shape, np.int32) if with_accumulator else None
+        passes = self._run_passes(frame, code, prior, geometry, heatmap)
         chosen, rival = _choose(passes, params.intercept_window_bins * params.intercept_bin_px
                                 * scale.col_px, scale.input_shape)
         detection = self._report(params, polarity, code, passes, chosen, rival, geometry,
-                                 with_accumulator)
+                                 heatmap)
         r = passes[0].fields
         timings = detection.timings_ms
         timings["threshold"] = (kernel_start - start) * 1e3 + r.threshold_ns * 1e-6
@@ -901,10 +913,14 @@ class Detector:
         return geometry
 
     @staticmethod
-    def _run_passes(frame: np.ndarray, code: int, prior: Any,
-                    geometry: _Geometry) -> list[_PassResult]:
-        """Each pass's kernel on ``frame`` (the column pass on its transpose)."""
+    def _run_passes(frame: np.ndarray, code: int, prior: Any, geometry: _Geometry,
+                    heatmap: np.ndarray | None) -> list[_PassResult]:
+        """Each pass's kernel on ``frame`` (the column pass on its transpose), gathering its
+        votes into ``heatmap`` (None: no heatmap)."""
         scale = geometry.scale
+        cells = geometry.line_space.cells if heatmap is not None else None
+        if heatmap is None:
+            heatmap = _NO_HEATMAP
         half_width = getattr(prior, "half_width_px", None) if prior is not None else None
         contrast = getattr(prior, "contrast_gray", None) if prior is not None else None
         preferred = getattr(prior, "polarity", None) if prior is not None else None
@@ -926,15 +942,15 @@ class Detector:
             prepare_ns = time.perf_counter_ns() - prepare_start
             prior_vector = _NO_PRIOR if band is None and contrast is None and preferred is None \
                 else _prior_vector(band, contrast, preferred)
-            histogram, points, mask = _detect_frame(scanned, code, prior_vector, stats,
-                                                    *ws.kernel_args)
+            histogram, points, mask = _detect_frame(
+                scanned, code, prior_vector, stats, heatmap,
+                _NO_HEATMAP if cells is None else cells[axis], *ws.kernel_args)
             r = ws.centred(scanned, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)),
                            points, mask)
             line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
                 if r.votes >= MIN_LINE_POINTS else None
-            out.append(_PassResult(axis, r, histogram, ws.accumulators[r.slot],
-                                   linespace.input_points(axis, points, scale), mask, line,
-                                   ws.angle_range_deg, prepare_ns))
+            out.append(_PassResult(axis, r, histogram, linespace.input_points(axis, points, scale),
+                                   mask, line, ws.angle_range_deg, prepare_ns))
             if band is None and r.reliable and \
                     abs(_pass_angle_deg(out[-1])) <= linespace.PASS_HALF_RANGE_DEG - EARLY_EXIT_MARGIN_DEG:
                 break  # a reliable line well inside the row pass: the vehicle's line, found
@@ -944,8 +960,9 @@ class Detector:
     def _report(self, params: DetectorParams, polarity: str, code: int,
                 passes: list[_PassResult], chosen: _PassResult,
                 rival: _PassResult | None, geometry: _Geometry,
-                with_accumulator: bool) -> Detection:
-        """The ``Detection`` of the chosen pass's line (or of no line)."""
+                heatmap: np.ndarray | None) -> Detection:
+        """The ``Detection`` of the chosen pass's line (or of no line), with ``heatmap`` as
+        its accumulator."""
         scale = geometry.scale
         shape = scale.input_shape
         first = passes[0].fields
@@ -983,10 +1000,7 @@ class Detector:
         reliable = bool(checks) and all(check["passed"] for check in checks)
         if code == _AUTO:
             polarity = SLOT_POLARITIES[r.slot]
-        accumulator = None
-        axes = geometry.line_space.axes if with_accumulator else _EMPTY_AXES
-        if with_accumulator:
-            accumulator = geometry.line_space.heatmap({p.axis: p.accumulator for p in passes})
+        axes = _EMPTY_AXES if heatmap is None else geometry.line_space.axes
         mean_level, contrast_offset = first.mean_level, first.contrast_offset
         return _new_frozen(Detection, {
             "found": position["angle_deg"] is not None, "reliable": reliable, **position,
@@ -998,7 +1012,7 @@ class Detector:
             "vote_fraction": r.vote_fraction if position["votes"] else 0.0,
             "peak_margin": margin, "reliability_checks": checks,
             "unreliable_reason": None if reliable else _unreliable_reason(checks),
-            "features": features_all, "voter_mask": voters, "accumulator": accumulator,
+            "features": features_all, "voter_mask": voters, "accumulator": heatmap,
             "angles_deg": axes.angles_deg, "offsets_px": axes.offsets_px,
             "histogram": passes[0].histogram,
             "frame_shape": shape, "processing_shape": scale.processing_shape,

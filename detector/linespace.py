@@ -220,20 +220,31 @@ class HeatmapAxes(NamedTuple):
 
 
 class LineSpaceMap:
-    """Gathers the passes' accumulators into one (angle, cross-track offset) heatmap.
+    """Where the passes' accumulator cells fall in one (angle, cross-track offset) heatmap.
 
     Each heatmap cell takes the most votes of the accumulator cells whose line
     falls in it (a max, not a sum, so that the heatmap's peak is a real cell's
-    count). The map is built once per geometry; a frame costs one gather.
+    count). The map is built once per geometry; a frame costs one ``gather_max``
+    per pass.
 
     Parameters
     ----------
     passes : sequence of (axis, slopes_deg, slopes, intercepts_px)
         Each pass's table angles (degrees), their tangents and its intercept bin
-        centres (its own frame's px), in the order the accumulators will come.
+        centres (its own frame's px).
     intercept_bin_px : float
         Intercept bin width, processing px: the offset bin is that many input px across.
     scale : FrameScale
+
+    Attributes
+    ----------
+    cells : dict
+        Per axis, an (n_slopes, n_intercepts) int32 array: each accumulator cell's
+        heatmap cell as a flat index, or -1 for a line beyond the heatmap's offsets.
+        Dense rather than a list of pairs: it is read in order, and takes fewer cache
+        lines than the pairs' indices.
+    shape : (n_angles, n_offsets)
+    axes : HeatmapAxes
     """
 
     def __init__(self, passes, intercept_bin_px: float, scale: FrameScale):
@@ -243,8 +254,7 @@ class LineSpaceMap:
         bin_px = intercept_bin_px * scale.col_px
         half = int(math.ceil(math.hypot(rows, cols) / 2 / bin_px))
         offsets = np.arange(-half, half + 1) * bin_px
-        # Per pass, each accumulator cell's heatmap cell: (target, source) pairs.
-        self._pairs: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.cells: dict[str, np.ndarray] = {}
         for axis, slopes_deg, slopes, intercepts in passes:
             s_index, b_index = np.meshgrid(np.arange(len(slopes)), np.arange(len(intercepts)),
                                            indexing="ij")
@@ -254,9 +264,10 @@ class LineSpaceMap:
             row = np.searchsorted(nominal, np.round(angle, 9))
             col = np.rint(offset / bin_px).astype(np.int64) + half
             inside = (col >= 0) & (col < len(offsets))
-            self._pairs[axis] = ((row * len(offsets) + col)[inside],
-                                 (s_index * len(intercepts) + b_index)[inside])
-        self._shape = (len(nominal), len(offsets))
+            cells = np.where(inside, row * len(offsets) + col, -1).astype(np.int32)
+            cells.flags.writeable = False  # shared by every frame of this geometry
+            self.cells[axis] = cells
+        self.shape = (len(nominal), len(offsets))
         self.axes = HeatmapAxes(nominal, offsets)
 
     @staticmethod
@@ -270,20 +281,24 @@ class LineSpaceMap:
         row = (slope * scale.row_px / scale.col_px) * (cols / 2) + intercept * scale.row_px
         return -(row - rows / 2) * np.sin(a)
 
-    def heatmap(self, accumulators: dict[str, np.ndarray]) -> np.ndarray:
-        """The (n_angles, n_offsets) int32 heatmap of the accumulators of the passes that ran,
-        by axis; a pass that did not run leaves its angles at 0."""
-        heatmap = np.zeros(self._shape, np.int32)
-        flat = heatmap.reshape(-1)
-        for axis, accumulator in accumulators.items():
-            targets, sources = self._pairs[axis]
-            _gather_max(flat, accumulator.reshape(-1), targets, sources)
-        return heatmap
-
 
 @njit(cache=True, nogil=True)
-def _gather_max(heatmap, votes, targets, sources):
-    """``heatmap[t] = max(heatmap[t], votes[s])`` for each pair."""
-    for k in range(targets.shape[0]):
-        t = targets[k]
-        heatmap[t] = max(heatmap[t], votes[sources[k]])
+def gather_max(heatmap, votes, cells):
+    """Each heatmap cell as the most of itself and the votes of the accumulator cells in it.
+
+    Parameters
+    ----------
+    heatmap : (n_angles, n_offsets) int32 array, C-contiguous
+        Updated in place; all zero before a frame's first pass.
+    votes : (n_slopes, n_intercepts) int16 or int32 array
+        One pass's accumulator.
+    cells : (n_slopes, n_intercepts) int32 array
+        That pass's ``LineSpaceMap.cells``.
+    """
+    flat = heatmap.reshape(-1)
+    n_slopes, n_bins = votes.shape
+    for s in range(n_slopes):
+        for b in range(n_bins):
+            t = cells[s, b]
+            if t >= 0:
+                flat[t] = max(flat[t], votes[s, b])

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from cabletrack.detector import Detector, DetectorParams
 from cabletrack.detector.detect import MIN_LINE_POINTS, Detection
+from cabletrack.detector.linespace import gather_max
 
 ROWS, COLS = 480, 640
 
@@ -195,6 +196,18 @@ def test_any_orientation_heatmap_spans_the_whole_line_space():
     assert np.all(np.diff(d.angles_deg) == 1.0)
     half_diagonal = math.hypot(ROWS, COLS) / 2
     assert d.offsets_px[0] <= -half_diagonal and d.offsets_px[-1] >= half_diagonal
+
+
+@pytest.mark.parametrize("votes_dtype", [np.int16, np.int32])
+def test_heatmap_gather_keeps_the_most_votes_of_each_cells_accumulator_cells(votes_dtype):
+    rng = np.random.default_rng(5)
+    votes = rng.integers(0, 300, (7, 11)).astype(votes_dtype)
+    cells = rng.integers(-1, 20, (7, 11)).astype(np.int32)  # -1: beyond the heatmap
+    heatmap = rng.integers(0, 100, (4, 5)).astype(np.int32)  # an earlier pass's votes
+    expected = heatmap.reshape(-1).copy()
+    np.maximum.at(expected, cells[cells >= 0], votes[cells >= 0])
+    gather_max(heatmap, votes, cells)
+    assert heatmap.reshape(-1).tolist() == expected.tolist()
 
 
 @pytest.mark.parametrize("rows, cell_votes", [(480, 1440), (11000, 33000)])
