@@ -298,7 +298,20 @@ def gather_max(heatmap, votes, cells):
     flat = heatmap.reshape(-1)
     n_slopes, n_bins = votes.shape
     for s in range(n_slopes):
-        for b in range(n_bins):
-            t = cells[s, b]
+        row = votes[s]
+        targets = cells[s]
+        # Most cells hold no vote (at row_step 10, nine in ten), and a zero changes no
+        # heatmap cell: four at a time are tested and passed over, which costs less than
+        # the store each cell would make, and than a branch per cell, which mispredicts.
+        b = 0
+        while b + 4 <= n_bins:
+            if row[b] | row[b + 1] | row[b + 2] | row[b + 3]:
+                for k in range(b, b + 4):
+                    t = targets[k]
+                    if t >= 0:
+                        flat[t] = max(flat[t], row[k])
+            b += 4
+        for k in range(b, n_bins):
+            t = targets[k]
             if t >= 0:
-                flat[t] = max(flat[t], votes[s, b])
+                flat[t] = max(flat[t], row[k])

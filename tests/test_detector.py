@@ -202,6 +202,7 @@ def test_any_orientation_heatmap_spans_the_whole_line_space():
 def test_heatmap_gather_keeps_the_most_votes_of_each_cells_accumulator_cells(votes_dtype):
     rng = np.random.default_rng(5)
     votes = rng.integers(0, 300, (7, 11)).astype(votes_dtype)
+    votes[rng.random(votes.shape) < 0.7] = 0  # mostly empty, as at a large row_step
     cells = rng.integers(-1, 20, (7, 11)).astype(np.int32)  # -1: beyond the heatmap
     heatmap = rng.integers(0, 100, (4, 5)).astype(np.int32)  # an earlier pass's votes
     expected = heatmap.reshape(-1).copy()
