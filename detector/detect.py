@@ -1039,6 +1039,8 @@ def _choose(passes: list[_PassResult], same_line_px: float,
     it is no rival when it is the same line seen by both passes near 45 deg: within
     ``SAME_LINE_ANGLE_DEG`` and ``same_line_px`` of cross-track offset.
     """
+    if len(passes) == 1:
+        return passes[0], None  # most frames: the row pass's line (or none), with no rival
     found = [p for p in passes if p.line is not None]
     if not found:
         return passes[0], None
