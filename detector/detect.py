@@ -111,7 +111,7 @@ class Detection:
     timings_ms : dict
         ``threshold`` (downscaling, histogram and noise estimate), ``features``
         (running background, segmentation and run scan), ``hough`` (votes, peak,
-        refinement, runner-up) and ``total``, milliseconds.
+        refinement, runner-up, a wide target's chunk centres) and ``total``, milliseconds.
     """
 
     found: bool
@@ -641,8 +641,9 @@ def _detect_frame(gray, polarity, prior, given_stats, heatmap, cells, record, co
     n = chosen.n_points
     centre_chunks = 0
     if chosen.run_width_px >= axis.MIN_WIDE_RUN_PX:
-        # Here rather than from Python: on most wide targets no chunk is centred, and
-        # five compiled calls and their Python cost more than the Hough stage at row_step 10.
+        # Here rather than from Python: on most wide targets no chunk is centred, and from
+        # Python the profiles and the four chunks' centres took five compiled calls, about
+        # 20 us at row_step 10, as much as the rest of the Hough stage.
         centre_start = monotonic_ns(s.clock_gettime, s.clock_id)
         (first_row, _), (last_row, _) = line.ends_px
         dark = polarity == 0 or (polarity == _AUTO and slot == 0)
