@@ -112,7 +112,7 @@ class Detection:
     timings_ms : dict
         ``threshold`` (downscaling, histogram and noise estimate), ``features``
         (running background, segmentation and run scan), ``hough`` (votes, peak,
-        refinement, runner-up) and ``total``, milliseconds.
+        refinement, runner-up, a wide target's chunk centres) and ``total``, milliseconds.
     """
 
     found: bool
@@ -198,6 +198,7 @@ _FRAME_FIELDS = [
     ("votes", np.int64), ("slope", np.float64), ("intercept_px", np.float64),
     ("noise_sigma", np.float64),
     ("run_width_px", np.float64),  # median run width at the line with wide_targets, else 0
+    ("centre_chunks", np.int64),  # a wide target's agreeing chunk centres (axis.chunk_centres)
     ("first_row", np.float64), ("first_col", np.float64),  # ends_px, in scan order
     ("last_row", np.float64), ("last_col", np.float64),
     ("threshold_ns", np.int64), ("features_ns", np.int64), ("hough_ns", np.int64),
@@ -296,6 +297,8 @@ class _Workspace:
         # running means: the backgrounds' input and scratch (``prepare``).
         self.lines = np.empty((cols, scanned_rows), np.uint8)
         self.means = np.empty_like(self.lines)
+        # A wide target's chunk centres, as the kernel found them (``axis.chunk_centres``).
+        self.chunks = np.zeros((3, axis.CHUNKS))
         self.use(params)
 
     def prepare(self, frame: np.ndarray, axis: str) -> np.ndarray:
@@ -322,12 +325,12 @@ class _Workspace:
                                            self.background_total, self.means, self.levels)
         return scanned
 
-    def centred(self, scanned: np.ndarray, code: int, fields: Any, points: np.ndarray,
+    def centred(self, scanned: np.ndarray, fields: Any, points: np.ndarray,
                 voters: np.ndarray) -> Any:
         """``fields`` with the line moved onto a wide, half-shaded target's centre line
-        (``axis.centre_wide_target``), its ends on the new line at the same rows; as
-        they are when the kernel measured no wide target (``run_width_px``: always so
-        with ``wide_targets`` off, or without a line).
+        (``axis.fit_centres`` through the chunk centres the kernel found), its ends on the
+        new line at the same rows; as they are when the kernel found none
+        (``centre_chunks`` 0: always so with ``wide_targets`` off, or without a line).
 
         A centred target's own runs scatter across its measured width (growth splits
         them, its halves differ), and those off the run-centre line vote for lines
@@ -335,14 +338,10 @@ class _Workspace:
         among the points outside it, and ``reliable`` judged again with that margin.
         ``points`` and ``voters`` are the pass's, in its own px.
         """
-        if fields.run_width_px < axis.MIN_WIDE_RUN_PX:
+        if not fields.centre_chunks:
             return fields
-        dark = code == 0 or (code == _AUTO and fields.slot == 0)
-        centred = axis.centre_wide_target(scanned, self.row_step, fields.slope, fields.intercept_px,
-                                          fields.first_row, fields.last_row, dark,
-                                          fields.run_width_px)
-        if centred is None:
-            return fields
+        centred = axis.fit_centres(fields.slope, fields.intercept_px,
+                                   self.chunks[:, :fields.centre_chunks])
         record = self.kernel_args[0]
         reliable, fraction, margin = _judge_without_target(
             record, points, voters, centred.slope, centred.intercept_px, 0.5 * centred.width_px,
@@ -364,7 +363,8 @@ class _Workspace:
         record = _settings(params, self.tables, *self.angle_range_deg)
         self.record_bytes = record.view(np.uint8).data  # for _FRAME_LAYOUT.unpack_from
         self.kernel_args = (record, self.counts, self.levels, self.points, self.masks,
-                            self.accumulators, self.tables.row_bins, self.tables.slopes)
+                            self.accumulators, self.tables.row_bins, self.tables.slopes,
+                            self.chunks)
 
 
 def as_gray(image: np.ndarray) -> np.ndarray:
@@ -438,6 +438,9 @@ def _new_frozen(cls: type, values: dict[str, Any]) -> Any:
 #: pass's frame, see ``linespace.pass_band``), contrast_gray (NaN: none) and the preferred
 #: polarity (0 none, 1 dark, 2 bright).
 _NO_PRIOR = np.array([0.0, 0.0, 0.0, 0.0, math.nan, 0.0])
+
+#: ``heatmap`` and ``cells`` of ``_detect_frame`` for a frame without the heatmap.
+_NO_HEATMAP = np.zeros((0, 0), np.int32)
 
 #: ``given_stats`` of ``_detect_frame`` that asks it to measure the frame itself.
 _MEASURE_STATS = np.array([math.nan, math.nan])
@@ -553,8 +556,8 @@ class _Candidate(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
-                  points, masks, accumulators, row_bins, slopes):
+def _detect_frame(gray, polarity, prior, given_stats, heatmap, cells, record, counts, levels,
+                  points, masks, accumulators, row_bins, slopes, chunks):
     """One frame, from the threshold to the chosen line.
 
     Parameters
@@ -567,12 +570,18 @@ def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
     given_stats : (2,) float64 array
         ``(mean_level, noise_sigma)`` of this frame from an earlier pass, or NaNs to
         measure them here (the column pass scans the same pixels as the row pass).
-    record, counts, levels, points, masks, accumulators, row_bins, slopes
+    heatmap : (n_angles, n_offsets) int32 array
+        The frame's line-space heatmap, which takes the chosen slot's votes
+        (``linespace.gather_max``); a (0, 0) array for none.
+    cells : (n_slopes, n_intercepts) int32 array
+        This pass's ``linespace.LineSpaceMap.cells``; (0, 0) without a heatmap.
+    record, counts, levels, points, masks, accumulators, row_bins, slopes, chunks
         ``_Workspace.kernel_args``: the (1,) ``_KERNEL_RECORD`` (the settings,
         and the frame's fields, written here), the workspace's buffers and the
         ``HoughTables`` fields. ``points``, ``masks`` and ``accumulators``
         have a leading axis of one slot per polarity (``accumulators`` one more,
-        the runner-up's scratch).
+        the runner-up's scratch). ``chunks`` receives a wide target's chunk
+        centres (``axis.chunk_centres``, counted in the record's ``centre_chunks``).
 
     Returns
     -------
@@ -631,11 +640,26 @@ def _detect_frame(gray, polarity, prior, given_stats, record, counts, levels,
     slot = chosen.slot
     line = chosen.line
     n = chosen.n_points
+    centre_chunks = 0
+    if chosen.run_width_px >= axis.MIN_WIDE_RUN_PX:
+        # Here rather than from Python: on most wide targets no chunk is centred, and from
+        # Python the profiles and the four chunks' centres took five compiled calls, about
+        # 20 us at row_step 10, as much as the rest of the Hough stage.
+        centre_start = monotonic_ns(s.clock_gettime, s.clock_id)
+        (first_row, _), (last_row, _) = line.ends_px
+        dark = polarity == 0 or (polarity == _AUTO and slot == 0)
+        centre_chunks = axis.chunk_centres(gray, s.row_step, line.slope, line.intercept_px,
+                                           first_row, last_row, dark, chosen.run_width_px,
+                                           chunks)
+        hough_ns += monotonic_ns(s.clock_gettime, s.clock_id) - centre_start
+    if heatmap.size:
+        linespace.gather_max(heatmap, accumulators[slot], cells)
     found_points = points[slot, :n].copy()
     voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
     s.mean_level = mean_level
     s.noise_sigma = sigma
     s.run_width_px = chosen.run_width_px
+    s.centre_chunks = centre_chunks
     s.contrast_offset = offset
     s.slot = slot
     s.total_points = n
@@ -708,7 +732,6 @@ class _PassResult(NamedTuple):
     axis: str
     fields: Any  # the kernel record's frame fields (``_frame_fields``)
     histogram: np.ndarray
-    accumulator: np.ndarray  # the chosen slot's votes (the workspace's, until the next frame)
     points: np.ndarray  # (n, 2) float32, input px
     voters: np.ndarray  # (n,) bool
     line: linespace.Line | None
@@ -864,11 +887,14 @@ class Detector:
         scale = geometry.scale
         frame = downscale.processing_frame(letterbox.picture(gray, picture), scale.processing_shape)
         kernel_start = time.perf_counter()
-        passes = self._run_passes(frame, code, prior, geometry)
+        # Each pass gathers its votes into the heatmap in its kernel; a pass that does not
+        # run leaves its angles at 0.
+        heatmap = np.zeros(geometry.line_space.shape, np.int32) if with_accumulator else None
+        passes = self._run_passes(frame, code, prior, geometry, heatmap)
         chosen, rival = _choose(passes, params.intercept_window_bins * params.intercept_bin_px
                                 * scale.col_px, scale.input_shape)
         detection = self._report(params, polarity, code, passes, chosen, rival, geometry,
-                                 with_accumulator)
+                                 heatmap)
         r = passes[0].fields
         timings = detection.timings_ms
         timings["threshold"] = (kernel_start - start) * 1e3 + r.threshold_ns * 1e-6
@@ -894,10 +920,14 @@ class Detector:
         return geometry
 
     @staticmethod
-    def _run_passes(frame: np.ndarray, code: int, prior: Any,
-                    geometry: _Geometry) -> list[_PassResult]:
-        """Each pass's kernel on ``frame`` (the column pass on its transpose)."""
+    def _run_passes(frame: np.ndarray, code: int, prior: Any, geometry: _Geometry,
+                    heatmap: np.ndarray | None) -> list[_PassResult]:
+        """Each pass's kernel on ``frame`` (the column pass on its transpose), gathering its
+        votes into ``heatmap`` (None: no heatmap)."""
         scale = geometry.scale
+        cells = geometry.line_space.cells if heatmap is not None else None
+        if heatmap is None:
+            heatmap = _NO_HEATMAP
         half_width = getattr(prior, "half_width_px", None) if prior is not None else None
         contrast = getattr(prior, "contrast_gray", None) if prior is not None else None
         preferred = getattr(prior, "polarity", None) if prior is not None else None
@@ -919,15 +949,15 @@ class Detector:
             prepare_ns = time.perf_counter_ns() - prepare_start
             prior_vector = _NO_PRIOR if band is None and contrast is None and preferred is None \
                 else _prior_vector(band, contrast, preferred)
-            histogram, points, mask = _detect_frame(scanned, code, prior_vector, stats,
-                                                    *ws.kernel_args)
-            r = ws.centred(scanned, code, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)),
+            histogram, points, mask = _detect_frame(
+                scanned, code, prior_vector, stats, heatmap,
+                _NO_HEATMAP if cells is None else cells[axis], *ws.kernel_args)
+            r = ws.centred(scanned, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)),
                            points, mask)
             line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
                 if r.votes >= MIN_LINE_POINTS else None
-            out.append(_PassResult(axis, r, histogram, ws.accumulators[r.slot],
-                                   linespace.input_points(axis, points, scale), mask, line,
-                                   ws.angle_range_deg, prepare_ns))
+            out.append(_PassResult(axis, r, histogram, linespace.input_points(axis, points, scale),
+                                   mask, line, ws.angle_range_deg, prepare_ns))
             if band is None and r.reliable and \
                     abs(_pass_angle_deg(out[-1])) <= linespace.PASS_HALF_RANGE_DEG - EARLY_EXIT_MARGIN_DEG:
                 break  # a reliable line well inside the row pass: the vehicle's line, found
@@ -937,8 +967,9 @@ class Detector:
     def _report(self, params: DetectorParams, polarity: str, code: int,
                 passes: list[_PassResult], chosen: _PassResult,
                 rival: _PassResult | None, geometry: _Geometry,
-                with_accumulator: bool) -> Detection:
-        """The ``Detection`` of the chosen pass's line (or of no line)."""
+                heatmap: np.ndarray | None) -> Detection:
+        """The ``Detection`` of the chosen pass's line (or of no line), with ``heatmap`` as
+        its accumulator."""
         scale = geometry.scale
         shape = scale.input_shape
         first = passes[0].fields
@@ -976,10 +1007,7 @@ class Detector:
         reliable = bool(checks) and all(check["passed"] for check in checks)
         if code == _AUTO:
             polarity = SLOT_POLARITIES[r.slot]
-        accumulator = None
-        axes = geometry.line_space.axes if with_accumulator else _EMPTY_AXES
-        if with_accumulator:
-            accumulator = geometry.line_space.heatmap({p.axis: p.accumulator for p in passes})
+        axes = _EMPTY_AXES if heatmap is None else geometry.line_space.axes
         mean_level, contrast_offset = first.mean_level, first.contrast_offset
         return _new_frozen(Detection, {
             "found": position["angle_deg"] is not None, "reliable": reliable, **position,
@@ -991,7 +1019,7 @@ class Detector:
             "vote_fraction": r.vote_fraction if position["votes"] else 0.0,
             "peak_margin": margin, "reliability_checks": checks,
             "unreliable_reason": None if reliable else _unreliable_reason(checks),
-            "features": features_all, "voter_mask": voters, "accumulator": accumulator,
+            "features": features_all, "voter_mask": voters, "accumulator": heatmap,
             "angles_deg": axes.angles_deg, "offsets_px": axes.offsets_px,
             "histogram": passes[0].histogram,
             "frame_shape": shape, "processing_shape": scale.processing_shape,
@@ -1018,6 +1046,8 @@ def _choose(passes: list[_PassResult], same_line_px: float,
     it is no rival when it is the same line seen by both passes near 45 deg: within
     ``SAME_LINE_ANGLE_DEG`` and ``same_line_px`` of cross-track offset.
     """
+    if len(passes) == 1:
+        return passes[0], None  # most frames: the row pass's line (or none), with no rival
     found = [p for p in passes if p.line is not None]
     if not found:
         return passes[0], None
