@@ -215,8 +215,9 @@ def _background_resumes(pixels, reference, start, last, bright):
 
 #: An outline: the mean of the 3 px just inside a run end differs from that of the 3 px
 #: just outside it by at least this share of the difference 6-8 px inside and 7-9 px
-#: outside. A blurred outline passes (the step is over within a few px); haze, shading
-#: and seabed patches ramp over tens of px and fail.
+#: outside, and by at least the contrast offset. A blurred outline passes (the step is
+#: over within a few px); haze, shading and seabed patches ramp over tens of px and fail,
+#: and so do the steps that pixel noise makes where a faint glow's run happens to end.
 OUTLINE_SHARE = 0.5
 
 
@@ -227,31 +228,56 @@ def _mean3(pixels, first, step):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _outline_at(pixels, end, outward):
-    """The run end ``end`` is a sharp step, looking ``outward`` (-1 left, +1 right); False
-    where the frame's edge is too near to look."""
+def _outline_at(pixels, end, outward, step_min):
+    """The run end ``end`` is a sharp step of at least ``step_min`` gray levels, looking
+    ``outward`` (-1 left, +1 right); False where the frame's edge is too near to look."""
     cols = pixels.shape[0]
     if not 0 <= end - 8 * outward < cols or not 0 <= end + 9 * outward < cols:
         return False
     near = abs(_mean3(pixels, end, -outward) - _mean3(pixels, end + outward, outward))
     far = abs(_mean3(pixels, end - 6 * outward, -outward) - _mean3(pixels, end + 7 * outward, outward))
-    return far > 0.0 and near >= OUTLINE_SHARE * far
+    return far > 0.0 and near >= OUTLINE_SHARE * far and near >= step_min
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _has_outline(pixels, start, last):
+def _has_outline(pixels, start, last, step_min):
     """Both ends of the run ``[start, last]`` are sharp steps: the outlines of a stripe or
     a pipe's shaded half. A glow or haze band beside a sharp horizon has one."""
-    return _outline_at(pixels, start, -1) and _outline_at(pixels, last, 1)
+    return _outline_at(pixels, start, -1, step_min) and _outline_at(pixels, last, 1, step_min)
+
+
+#: With ``bars_only``, a run joins the row's run before it across a gap (longer than
+#: ``gap_max_px``) of at most this share of the joined run's length, when the joined run
+#: is a bar with an outline at both ends: a pipe's specular stripe or a patch of growth
+#: splits the pipe into pieces whose centres are off its axis, while two cables side by
+#: side lie further apart than their widths. On the field set's tuning seeds 0.2, 0.3
+#: and 0.4 gave a hit rate of 0.922, 0.925 and 0.929 (pipes 0.789, 0.800, 0.811); 0.3
+#: keeps two 5 px cables 6 px apart as two.
+JOIN_GAP_SHARE = 0.3
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok, pixels,
-          reference, bars_only, bright):
+          reference, bars_only, bright, step_min, before_start, before_last, before_kept):
+    """Keep (or not) the run ``[start, last]`` as a point after ``n`` points; with
+    ``bars_only``, first try it joined to the row's run before it, ``[before_start,
+    before_last]`` (``before_start`` -1: none), kept as the last point or not
+    (``before_kept``). Returns the new point count and the run now before the next:
+    ``(n, start, last, kept)``."""
     # Written whether kept or not, and counted only if kept: whether a noisy run is
     # kept is a coin toss that a branch would mispredict half the time.
     if n >= points.shape[0]:
-        return n
+        return n, start, last, False
+    if bars_only and before_start >= 0:
+        span = last - before_start + 1
+        if (span <= width_max and JOIN_GAP_SHARE * span >= start - before_last - 1
+                and before_start >= first_ok and last <= last_ok
+                and _background_resumes(pixels, reference, before_start, last, bright)
+                and _has_outline(pixels, before_start, last, step_min)):
+            at = n - 1 if before_kept else n
+            points[at, 0] = row
+            points[at, 1] = 0.5 * (before_start + last)
+            return at + 1, before_start, last, True
     width = last - start + 1
     kept = ((width_min <= width) & (width <= width_max) & (start >= first_ok)
             & (last <= last_ok))
@@ -259,10 +285,10 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok, 
         # Past half the width limit, bands of haze, glow and seabed shading are as wide as
         # targets; of those only targets have an outline at both ends.
         kept = _background_resumes(pixels, reference, start, last, bright) and (
-            2 * width <= width_max or _has_outline(pixels, start, last))
+            2 * width <= width_max or _has_outline(pixels, start, last, step_min))
     points[n, 0] = row
     points[n, 1] = 0.5 * (start + last)
-    return n + kept
+    return n + kept, start, last, kept
 
 
 @njit(cache=True, nogil=True)
@@ -300,6 +326,9 @@ def _scan_rows(gray, row_step, levels, shift, bars_only, bright, width_min, widt
         row = np.float32(r * row_step)
         start = -1     # the open run, possibly bridging small gaps: [start, last]
         last = -1
+        before_start = -1  # the row's run before it, and whether it was kept
+        before_last = -1
+        before_kept = False
         pixels = gray[r * row_step]
         reference = levels[r if levels.shape[0] > 1 else 0]
         # The reference shifted by the offset with saturation, in uint8 throughout so that
@@ -332,8 +361,10 @@ def _scan_rows(gray, row_step, levels, shift, bars_only, bright, width_min, widt
                 c = w * 8 + (bit >> 3)
                 if (word >> np.uint64(bit)) & one:
                     if start >= 0 and c - last - 1 > gap_max:
-                        n = _emit(points, n, row, start, last, width_min, width_max, first_ok,
-                                  last_ok, pixels, reference, bars_only, bright)
+                        n, before_start, before_last, before_kept = _emit(
+                            points, n, row, start, last, width_min, width_max, first_ok,
+                            last_ok, pixels, reference, bars_only, bright, shift, before_start,
+                            before_last, before_kept)
                         start = -1
                     if start < 0:
                         start = c
@@ -345,7 +376,8 @@ def _scan_rows(gray, row_step, levels, shift, bars_only, bright, width_min, widt
             last = padded - 1  # the row ends on target: its last run closes at the edge
         if start >= 0:
             n = _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok,
-                      pixels, reference, bars_only, bright)
+                      pixels, reference, bars_only, bright, shift, before_start, before_last,
+                      before_kept)[0]
         if n - row_first_point > row_limit:
             n = row_first_point
             bypassed += 1
@@ -387,7 +419,8 @@ def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, bar
         With ``backgrounds``: keep a run only where the row is back at least half way to
         its background a little beyond both ends (``_background_resumes``), and a run
         longer than ``width_max_px / 2`` only where both its ends are sharp steps
-        (``_has_outline``).
+        (``_has_outline``); and join a run to the one before it across a short gap
+        (``JOIN_GAP_SHARE``) where the two make such a bar.
     width_min_px, width_max_px : int
         Inclusive limits on a run's length, px.
     gap_max_px : int

@@ -59,8 +59,10 @@ class DetectorParams:
         "Longest gap bridged inside one run, px (0 = none, as in the paper)", min=0, max=64))
     bars_only: bool = field(default=True, metadata=_doc(
         "Keep a run only where the background resumes a little beyond both its ends: a bar, "
-        "not the dark (bright) side of a step edge such as a horizon; and a run over half of "
-        "width_max_px only where both its ends are sharp outlines (background mode)"))
+        "not the dark (bright) side of a step edge such as a horizon; a run over half of "
+        "width_max_px only where both its ends are sharp outlines; and runs split by a short "
+        "gap (a pipe's specular stripe) joined where together they make such a bar "
+        "(background mode)"))
     wide_targets: bool = field(default=True, metadata=_doc(
         "Put a wide target's line on its centre when its runs cover only one half (a pipe "
         "shaded from one side): the far outline is found in the line's mean cross-section"))

@@ -133,10 +133,11 @@ def test_compiled_chunk_centres_equal_their_parts_run_from_python(seed, angle, o
 
 
 def test_a_centred_pipes_own_scattered_runs_are_no_rival_line():
-    # A field-set pipe (tuning seeds, 1920x1080, patchy floor, 76 px wide at 640): its runs
+    # A field-set pipe (report seeds, 1920x1080, sand ripples, 76 px wide at 640): its runs
     # off the run-centre line vote for lines inside the pipe, which alone would leave it
-    # unreliable (margin 0.09).
-    case = field_cases(48, "tuning")[47]
+    # unreliable (margin 0.04). (The tuning seeds' pipe of this test, case 47, is one run
+    # a row since pieces split by a stripe are joined.)
+    case = field_cases(684, "report")[683]
     assert case.target == "pipe"
     gray, truth = render_scene(case.spec)
     plain = RUN_CENTRES.detect(gray, polarity=controller_polarity(truth))

@@ -136,8 +136,10 @@ def test_gap_tolerance_joins_split_runs():
     assert plain.total_points == 2 * ROWS
     assert bridged.total_points == ROWS
     assert abs(bridged.steering_x_px - 320.0) <= 0.5
-    # Unbridged, neither half is a bar: beyond its inner end lies the other half.
-    assert Detector(DetectorParams.default(gap_max_px=0)).detect(frame).total_points == 0
+    # Unbridged, neither half is a bar (beyond its inner end lies the other half), but
+    # with bars_only the two join into one bar with an outline at both ends.
+    joined = Detector(DetectorParams.default(gap_max_px=0)).detect(frame)
+    assert joined.total_points == ROWS and abs(joined.steering_x_px - 320.0) <= 0.5
 
 
 def test_the_dark_side_of_a_step_edge_is_no_line_but_a_bar_on_it_is():
@@ -166,6 +168,39 @@ def test_a_wide_run_is_kept_only_with_an_outline_at_both_ends():
         near = np.abs(d.features[:, 1] - 320) < 10 if d.total_points else np.zeros(0, bool)
         assert bool(near.sum() > ROWS / 2) is kept, (kept, d.total_points)
         assert d.reliable is kept
+
+
+def test_a_pipe_split_by_a_bright_stripe_is_one_run_on_its_centre_but_two_cables_stay_two():
+    cols = np.arange(COLS, dtype=np.float64)
+    # A 71 px dark pipe (centre 320) with an 8 px specular stripe left of its middle: the
+    # pieces are 15 and 48 px, the gap 8 px (11 % of the whole). Alone, the 48 px piece
+    # has two sharp ends (one on the stripe) and would be a point at column 331.5.
+    pipe = np.where(np.abs(cols - 320) <= 35, 90.0, 150.0)
+    pipe[300:308] = 140.0
+    # Two 5 px cables whose gap (8 px) is 44 % of what they would span joined.
+    cables = np.full(COLS, 150.0)
+    cables[[*range(300, 305), *range(313, 318)]] = 90.0
+    rng = np.random.default_rng(9)
+    for profile, centres in ((pipe, [320.0]), (cables, [302.0, 315.0])):
+        frame = np.clip(profile + rng.normal(0, 1.5, (ROWS, COLS)), 0, 255).astype(np.uint8)
+        d = Detector(DetectorParams.default()).detect(frame)
+        for centre in centres:
+            near = np.abs(d.features[:, 1] - centre) <= 1.0
+            assert near.sum() > 0.9 * ROWS, (centres, centre, d.total_points)
+        assert d.total_points <= len(centres) * ROWS + 10
+    # The stripe is wider than the bridged gaps: without the join the pipe is two runs.
+    assert DetectorParams.default().gap_max_px < 8
+
+
+def test_an_outline_is_a_step_of_at_least_the_contrast_offset():
+    from cabletrack.detector.features import _has_outline
+    # Runs [20, 59] whose ends are clean steps of 4 and of 12 gray levels.
+    for step, passes in ((4, False), (12, True)):
+        pixels = np.full(80, 150, np.uint8)
+        pixels[20:60] = 150 - step
+        # The scan's offset here: contrast_min_gray 6, whole levels (features.contrast_shift).
+        assert _has_outline(pixels, 20, 59, 6) is passes
+        assert _has_outline(pixels, 20, 59, 0)  # a step, however small, without the floor
 
 
 def test_background_threshold_survives_strong_gradient_where_paper_fails():
