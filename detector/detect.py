@@ -82,7 +82,9 @@ class Detection:
         it is the frame's mean effective threshold (mean level minus/plus the
         contrast offset), shown against the histogram.
     contrast_offset : float
-        Least difference from the running background, gray levels (0 in mean mode).
+        Least difference from the running background, gray levels (0 in mean mode), of
+        the scan that found the line: raised where a contrast retry's line was kept
+        (``DetectorParams.contrast_retry``).
     polarity_used : {"dark", "bright"}
     rows_used, rows_bypassed : int
         Scan lines (rows, and columns) kept, and dropped as noisy.
@@ -176,6 +178,7 @@ _SETTINGS_FIELDS = [
     ("background_window_px", np.int64),  # 0: the global (mean) threshold
     ("row_step", np.int64), ("width_min_px", np.int64), ("width_max_px", np.int64),
     ("gap_max_px", np.int64), ("bars_only", np.bool_), ("wide_targets", np.bool_),
+    ("contrast_retry", np.bool_),
     ("noisy_row_max_points", np.int64),  # 0: no bypass
     ("drop_edge_runs", np.bool_),
     ("row_scale", np.float64), ("fixed_scale", np.float64), ("intercept_min_px", np.float64),
@@ -199,6 +202,7 @@ _FRAME_FIELDS = [
     ("noise_sigma", np.float64),
     ("run_width_px", np.float64),  # median run width at the line with wide_targets, else 0
     ("centre_chunks", np.int64),  # a wide target's agreeing chunk centres (axis.chunk_centres)
+    ("retry_offset", np.float64),  # a contrast retry's offset (features.retry_offset), 0: none
     ("first_row", np.float64), ("first_col", np.float64),  # ends_px, in scan order
     ("last_row", np.float64), ("last_col", np.float64),
     ("threshold_ns", np.int64), ("features_ns", np.int64), ("hough_ns", np.int64),
@@ -224,7 +228,8 @@ def _settings(params: DetectorParams, tables: hough.HoughTables, angle_floor_deg
         params.contrast_min_gray, params.contrast_noise_k,
         params.background_window_px if background else 0,
         params.row_step, params.width_min_px, params.width_max_px, params.gap_max_px,
-        params.bars_only, params.wide_targets, params.noisy_row_max_points or 0, params.drop_edge_runs,
+        params.bars_only, params.wide_targets, params.contrast_retry,
+        params.noisy_row_max_points or 0, params.drop_edge_runs,
         tables.row_scale, tables.fixed_scale, tables.intercept_min_px,
         float(tables.intercept_bin_px), params.intercept_window_bins,
         REFINE_ITERATIONS if params.refine else 0, params.min_votes, params.min_vote_fraction,
@@ -435,9 +440,10 @@ def _new_frozen(cls: type, values: dict[str, Any]) -> Any:
 
 
 #: ``prior`` of ``_detect_frame``: band (0/1), slope, intercept_px, half_width_px (in the
-#: pass's frame, see ``linespace.pass_band``), contrast_gray (NaN: none) and the preferred
-#: polarity (0 none, 1 dark, 2 bright).
-_NO_PRIOR = np.array([0.0, 0.0, 0.0, 0.0, math.nan, 0.0])
+#: pass's frame, see ``linespace.pass_band``), contrast_gray (NaN: none), the preferred
+#: polarity (0 none, 1 dark, 2 bright) and the least contrast offset (gray levels; 0: none,
+#: and a contrast retry's scan when above 0).
+_NO_PRIOR = np.array([0.0, 0.0, 0.0, 0.0, math.nan, 0.0, 0.0])
 
 #: ``heatmap`` and ``cells`` of ``_detect_frame`` for a frame without the heatmap.
 _NO_HEATMAP = np.zeros((0, 0), np.int32)
@@ -447,11 +453,12 @@ _MEASURE_STATS = np.array([math.nan, math.nan])
 
 
 def _prior_vector(band: linespace.Band | None, contrast: float | None,
-                  polarity: str | None) -> np.ndarray:
-    """What ``_detect_frame`` reads of a prior (see ``Detector.detect``)."""
+                  polarity: str | None, least_offset: float = 0.0) -> np.ndarray:
+    """What ``_detect_frame`` reads of a prior (see ``Detector.detect``) and of a retry."""
     return np.array([*((1.0, *band) if band is not None else (0.0, 0.0, 0.0, 0.0)),
                      math.nan if contrast is None else float(contrast),
-                     1.0 if polarity == "dark" else 2.0 if polarity == "bright" else 0.0])
+                     1.0 if polarity == "dark" else 2.0 if polarity == "bright" else 0.0,
+                     least_offset])
 
 
 @njit(cache=True, nogil=True)
@@ -613,6 +620,8 @@ def _detect_frame(gray, polarity, prior, given_stats, heatmap, cells, record, co
             offset = s.contrast_noise_k * sigma
         if PRIOR_CONTRAST_SHARE * prior[4] > offset:
             offset = PRIOR_CONTRAST_SHARE * prior[4]
+        if prior[6] > offset:
+            offset = prior[6]
     threshold_end = monotonic_ns(s.clock_gettime, s.clock_id)
 
     if polarity != _AUTO:
@@ -640,6 +649,7 @@ def _detect_frame(gray, polarity, prior, given_stats, heatmap, cells, record, co
     slot = chosen.slot
     line = chosen.line
     n = chosen.n_points
+    dark_scan = polarity == 0 or (polarity == _AUTO and slot == 0)
     centre_chunks = 0
     if chosen.run_width_px >= axis.MIN_WIDE_RUN_PX:
         # Here rather than from Python: on most wide targets no chunk is centred, and from
@@ -647,15 +657,20 @@ def _detect_frame(gray, polarity, prior, given_stats, heatmap, cells, record, co
         # 20 us at row_step 10, as much as the rest of the Hough stage.
         centre_start = monotonic_ns(s.clock_gettime, s.clock_id)
         (first_row, _), (last_row, _) = line.ends_px
-        dark = polarity == 0 or (polarity == _AUTO and slot == 0)
         centre_chunks = axis.chunk_centres(gray, s.row_step, line.slope, line.intercept_px,
-                                           first_row, last_row, dark, chosen.run_width_px,
+                                           first_row, last_row, dark_scan, chosen.run_width_px,
                                            chunks)
         hough_ns += monotonic_ns(s.clock_gettime, s.clock_id) - centre_start
     if heatmap.size:
         linespace.gather_max(heatmap, accumulators[slot], cells)
     found_points = points[slot, :n].copy()
     voters = masks[slot, :n].copy() if line.votes >= MIN_LINE_POINTS else np.zeros(n, np.bool_)
+    retry_offset = 0.0
+    if s.contrast_retry and s.background_window_px > 0 and prior[6] == 0.0 \
+            and line.votes >= MIN_LINE_POINTS and not chosen.reliable:
+        retry_offset = features.retry_offset(gray, levels, s.row_step, points[slot], masks[slot],
+                                             n, not dark_scan)
+    s.retry_offset = retry_offset
     s.mean_level = mean_level
     s.noise_sigma = sigma
     s.run_width_px = chosen.run_width_px
@@ -737,6 +752,38 @@ class _PassResult(NamedTuple):
     line: linespace.Line | None
     angle_range_deg: tuple[float, float]
     background_ns: int  # the scan lines' backgrounds (and the transpose), made in Python
+    band: Any  # the prior's band this pass searched (linespace.pass_band), or None
+
+
+#: A contrast retry's line is kept only where it is the first scan's line: within this
+#: many degrees, and this many processing px apart across it at the frame's centre. The
+#: retry only clears away the faint clutter that made the first line's rivals.
+RETRY_SAME_ANGLE_DEG = 2.0
+RETRY_SAME_OFFSET_PX = 8.0
+#: ... and covers at least this share of the scan lines it crosses (``min_vote_fraction``
+#: asks 0.3 of any line): a retry has taken evidence away, so what remains must be a long
+#: line. The 11 retried lines that became hits on the field set's tuning seeds covered
+#: 0.56-1.18; a wall line of the real frame ``TonehavenE_frame1380.jpg``, beside the
+#: labelled stripe, covered 0.41 (this limit was set after seeing that frame).
+RETRY_MIN_VOTE_FRACTION = 0.5
+
+
+def _run_pass(frame: np.ndarray, code: int, axis: str, ws: "_Workspace", band: Any,
+              prior_vector: np.ndarray, stats: np.ndarray, heatmap: np.ndarray,
+              cells: np.ndarray, scale: linespace.FrameScale) -> _PassResult:
+    """One pass's kernel on ``frame`` (the column pass on its transpose), its wide target
+    centred and its line and points in input px."""
+    prepare_start = time.perf_counter_ns()
+    scanned = ws.prepare(frame, axis)
+    prepare_ns = time.perf_counter_ns() - prepare_start
+    histogram, points, mask = _detect_frame(scanned, code, prior_vector, stats, heatmap, cells,
+                                            *ws.kernel_args)
+    r = ws.centred(scanned, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)),
+                   points, mask)
+    line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
+        if r.votes >= MIN_LINE_POINTS else None
+    return _PassResult(axis, r, histogram, linespace.input_points(axis, points, scale), mask,
+                       line, ws.angle_range_deg, prepare_ns, band)
 
 
 def processing_shape(params: DetectorParams, rows: int, cols: int) -> tuple[int, int]:
@@ -891,8 +938,14 @@ class Detector:
         # run leaves its angles at 0.
         heatmap = np.zeros(geometry.line_space.shape, np.int32) if with_accumulator else None
         passes = self._run_passes(frame, code, prior, geometry, heatmap)
-        chosen, rival = _choose(passes, params.intercept_window_bins * params.intercept_bin_px
-                                * scale.col_px, scale.input_shape)
+        same_line_px = params.intercept_window_bins * params.intercept_bin_px * scale.col_px
+        chosen, rival = _choose(passes, same_line_px, scale.input_shape)
+        if chosen.line is not None and not chosen.fields.reliable \
+                and chosen.fields.retry_offset > chosen.fields.contrast_offset:
+            retried = self._retry(frame, code, prior, geometry, chosen)
+            if retried is not None:
+                passes = [retried if p is chosen else p for p in passes]
+                chosen, rival = _choose(passes, same_line_px, scale.input_shape)
         detection = self._report(params, polarity, code, passes, chosen, rival, geometry,
                                  heatmap)
         r = passes[0].fields
@@ -944,25 +997,51 @@ class Detector:
         stats = _MEASURE_STATS
         out = []
         for axis, ws, band in runs:
-            prepare_start = time.perf_counter_ns()
-            scanned = ws.prepare(frame, axis)
-            prepare_ns = time.perf_counter_ns() - prepare_start
             prior_vector = _NO_PRIOR if band is None and contrast is None and preferred is None \
                 else _prior_vector(band, contrast, preferred)
-            histogram, points, mask = _detect_frame(
-                scanned, code, prior_vector, stats, heatmap,
-                _NO_HEATMAP if cells is None else cells[axis], *ws.kernel_args)
-            r = ws.centred(scanned, _frame_fields(_FRAME_LAYOUT.unpack_from(ws.record_bytes)),
-                           points, mask)
-            line = linespace.input_line(axis, r.slope, r.intercept_px, scale) \
-                if r.votes >= MIN_LINE_POINTS else None
-            out.append(_PassResult(axis, r, histogram, linespace.input_points(axis, points, scale),
-                                   mask, line, ws.angle_range_deg, prepare_ns))
+            result = _run_pass(frame, code, axis, ws, band, prior_vector, stats, heatmap,
+                               _NO_HEATMAP if cells is None else cells[axis], scale)
+            out.append(result)
+            r = result.fields
             if band is None and r.reliable and \
-                    abs(_pass_angle_deg(out[-1])) <= linespace.PASS_HALF_RANGE_DEG - EARLY_EXIT_MARGIN_DEG:
+                    abs(_pass_angle_deg(result)) <= linespace.PASS_HALF_RANGE_DEG - EARLY_EXIT_MARGIN_DEG:
                 break  # a reliable line well inside the row pass: the vehicle's line, found
             stats = np.array([r.mean_level, r.noise_sigma])
         return out
+
+    @staticmethod
+    def _retry(frame: np.ndarray, code: int, prior: Any, geometry: _Geometry,
+               chosen: _PassResult) -> _PassResult | None:
+        """The chosen pass scanned again at its contrast retry's offset
+        (``features.retry_offset``), or None where that scan's line is not reliable or not
+        the same line (``RETRY_SAME_ANGLE_DEG``, ``RETRY_SAME_OFFSET_PX``).
+
+        Only the chosen pass is retried, so that the retry can confirm the frame's line but
+        never pick another: a deeper wall line beside a faint stripe stays unreliable. The
+        heatmap stays the first scan's.
+        """
+        r = chosen.fields
+        ws = dict(geometry.workspaces)[chosen.axis]
+        contrast = getattr(prior, "contrast_gray", None) if prior is not None else None
+        # With "auto", only the chosen polarity (its slot's) is scanned again.
+        retried = _run_pass(frame, r.slot if code == _AUTO else code, chosen.axis, ws, chosen.band,
+                            _prior_vector(chosen.band, contrast, None, r.retry_offset),
+                            np.array([r.mean_level, r.noise_sigma]), _NO_HEATMAP, _NO_HEATMAP,
+                            geometry.scale)
+        line, first = retried.line, chosen.line
+        if not retried.fields.reliable or line is None \
+                or retried.fields.vote_fraction < RETRY_MIN_VOTE_FRACTION or \
+                abs(linespace.angle_difference_deg(line.angle_deg, first.angle_deg)) \
+                > RETRY_SAME_ANGLE_DEG:
+            return None
+        shape = geometry.scale.input_shape
+        apart = abs(linespace.cross_track_px(line, shape) - linespace.cross_track_px(first, shape))
+        if apart > RETRY_SAME_OFFSET_PX * geometry.scale.col_px:
+            return None
+        # The slot names the polarity for "auto" (see ``_report``); the retry's one scan
+        # was in slot 0.
+        return retried._replace(fields=retried.fields._replace(slot=r.slot),
+                                histogram=chosen.histogram)
 
     def _report(self, params: DetectorParams, polarity: str, code: int,
                 passes: list[_PassResult], chosen: _PassResult,
@@ -1008,7 +1087,7 @@ class Detector:
         if code == _AUTO:
             polarity = SLOT_POLARITIES[r.slot]
         axes = _EMPTY_AXES if heatmap is None else geometry.line_space.axes
-        mean_level, contrast_offset = first.mean_level, first.contrast_offset
+        mean_level, contrast_offset = first.mean_level, chosen.fields.contrast_offset
         return _new_frozen(Detection, {
             "found": position["angle_deg"] is not None, "reliable": reliable, **position,
             "total_points": len(features_all),

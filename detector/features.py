@@ -454,6 +454,80 @@ def scan_rows(gray, row_step, sign, threshold, backgrounds, contrast_offset, bar
                       drop_edge_runs, points)
 
 
+#: The contrast retry (``DetectorParams.contrast_retry``): the raised offset is this share of
+#: this quantile of the points' depths, ...
+RETRY_DEPTH_SHARE = 0.5
+RETRY_DEPTH_QUANTILE = 0.95
+#: ... and there is a retry only where the line's voters are at least this many times as
+#: deep as the frame's points (median against median): a line standing out from faint
+#: texture, not one structure among others as deep. Tuning seeds, against the default
+#: before the retry: (0.95, 0.5) and (0.99, 0.5) without the stand-out test 0.925 ->
+#: 0.956; but three real pool frames became reliable on wall lines.
+RETRY_STANDOUT = 1.5
+
+
+@njit(cache=True, nogil=True)
+def retry_offset(gray, levels, row_step, points, voters, n, bright):
+    """The contrast offset of a retry, gray levels; 0.0 for none.
+
+    A point's depth is how far the mean of the 3 px around it lies on the target's side
+    of its line's background, in whole gray levels (0 to 255).
+
+    Parameters
+    ----------
+    gray : (rows, cols) uint8 array
+        The scanned frame.
+    levels : (ceil(rows / row_step), cols) uint8 array
+        Each scanned line's running background.
+    row_step : int
+    points : (capacity, 2) float32 array
+        The scan's ``(row, col)`` points; the first ``n`` are read.
+    voters : (capacity,) bool array
+        The line's voters among them.
+    n : int
+    bright : bool
+
+    Returns
+    -------
+    float
+        ``RETRY_DEPTH_SHARE`` of the ``RETRY_DEPTH_QUANTILE`` depth where the voters'
+        median depth is at least ``RETRY_STANDOUT`` times the points', else 0.0.
+    """
+    cols = gray.shape[1]
+    every = np.zeros(256, np.int32)
+    voting = np.zeros(256, np.int32)
+    n_voters = 0
+    for k in range(n):
+        r = int(points[k, 0])
+        c = min(max(int(points[k, 1] + 0.5), 1), cols - 2)
+        pixels = gray[r]
+        mean3 = (np.int32(pixels[c - 1]) + np.int32(pixels[c]) + np.int32(pixels[c + 1])) / 3.0
+        depth = np.float64(levels[r // row_step, c]) - mean3
+        if bright:
+            depth = -depth
+        level = min(max(int(depth + 0.5), 0), 255)
+        every[level] += 1
+        if voters[k]:
+            voting[level] += 1
+            n_voters += 1
+    if n_voters == 0:
+        return 0.0
+    if _quantile_level(voting, n_voters, 0.5) < RETRY_STANDOUT * _quantile_level(every, n, 0.5):
+        return 0.0
+    return RETRY_DEPTH_SHARE * _quantile_level(every, n, RETRY_DEPTH_QUANTILE)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _quantile_level(histogram, total, q):
+    """The least level with at least ``q`` of ``total`` counts at or below it."""
+    below = 0
+    for level in range(histogram.shape[0]):
+        below += histogram[level]
+        if below >= q * total:
+            return level
+    return histogram.shape[0] - 1
+
+
 def scan_line_backgrounds(lines_across: np.ndarray, window: int, total: np.ndarray,
                           means: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Running background of scan lines: the mean of a ``window``-px long window centred on

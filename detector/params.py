@@ -66,6 +66,11 @@ class DetectorParams:
     wide_targets: bool = field(default=True, metadata=_doc(
         "Put a wide target's line on its centre when its runs cover only one half (a pipe "
         "shaded from one side): the far outline is found in the line's mean cross-section"))
+    contrast_retry: bool = field(default=True, metadata=_doc(
+        "Scan an unreliable frame again with the contrast offset raised to half the depth of "
+        "its deepest runs, and keep the new line where it is the same line, now reliable, and "
+        "its points stood out from the rest: faint texture (ripples) no longer hides a target "
+        "(background mode)"))
     drop_edge_runs: bool = field(default=True, metadata=_doc(
         "Ignore runs that touch the left or right frame edge (cut off, so off-centre)"))
     noisy_row_max_points: int | None = field(default=12, metadata=_doc(
@@ -121,7 +126,7 @@ class DetectorParams:
         """
         base = dict(
             polarity="dark", threshold_mode="mean", threshold_rows="all",
-            gap_max_px=0, bars_only=False, wide_targets=False, drop_edge_runs=False, noisy_row_max_points=6, row_step=1,
+            gap_max_px=0, bars_only=False, wide_targets=False, contrast_retry=False, drop_edge_runs=False, noisy_row_max_points=6, row_step=1,
             processing_width_px=None, angle_max_deg=25.0, angle_step_deg=1.0, intercept_bin_px=8,
             intercept_window_bins=1, refine=False,
             min_votes=12, min_vote_fraction=0.0, min_peak_margin=0.0, min_line_score=0.0,

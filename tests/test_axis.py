@@ -137,11 +137,14 @@ def test_a_centred_pipes_own_scattered_runs_are_no_rival_line():
     # off the run-centre line vote for lines inside the pipe, which alone would leave it
     # unreliable (margin 0.04). (The tuning seeds' pipe of this test, case 47, is one run
     # a row since pieces split by a stripe are joined.)
+    # Without the contrast retry, which can clear such rivals too.
     case = field_cases(684, "report")[683]
     assert case.target == "pipe"
     gray, truth = render_scene(case.spec)
-    plain = RUN_CENTRES.detect(gray, polarity=controller_polarity(truth))
+    plain = Detector(DetectorParams.default(wide_targets=False, contrast_retry=False)).detect(
+        gray, polarity=controller_polarity(truth))
     assert not next(c for c in plain.reliability_checks if c["name"] == "peak_margin")["passed"]
-    centred = CENTRED.detect(gray, polarity=controller_polarity(truth))
+    centred = Detector(DetectorParams.default(contrast_retry=False)).detect(
+        gray, polarity=controller_polarity(truth))
     assert centred.reliable, centred.unreliable_reason
     assert line_error_px(centred, truth) <= 0.02 * gray.shape[1]

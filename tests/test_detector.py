@@ -15,6 +15,9 @@ from hypothesis import strategies as st
 from cabletrack.detector import Detector, DetectorParams
 from cabletrack.detector.detect import MIN_LINE_POINTS, Detection
 from cabletrack.detector.linespace import gather_max
+from cabletrack.detector.sampling import field_cases
+from cabletrack.detector.scene import render_scene
+from cabletrack.detector.scoring import controller_polarity, score_field_frame
 
 ROWS, COLS = 480, 640
 
@@ -201,6 +204,42 @@ def test_an_outline_is_a_step_of_at_least_the_contrast_offset():
         # The scan's offset here: contrast_min_gray 6, whole levels (features.contrast_shift).
         assert _has_outline(pixels, 20, 59, 6) is passes
         assert _has_outline(pixels, 20, 59, 0)  # a step, however small, without the floor
+
+
+def test_a_contrast_retry_clears_faint_ripples_off_a_cable():
+    # A field-set cable over sand ripples (report seeds, 640x480): the ripples' runs make
+    # lines nearly as strong as the cable's (margin 0.05) until the frame is scanned again
+    # at half the depth of its deepest runs.
+    case = field_cases(25, "report")[24]
+    assert (case.background, case.target) == ("ripples", "cable")
+    gray, truth = render_scene(case.spec)
+    polarity = controller_polarity(truth)
+    first = Detector(DetectorParams.default(contrast_retry=False)).detect(gray, polarity=polarity)
+    assert not first.reliable
+    d = Detector(DetectorParams.default()).detect(gray, polarity=polarity)
+    assert d.reliable and d.contrast_offset > first.contrast_offset
+    assert d.total_points < first.total_points
+    assert score_field_frame(Detector(DetectorParams.default()), gray, truth, "t", {}).segment_hit
+    assert DetectorParams.paper().contrast_retry is False
+
+
+def test_retry_offset_needs_a_line_that_stands_out_in_depth():
+    from cabletrack.detector.features import RETRY_DEPTH_SHARE, retry_offset
+    gray = np.full((40, 64), 150, np.uint8)
+    levels = np.full((40, 64), 150, np.uint8)
+    points = np.zeros((200, 2), np.float32)
+    voters = np.zeros(200, np.bool_)
+    for k in range(40):  # a line 40 deep at column 10, and faint texture 8 deep
+        gray[k, 9:12] = 110
+        gray[k, 40:43] = 142
+        points[2 * k] = (k, 10.0)
+        points[2 * k + 1] = (k, 41.0)
+        voters[2 * k] = True
+    assert retry_offset(gray, levels, 1, points, voters, 80, False) == RETRY_DEPTH_SHARE * 40
+    # The texture's line: its voters are no deeper than the frame's points. No retry.
+    assert retry_offset(gray, levels, 1, points, ~voters, 80, False) == 0.0
+    # Bright targets count depth upwards.
+    assert retry_offset(255 - gray, 255 - levels, 1, points, voters, 80, True) == RETRY_DEPTH_SHARE * 40
 
 
 def test_background_threshold_survives_strong_gradient_where_paper_fails():

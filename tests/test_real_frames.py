@@ -34,7 +34,6 @@ KNOWN_MISSES = {
     "TonehavenE_frame300.jpg": "tile grout splits the wide stripe: line score 0.19 < 0.20",
     "TonehavenE_frame360.jpg": "a near-horizontal wall line outscores the inclined stripe, and is "
                                "itself unreliable: line score 0.17",
-    "TonehavenE_frame720.jpg": "two near-horizontal stripes: rival line (margin 0.26)",
     "TonehavenE_frame1380.jpg": "a wall line is found instead of the widening stripe, with a "
                                 "rival (margin 0.28)",
 }
@@ -62,6 +61,16 @@ def _gray(label_file: str) -> np.ndarray:
     return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
 
 
+def _found_right(d, row: dict[str, str], gray: np.ndarray) -> bool:
+    """The detected line matches the label: angle and the labelled point's distance."""
+    # The labels: +-5-10 px on thin targets, +-20-40 px on wide ones (at 1920 px across).
+    tolerance_px = max(20.0, 0.025 * gray.shape[1])
+    return (_angle_error_deg(d.angle_deg, float(row["angle_from_vertical_deg"]))
+            <= ANGLE_TOLERANCE_DEG
+            and _distance_from_line_px(d, float(row["point_row"]), float(row["point_col"]))
+            <= tolerance_px)
+
+
 def _distance_from_line_px(d, row: float, col: float) -> float:
     """Perpendicular distance of ``(row, col)`` from the detected line, px."""
     rows, cols = d.frame_shape
@@ -87,12 +96,17 @@ def test_default_preset_finds_the_labelled_line_at_native_resolution(row):
     d = Detector(DetectorParams.default()).detect(gray, polarity=row["polarity"])
     assert d.frame_shape == gray.shape and d.processing_shape[1] == min(gray.shape[1], 640)
     assert d.reliable, d.unreliable_reason
-    assert _angle_error_deg(d.angle_deg, float(row["angle_from_vertical_deg"])) \
-        <= ANGLE_TOLERANCE_DEG, d.angle_deg
-    # The labels: +-5-10 px on thin targets, +-20-40 px on wide ones (at 1920 px across).
-    tolerance_px = max(20.0, 0.025 * gray.shape[1])
-    assert _distance_from_line_px(d, float(row["point_row"]), float(row["point_col"])) \
-        <= tolerance_px
+    assert _found_right(d, row, gray), (d.angle_deg, d.cross_track_px)
+
+
+@pytest.mark.parametrize("row", _line_labels(), ids=lambda row: row["file"])
+def test_no_labelled_frame_is_reliable_on_another_line(row):
+    # A miss must be an unreliable frame, which the controller ignores, never a reliable
+    # line elsewhere (a wall line beside the stripe), which it would steer on. Without
+    # the contrast retry's vote-fraction floor, TonehavenE_frame1380.jpg was.
+    gray = _gray(row["file"])
+    d = Detector(DetectorParams.default()).detect(gray, polarity=row["polarity"])
+    assert not d.reliable or _found_right(d, row, gray), (d.angle_deg, d.cross_track_px)
 
 
 def test_the_negative_frame_is_not_reliable():

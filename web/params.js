@@ -8,7 +8,8 @@ const DEBOUNCE_MS = 200;
 const GROUPS = [
   ["Frame", ["processing_width_px"]],
   ["Features", ["polarity", "threshold_mode", "threshold_rows", "background_window_px", "contrast_min_gray",
-    "contrast_noise_k", "width_min_px", "width_max_px", "gap_max_px", "bars_only", "wide_targets", "drop_edge_runs",
+    "contrast_noise_k", "width_min_px", "width_max_px", "gap_max_px", "bars_only", "wide_targets", "contrast_retry",
+    "drop_edge_runs",
     "noisy_row_max_points", "row_step"]],
   ["Hough", ["angle_max_deg", "angle_step_deg", "intercept_bin_px", "intercept_window_bins", "refine"]],
   ["Reliability", ["min_votes", "min_vote_fraction", "min_peak_margin", "min_line_score"]],

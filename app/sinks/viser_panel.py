@@ -54,7 +54,8 @@ log = logging.getLogger("cabletrack.viser")
 
 FOLDERS: dict[str, tuple[str, ...]] = {
     "Features": ("polarity", "threshold_mode", "threshold_rows", "background_window_px", "contrast_min_gray",
-                 "contrast_noise_k", "width_min_px", "width_max_px", "gap_max_px", "bars_only", "wide_targets", "drop_edge_runs",
+                 "contrast_noise_k", "width_min_px", "width_max_px", "gap_max_px", "bars_only", "wide_targets", "contrast_retry",
+                 "drop_edge_runs",
                  "noisy_row_max_points", "row_step", "processing_width_px"),
     "Hough": ("angle_max_deg", "angle_step_deg", "intercept_bin_px", "intercept_window_bins", "refine"),
     "Reliability": ("min_votes", "min_vote_fraction", "min_peak_margin", "min_line_score"),
