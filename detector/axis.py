@@ -28,8 +28,11 @@ from numba import njit
 CHUNKS = 4
 #: A chunk holds at least this many scanned rows.
 MIN_CHUNK_ROWS = 3
-#: A run narrower than this (median over rows, px) is a thin target: left as it is.
-MIN_WIDE_RUN_PX = 12
+#: A run narrower than this (median over rows, px) is a thin target: left as it is. (12
+#: until the far outline became the steepest step: then a 12.5 px ripple band above a
+#: horizon in the issue-2 set's negatives was centred and judged reliable; 14 keeps the
+#: tuning seeds' pipes as they were at 12.)
+MIN_WIDE_RUN_PX = 14
 #: A run end's ramp is the distance between where the cross-section is 75 % and 25 % of
 #: the way from the target's extreme to the background. A fading half's ramp is at least
 #: this long, px, ...
@@ -47,14 +50,14 @@ MIN_WIDTH_PER_RUN = 1.3
 #: and 5, 3 was best on the first 72 tuning-seed pipes: a farther background window takes in
 #: other structure.
 REACH_PER_RUN = 3
-#: The far outline: the outermost sample that differs from the background beyond it
-#: by this fraction of the target's depth (and by at least ``NOISE_K`` noise sigmas).
-OUTLINE_FRACTION = 0.15
+#: The far outline: the steepest change over 4 px on the fading side, between
+#: ``MIN_WIDTH_PER_RUN`` and ``MAX_WIDTH_PER_RUN`` run widths from the sharp outline, of
+#: at least this fraction of the target's depth and ``NOISE_K`` noise sigmas. The lit half
+#: of a pipe in natural light often ends on a step of a few gray levels only, which the
+#: rule before (the outermost sample off the background by 0.15 of the depth, then a step
+#: of 0.6 of that there) missed: tuning-seed pipes 0.817 -> 0.856.
+OUTLINE_STEP_FRACTION = 0.09
 NOISE_K = 4.0
-#: The outline is a step: the mean level changes by at least this share of the outline
-#: threshold between the ``OUTLINE_STEP_PX`` samples inside it and those outside.
-OUTLINE_STEP_SHARE = 0.6
-OUTLINE_STEP_PX = 4
 #: A correction is at most this many degrees of rotation; more is clutter, not a pipe.
 MAX_TURN_DEG = 4.0
 
@@ -214,28 +217,6 @@ def _crossing(profile, start, step, level):
 
 
 @njit(cache=True, nogil=True)
-def _step_across(profile, last, step):
-    """|mean of the ``OUTLINE_STEP_PX`` samples ending at ``last`` - mean of those just
-    beyond it| in direction ``step``: a pipe's outline is a step, while a background
-    that merely slopes away changes little over a few px."""
-    inside = 0.0
-    outside = 0.0
-    n_inside = 0
-    n_outside = 0
-    for j in range(OUTLINE_STEP_PX):
-        i, o = last - step * j, last + step * (j + 1)
-        if 0 <= i < profile.shape[0] and not math.isnan(profile[i]):
-            inside += profile[i]
-            n_inside += 1
-        if 0 <= o < profile.shape[0] and not math.isnan(profile[o]):
-            outside += profile[o]
-            n_outside += 1
-    if n_inside == 0 or n_outside == 0:
-        return 0.0
-    return abs(inside / n_inside - outside / n_outside)
-
-
-@njit(cache=True, nogil=True)
 def chunk_centre(profile, run_width_px):
     """The target's centre in one chunk's cross-section, where one side fades.
 
@@ -297,26 +278,29 @@ def chunk_centre(profile, run_width_px):
         return np.nan, np.nan, 0
     step = -1 if fading == 0 else 1
     background = low_background if fading == 0 else high_background
-    threshold = max(OUTLINE_FRACTION * (top - background), NOISE_K * sigma)
-    # The outermost sample off the background, short of the background's own window.
-    outline = np.nan
-    quarter = int(quarters[fading])
-    inner, outer = (edge, quarter) if fading == 0 else (quarter, size - edge - 1)
-    for i in range(inner, outer + 1):
-        if abs(profile[i] - background) >= threshold:
-            if math.isnan(outline) or (i - outline) * step > 0:
-                outline = i + 0.5 * step
-    if math.isnan(outline):
-        return np.nan, np.nan, 0
     near = halves[sharp]
     run = abs(halves[fading] - near)
-    width = abs(outline - near)
-    # A target still off the background this near the background's own window runs on
-    # beyond the profile (a widening wedge, the next stripe): no outline in sight.
-    in_sight = edge <= outline <= size - 1 - edge
-    if not in_sight or not MIN_WIDTH_PER_RUN * run <= width <= MAX_WIDTH_PER_RUN * run + 2.0 \
-            or _step_across(profile, int(outline - 0.5 * step), step) < OUTLINE_STEP_SHARE * threshold:
+    # The far outline: the steepest step on the fading side within the widths a cylinder's
+    # fading half can have, short of the background's own window.
+    quarter = int(quarters[fading])
+    lo = near + step * MIN_WIDTH_PER_RUN * run
+    hi = near + step * (MAX_WIDTH_PER_RUN * run + 2.0)
+    first, last = (int(math.ceil(min(lo, hi))), int(math.floor(max(lo, hi))))
+    first = max(first, edge + 2)
+    last = min(last, size - edge - 3)
+    outline = np.nan
+    steepest = 0.0
+    for i in range(first, last + 1):
+        if (i - quarter) * step < 0:
+            continue
+        change = abs(profile[i + 2] - profile[i - 2])
+        if change > steepest:
+            steepest = change
+            outline = float(i)
+    if math.isnan(outline) or steepest < max(NOISE_K * sigma,
+                                             OUTLINE_STEP_FRACTION * (top - background)):
         return np.nan, np.nan, 0
+    width = abs(outline - near)
     return 0.5 * (near + outline) - line, width, 1 if fading == 1 else -1
 
 
