@@ -281,18 +281,21 @@ def chunk_centre(profile, run_width_px):
     near = halves[sharp]
     run = abs(halves[fading] - near)
     # The far outline: the steepest step on the fading side within the widths a cylinder's
-    # fading half can have, short of the background's own window.
+    # fading half can have.
     quarter = int(quarters[fading])
     lo = near + step * MIN_WIDTH_PER_RUN * run
     hi = near + step * (MAX_WIDTH_PER_RUN * run + 2.0)
     first, last = (int(math.ceil(min(lo, hi))), int(math.floor(max(lo, hi))))
+    # 2 px short of the background's own window, and beyond the ramp's quarter crossing.
     first = max(first, edge + 2)
     last = min(last, size - edge - 3)
+    if step == 1:
+        first = max(first, quarter)
+    else:
+        last = min(last, quarter)
     outline = np.nan
     steepest = 0.0
     for i in range(first, last + 1):
-        if (i - quarter) * step < 0:
-            continue
         change = abs(profile[i + 2] - profile[i - 2])
         if change > steepest:
             steepest = change
@@ -383,25 +386,3 @@ def fit_centres(slope: float, intercept_px: float, chunks: np.ndarray) -> Centre
             turn = 0.0
     return CentredLine(slope + float(turn), intercept_px + offset, float(np.median(widths)),
                        chunks.shape[1])
-
-
-def centre_wide_target(frame: np.ndarray, row_step: int, slope: float, intercept_px: float,
-                       first_row: float, last_row: float, dark: bool,
-                       run_width_px: float) -> CentredLine | None:
-    """The centre line of a wide target that is a run on one half only.
-
-    Parameters
-    ----------
-    frame, row_step, slope, intercept_px, first_row, last_row, dark, run_width_px
-        As for ``chunk_centres``.
-
-    Returns
-    -------
-    CentredLine or None
-        None when the target is thin, both its run ends are sharp, or its outlines are
-        not found in at least two chunks that agree on the fading side.
-    """
-    chunks = np.empty((3, CHUNKS))
-    n = chunk_centres(frame, row_step, slope, intercept_px, first_row, last_row, dark,
-                      run_width_px, chunks)
-    return fit_centres(slope, intercept_px, chunks[:, :n]) if n else None

@@ -1028,15 +1028,11 @@ class Detector:
                             _prior_vector(chosen.band, contrast, None, r.retry_offset),
                             np.array([r.mean_level, r.noise_sigma]), _NO_HEATMAP, _NO_HEATMAP,
                             geometry.scale)
-        line, first = retried.line, chosen.line
-        if not retried.fields.reliable or line is None \
-                or retried.fields.vote_fraction < RETRY_MIN_VOTE_FRACTION or \
-                abs(linespace.angle_difference_deg(line.angle_deg, first.angle_deg)) \
-                > RETRY_SAME_ANGLE_DEG:
-            return None
-        shape = geometry.scale.input_shape
-        apart = abs(linespace.cross_track_px(line, shape) - linespace.cross_track_px(first, shape))
-        if apart > RETRY_SAME_OFFSET_PX * geometry.scale.col_px:
+        if not retried.fields.reliable or retried.line is None \
+                or retried.fields.vote_fraction < RETRY_MIN_VOTE_FRACTION \
+                or not linespace.same_line(retried.line, chosen.line, geometry.scale.input_shape,
+                                           RETRY_SAME_ANGLE_DEG,
+                                           RETRY_SAME_OFFSET_PX * geometry.scale.col_px):
             return None
         # The slot names the polarity for "auto" (see ``_report``); the retry's one scan
         # was in slot 0.
@@ -1135,10 +1131,7 @@ def _choose(passes: list[_PassResult], same_line_px: float,
     if not rivals:
         return chosen, None
     other = rivals[0]
-    difference = abs(linespace.angle_difference_deg(other.line.angle_deg, chosen.line.angle_deg))
-    same = (difference <= SAME_LINE_ANGLE_DEG
-            and abs(linespace.cross_track_px(other.line, shape)
-                    - linespace.cross_track_px(chosen.line, shape)) <= same_line_px)
+    same = linespace.same_line(other.line, chosen.line, shape, SAME_LINE_ANGLE_DEG, same_line_px)
     return chosen, None if same else other
 
 

@@ -264,8 +264,6 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok, 
     before_last]`` (``before_start`` -1: none), kept as the last point or not
     (``before_kept``). Returns the new point count and the run now before the next:
     ``(n, start, last, kept)``."""
-    # Written whether kept or not, and counted only if kept: whether a noisy run is
-    # kept is a coin toss that a branch would mispredict half the time.
     if n >= points.shape[0]:
         return n, start, last, False
     if bars_only and before_start >= 0:
@@ -286,6 +284,8 @@ def _emit(points, n, row, start, last, width_min, width_max, first_ok, last_ok, 
         # targets; of those only targets have an outline at both ends.
         kept = _background_resumes(pixels, reference, start, last, bright) and (
             2 * width <= width_max or _has_outline(pixels, start, last, step_min))
+    # Written whether kept or not, and counted only if kept: whether a noisy run is
+    # kept is a coin toss that a branch would mispredict half the time.
     points[n, 0] = row
     points[n, 1] = 0.5 * (start + last)
     return n + kept, start, last, kept
@@ -500,9 +500,7 @@ def retry_offset(gray, levels, row_step, points, voters, n, bright):
     for k in range(n):
         r = int(points[k, 0])
         c = min(max(int(points[k, 1] + 0.5), 1), cols - 2)
-        pixels = gray[r]
-        mean3 = (np.int32(pixels[c - 1]) + np.int32(pixels[c]) + np.int32(pixels[c + 1])) / 3.0
-        depth = np.float64(levels[r // row_step, c]) - mean3
+        depth = np.float64(levels[r // row_step, c]) - _mean3(gray[r], c - 1, 1)
         if bright:
             depth = -depth
         level = min(max(int(depth + 0.5), 0), 255)

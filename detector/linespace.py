@@ -187,6 +187,14 @@ def cross_track_px(line: Line, shape: tuple[int, int]) -> float:
     return (col - shape[1] / 2) * math.cos(a) - (row - shape[0] / 2) * math.sin(a)
 
 
+def same_line(a: Line, b: Line, shape: tuple[int, int], angle_tolerance_deg: float,
+              offset_tolerance_px: float) -> bool:
+    """``a`` and ``b`` are one line: within ``angle_tolerance_deg`` and, in cross-track offset
+    from the centre of a ``shape`` frame, within ``offset_tolerance_px``."""
+    return (abs(angle_difference_deg(a.angle_deg, b.angle_deg)) <= angle_tolerance_deg
+            and abs(cross_track_px(a, shape) - cross_track_px(b, shape)) <= offset_tolerance_px)
+
+
 def steering_x_px(line: Line, shape: tuple[int, int]) -> float | None:
     """The column where ``line`` crosses row ``rows / 2``, or None outside the frame."""
     if line.slope is None:

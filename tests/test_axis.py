@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from cabletrack.detector import Detector, DetectorParams
 from cabletrack.detector import axis
-from cabletrack.detector.axis import centre_wide_target, median_run_width_px
+from cabletrack.detector.axis import median_run_width_px
 from cabletrack.detector.sampling import field_cases
 from cabletrack.detector.scene import SceneSpec, render_scene
 from cabletrack.detector.scoring import controller_polarity
@@ -92,10 +92,21 @@ def test_any_line_on_any_frame_gives_a_centre_or_none_and_never_fails(
     width = median_run_width_px(frame, levels, row_step, per_line, slope, intercept, *rows_span,
                                 1 if dark else -1, shift)
     assert width == 0 or 1 <= width <= cols
-    result = centre_wide_target(frame, row_step, slope, intercept, *rows_span, dark, max(width, 12.0))
+    result = centre_wide_target(frame, row_step, slope, intercept, *rows_span, dark,
+                                max(width, float(axis.MIN_WIDE_RUN_PX)))
     if result is not None:
         assert math.isfinite(result.slope) and math.isfinite(result.intercept_px)
         assert result.width_px > 0 and result.chunks >= 2
+
+
+def centre_wide_target(frame, row_step, slope, intercept, first_row, last_row, dark,
+                       run_width_px):
+    """The centre line as the detector makes it: ``axis.chunk_centres`` (in its kernel),
+    then ``axis.fit_centres`` (``_Workspace.centred``); None where no chunks were centred."""
+    chunks = np.empty((3, axis.CHUNKS))
+    n = axis.chunk_centres(frame, row_step, slope, intercept, first_row, last_row, dark,
+                           run_width_px, chunks)
+    return axis.fit_centres(slope, intercept, chunks[:, :n]) if n else None
 
 
 def reference_chunk_centres(frame, row_step, slope, intercept, first_row, last_row, dark,
