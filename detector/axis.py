@@ -55,7 +55,10 @@ REACH_PER_RUN = 3
 #: at least this fraction of the target's depth and ``NOISE_K`` noise sigmas. The lit half
 #: of a pipe in natural light often ends on a step of a few gray levels only, which the
 #: rule before (the outermost sample off the background by 0.15 of the depth, then a step
-#: of 0.6 of that there) missed: tuning-seed pipes 0.817 -> 0.856.
+#: of 0.6 of that there) missed: tuning-seed pipes 0.817 -> 0.856. A step back towards
+#: the target's side (a lit half brighter than the background climbing back to it) wins
+#: over any step away from it, which is then the fall inside the pipe onto its lit half:
+#: tuning-seed pipes 0.856 -> 0.911.
 OUTLINE_STEP_FRACTION = 0.09
 NOISE_K = 4.0
 #: A correction is at most this many degrees of rotation; more is clutter, not a pipe.
@@ -281,7 +284,7 @@ def chunk_centre(profile, run_width_px):
     near = halves[sharp]
     run = abs(halves[fading] - near)
     # The far outline: the steepest step on the fading side within the widths a cylinder's
-    # fading half can have.
+    # fading half can have (see OUTLINE_STEP_FRACTION).
     quarter = int(quarters[fading])
     lo = near + step * MIN_WIDTH_PER_RUN * run
     hi = near + step * (MAX_WIDTH_PER_RUN * run + 2.0)
@@ -293,15 +296,23 @@ def chunk_centre(profile, run_width_px):
         first = max(first, quarter)
     else:
         last = min(last, quarter)
-    outline = np.nan
-    steepest = 0.0
+    least_step = max(NOISE_K * sigma, OUTLINE_STEP_FRACTION * (top - background))
+    # Outward, the fading half falls towards the background (a step down, target high);
+    # a lit half brighter than the background climbs back to it at the outline (a step
+    # up). Where there is a step up, the steepest down is the ramp inside the pipe.
+    outline, steepest = np.nan, 0.0
+    rise_at, rise = np.nan, 0.0
     for i in range(first, last + 1):
-        change = abs(profile[i + 2] - profile[i - 2])
-        if change > steepest:
-            steepest = change
+        change = step * (profile[i + 2] - profile[i - 2])
+        if -change > steepest:
+            steepest = -change
             outline = float(i)
-    if math.isnan(outline) or steepest < max(NOISE_K * sigma,
-                                             OUTLINE_STEP_FRACTION * (top - background)):
+        if change > rise:
+            rise = change
+            rise_at = float(i)
+    if rise >= least_step:
+        outline, steepest = rise_at, rise
+    if math.isnan(outline) or steepest < least_step:
         return np.nan, np.nan, 0
     width = abs(outline - near)
     return 0.5 * (near + outline) - line, width, 1 if fading == 1 else -1

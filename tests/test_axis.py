@@ -73,6 +73,23 @@ def test_a_background_that_slopes_away_beside_a_bar_is_not_its_fading_half():
     assert CENTRED.detect(frame).cross_track_px == RUN_CENTRES.detect(frame).cross_track_px
 
 
+def test_a_lit_half_brighter_than_the_background_ends_where_it_climbs_back_to_it():
+    # A mean cross-section, target high (a dark pipe as -gray, background at 0): the
+    # shadowed half's sharp outline right of the line, then outwards to the left a slow
+    # ramp, a steep fall through the background level onto the lit half (brighter than
+    # the background, so below 0 here) and, at the far outline, the climb back to 0. The
+    # fall is steeper than the climb: it is inside the pipe, not its outline.
+    reach = 100
+    x = np.arange(-reach, reach + 1, dtype=np.float64)   # px from the line
+    profile = np.interp(x, [-66, -63, -48, -40, -5, 10, 11], [0, -12, -12, 15, 40, 40, 0])
+    profile += 0.2 * np.sin(7.3 * x)                         # a little texture: a noise level
+    centre_px, width_px, fading_side = axis.chunk_centre(profile, 20.0)
+    near_outline, far_outline = 10.5, -64.5
+    assert fading_side == -1
+    assert width_px == pytest.approx(near_outline - far_outline, abs=2.0)
+    assert centre_px == pytest.approx(0.5 * (near_outline + far_outline), abs=1.0)
+
+
 def test_paper_preset_reports_run_centres():
     assert DetectorParams.paper().wide_targets is False
 
