@@ -122,8 +122,11 @@ def test_the_proposal_measures_the_target(name):
 
 
 PIPE_AXIS = pytest.mark.xfail(strict=True, reason=(
-    "the detector's polarity auto keeps the better of its dark and bright candidates, so a half-lit "
-    "pipe is found on its shadowed half, not on its centre line (issue 12, item 3)"))
+    "with polarity auto, the better of the dark and bright candidates wins: the dark one (the "
+    "shadowed half) is centred to within 10 px of the axis, but on 4 of these 6 frames the bright "
+    "one (the lit half, with its specular stripe) wins, and its chunks take the pipe's sharp outer "
+    "outline for the fading side or find none, so its line stays on the lit half, about 60 px off "
+    "the axis (issue 12, item 3)"))
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=PIPE_AXIS) if CASES[n][3] == "pipe" else n for n in CASES])
