@@ -95,14 +95,60 @@ def test_row_step_slider_and_polarity_change_params_and_frames(page, server):
 def test_invalid_value_shows_the_servers_message_inline(page, server):
     box = page.locator("[data-param=width_min_px].param-number")
     box.fill("1")
+    box.press("Enter")
     error = page.locator("#param-width_min_px-error")
     error.wait_for(state="visible")
     assert "2" in error.inner_text()  # the bound the server names
     assert server.client.get("/api/params").json()["params"]["width_min_px"] == 2
     box.fill("3")
+    box.press("Enter")
     error.wait_for(state="hidden")
     server.wait_for(lambda: server.client.get("/api/params").json()["params"]["width_min_px"] == 3,
                     what="width_min_px 3 once corrected")
+
+
+def params_now(server) -> tuple[int, dict]:
+    state = server.client.get("/api/params").json()
+    return state["version"], state["params"]
+
+
+def test_a_typed_value_applies_only_when_committed(page, server):
+    """Typing at a person's pace (120 ms a key) sends nothing until Enter or leaving the box, so
+    the detector never runs on the "1" or "11" of "110"; Esc takes an edit back; ArrowUp steps and applies."""
+    version, params = params_now(server)
+    box = page.locator("[data-param=width_max_px].param-number")
+    box.fill("")
+    box.press_sequentially("110", delay=120)
+    page.wait_for_timeout(600)   # three times the page's coalescing delay
+    assert params_now(server) == (version, params), "a half-typed value went out"
+    assert page.locator("[data-row=width_max_px]").evaluate("row => row.classList.contains('editing')")
+    box.press("Enter")
+    server.wait_for(lambda: params_now(server)[1]["width_max_px"] == 110, what="width_max_px 110")
+    assert params_now(server)[0] == version + 1, "one committed value, one change"
+    page.wait_for_function("() => !document.querySelector('[data-row=width_max_px]').classList.contains('editing')")
+
+    gap = page.locator("[data-param=gap_max_px].param-number")
+    gap.fill("")
+    gap.press_sequentially("12", delay=120)
+    page.wait_for_timeout(600)
+    assert params_now(server)[0] == version + 1
+    gap.press("Tab")                # leaving the box commits it
+    server.wait_for(lambda: params_now(server)[1]["gap_max_px"] == 12, what="gap_max_px 12")
+    assert params_now(server)[0] == version + 2
+
+    width_min = page.locator("[data-param=width_min_px].param-number")
+    before = width_min.input_value()
+    width_min.fill("7")
+    width_min.press("Escape")
+    assert width_min.input_value() == before
+    width_min.press("Tab")
+    page.wait_for_timeout(600)
+    assert params_now(server)[0] == version + 2, "an edit taken back with Esc went out"
+
+    row_step = page.locator("[data-param=row_step].param-number")
+    start = params_now(server)[1]["row_step"]
+    row_step.press("ArrowUp")
+    server.wait_for(lambda: params_now(server)[1]["row_step"] == start + 1, what="row_step stepped up")
 
 
 def test_changes_made_elsewhere_move_the_controls(page, server):

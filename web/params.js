@@ -1,5 +1,7 @@
 // Detector parameter controls, built from GET /api/params/fields. Edits are coalesced and sent
-// as one PATCH; a 422 shows its message next to the control it names.
+// as one PATCH; a 422 shows its message next to the control it names. Sliders, switches and
+// choices are live; a number box commits only on Enter, on leaving it, or on ArrowUp/ArrowDown
+// (its stepper), so that a half-typed value (the "3" of "330") never reaches the detector.
 
 import { api, ApiError } from "./api.js";
 
@@ -129,11 +131,41 @@ export class ParamsPanel {
       // The box takes any text, so an out-of-range or malformed value reaches the server's validator.
       const box = el("input", { type: "text", inputmode: "decimal", class: "param-number",
         "aria-label": `${spec.name} value`, "aria-describedby": described, dataset: { param: spec.name } });
-      slider.addEventListener("input", () => { box.value = slider.value; send(parse(slider.value)); });
-      box.addEventListener("input", () => {
+      // What the box showed when it was last committed, set from the server or moved by the
+      // slider: typing that differs from it is an edit in progress, shown as such and kept
+      // from server updates.
+      let shown = "";
+      slider.addEventListener("input", () => {
+        box.value = shown = slider.value;
+        row.classList.remove("editing");
+        send(parse(slider.value));
+      });
+      const editing = () => box.value !== shown;
+      const markEditing = () => row.classList.toggle("editing", editing());
+      const commit = () => {
+        if (!editing()) return;
+        shown = box.value;
+        markEditing();
         const value = box.value.trim() === "" ? box.value : Number(box.value);
         if (Number.isFinite(value)) slider.value = value;
         send(Number.isFinite(value) ? value : box.value);
+      };
+      box.addEventListener("input", markEditing);
+      box.addEventListener("change", commit);  // on leaving the box
+      box.addEventListener("keydown", (event) => {
+        if (event.key === "Enter") {
+          commit();
+        } else if (event.key === "Escape") {
+          box.value = shown;
+          markEditing();
+        } else if (event.key === "ArrowUp" || event.key === "ArrowDown") {
+          event.preventDefault();
+          const base = Number.isFinite(Number(box.value)) && box.value.trim() !== "" ? Number(box.value)
+            : Number(slider.value);
+          const next = base + (event.key === "ArrowUp" ? step : -step);
+          box.value = String(spec.type === "int" ? Math.round(next) : Number(next.toPrecision(12)));
+          commit();
+        }
       });
       let off;
       if (spec.nullable) {
@@ -151,7 +183,10 @@ export class ParamsPanel {
       set = (value) => {
         const isNull = value === null;
         if (off) { off.checked = isNull; slider.disabled = box.disabled = isNull; }
-        if (!isNull) { slider.value = value; box.value = value; }
+        if (isNull) return;
+        slider.value = value;
+        // An edit in progress keeps its text; the server's value shows once it is committed.
+        if (!editing()) box.value = shown = String(value);
       };
     }
     const unit = el("p", { class: "field-unit", id: `${id}-unit` });
