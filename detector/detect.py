@@ -99,7 +99,9 @@ class Detection:
     reliability_checks : list of dict
         ``{"name", "value", "limit", "passed"}``, one per test that decides ``reliable``.
     unreliable_reason : str or None
-        The first failed test as one sentence; None when reliable.
+        The first failed test as one sentence; without a line, what the scan saw (no
+        feature points, or points that do not line up) and the settings that most often
+        cause it. None when reliable.
     features : (N, 2) float32 array
         ``(row, col)`` feature points; ``voter_mask`` (N,) bool flags the voters.
     accumulator : (n_angles, n_offsets) int32 array, or None
@@ -1093,7 +1095,8 @@ class Detector:
             "rows_bypassed": sum(p.fields.rows_bypassed for p in passes),
             "vote_fraction": r.vote_fraction if position["votes"] else 0.0,
             "peak_margin": margin, "reliability_checks": checks,
-            "unreliable_reason": None if reliable else _unreliable_reason(checks),
+            "unreliable_reason": None if reliable else _unreliable_reason(
+                checks, params, polarity, len(features_all)),
             "features": features_all, "voter_mask": voters, "accumulator": heatmap,
             "angles_deg": axes.angles_deg, "offsets_px": axes.offsets_px,
             "histogram": passes[0].histogram,
@@ -1164,9 +1167,19 @@ _REASONS = {
 }
 
 
-def _unreliable_reason(checks: list[dict[str, Any]]) -> str:
-    """One sentence for the first failed check (or for no line at all)."""
+def _unreliable_reason(checks: list[dict[str, Any]], params: DetectorParams, polarity: str,
+                       total_points: int) -> str:
+    """One sentence for the first failed check, or, with no line at all, what the scan saw
+    and the settings that most often cause it."""
     for check in checks:
         if not check["passed"]:
             return _REASONS[check["name"]].format(**check)
-    return "no line: fewer than two feature points line up"
+    side = "either side" if polarity == "auto" else f"the {polarity} side"
+    widths = f"{params.width_min_px}-{params.width_max_px} processing px"
+    if total_points == 0:
+        return (f"no feature points: no run on {side} of the threshold is {widths} wide; "
+                "a target of the other polarity (lighting), one wider than width_max_px or "
+                "fainter than contrast_min_gray gives none")
+    return (f"no line: the {total_points} feature points do not line up within "
+            f"angle_max_deg {params.angle_max_deg:g}; a target wider than width_max_px "
+            f"({params.width_max_px} processing px) leaves only scattered points")

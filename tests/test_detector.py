@@ -348,6 +348,19 @@ def test_new_params_on_a_reused_detector_take_effect():
     assert not Detector(DetectorParams.default(min_votes=10_000)).detect(frame).reliable
 
 
+def test_no_line_says_what_the_scan_saw_and_which_settings_cause_it():
+    # A flat frame: no run at all, and the message names the side that was scanned.
+    empty = Detector().detect(np.full((ROWS, COLS), 90, np.uint8), polarity="dark")
+    assert not empty.found and empty.total_points == 0
+    assert empty.unreliable_reason.startswith("no feature points: no run on the dark side")
+    assert "other polarity" in empty.unreliable_reason and "width_max_px" in empty.unreliable_reason
+    # A dark cable scanned for bright runs: a few specks that make no line.
+    wrong = Detector().detect(line_frame(3.0, 320.0, noise_sigma=0.0), polarity="bright")
+    assert not wrong.found and 0 < wrong.total_points < 5
+    assert wrong.unreliable_reason.startswith(f"no line: the {wrong.total_points} feature points")
+    assert "width_max_px (80 processing px)" in wrong.unreliable_reason
+
+
 def test_detection_json_has_design_keys_and_nulls_when_not_found():
     det = Detector()
     found = det.detect(line_frame(3.0, 320.0)).to_dict()

@@ -159,6 +159,28 @@ def test_changes_made_elsewhere_move_the_controls(page, server):
     assert page.locator("[data-param=polarity][value=bright]").is_checked()
 
 
+def test_the_reliability_card_names_each_test_its_limit_and_why_not(page, server):
+    # Reliable frames first: every test shown, each passed, and no reason.
+    page.wait_for_function("() => document.querySelectorAll('#reliability-checks li').length === 5")
+    page.wait_for_function("() => document.getElementById('reliable-light').textContent === 'RELIABLE'")
+    assert page.locator("#reliability-checks li.check-fail").count() == 0
+    assert page.locator("#unreliable-reason").inner_text() == ""
+    # A min_votes no frame can reach: that test fails, with its limit, and the reason says so.
+    server.client.patch("/api/params", json={"min_votes": 5000}).raise_for_status()
+    failed = page.locator("#reliability-checks li.check-fail[data-check=votes]")
+    failed.wait_for()
+    assert "< 5000" in failed.inner_text()
+    page.wait_for_function("() => document.getElementById('unreliable-reason').textContent.includes('min_votes 5000')")
+    assert page.locator("#reliable-light").inner_text() == "UNRELIABLE"
+    # Nothing on the scanned side: NO LINE, and the hint names the settings to look at.
+    server.client.patch("/api/params", json={"min_votes": 12, "contrast_min_gray": 250}).raise_for_status()
+    page.wait_for_function("() => document.getElementById('reliable-light').textContent === 'NO LINE'")
+    page.wait_for_function("() => document.getElementById('unreliable-reason').textContent.startsWith('no feature points')")
+    reason = page.locator("#unreliable-reason").inner_text()
+    assert "other polarity" in reason and "contrast_min_gray" in reason
+    assert page.locator("#reliability-checks li").count() == 0
+
+
 def test_upload_shows_detection_or_the_servers_message(page, tmp_path):
     notes = tmp_path / "notes.txt"
     notes.write_text("not a picture")

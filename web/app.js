@@ -107,6 +107,7 @@ function draw() {
   $("rows-used").textContent = f.rows_used ?? "–";
   $("rows-bypassed").textContent = f.rows_bypassed ?? "–";
   $("polarity-used").textContent = f.polarity_used ?? "–";
+  showReliability(f);
   const peak = drawHeatmap($("heatmap"), f.accumulator, f.angles_deg, f.offsets_px);
   $("peak-label").textContent = peak
     ? `peak (ring): ${fmt(peak.angleDeg, 1, true)}° at ${fmt(peak.offsetPx, 0, true)} px, ${peak.votes} votes`
@@ -121,6 +122,31 @@ function draw() {
     return span;
   }));
   updateStatus();
+}
+
+// Each test that decides `reliable`, its value against its limit, and why not in words.
+function checkText(check) {
+  const digits = check.name === "votes" ? 0 : 2;
+  if (check.name === "angle_deg") {
+    return `angle ${fmt(check.value, 1, true)}° ${check.passed ? "inside" : "outside"} ±${fmt(check.limit, 0)}°`;
+  }
+  return `${check.name} ${fmt(check.value, digits)} ${check.passed ? "≥" : "<"} ${fmt(check.limit, digits)}`;
+}
+
+let shownChecks = "";
+function showReliability(f) {
+  $("unreliable-reason").textContent = f.reliable ? "" : (f.unreliable_reason ?? "");
+  const checks = f.reliability_checks ?? [];
+  const key = JSON.stringify(checks.map((c) => [checkText(c), c.passed]));
+  if (key === shownChecks) return;
+  shownChecks = key;
+  $("reliability-checks").replaceChildren(...checks.map((check) => {
+    const item = document.createElement("li");
+    item.className = check.passed ? "check-pass" : "check-fail";
+    item.dataset.check = check.name;
+    item.textContent = `${check.passed ? "✓" : "✗"} ${checkText(check)}`;
+    return item;
+  }));
 }
 
 function isStale() {
