@@ -17,13 +17,14 @@ import websockets
 from rerun.chunk import RrdReader
 
 from cabletrack.app.rerun_web import rerun_executable
+from cabletrack.app.sinks.reliability_text import check_text
 
 EXPECTED_ENTITIES = {
     "/camera/image", "/camera/features", "/camera/line", "/camera/ends", "/camera/steering", "/camera/truth",
     "/hough/accumulator", "/hough/peak", "/hough/axes", "/histogram/counts", "/histogram/threshold",
     "/params", "/stats/steering_x_px", "/stats/votes", "/stats/total_points", "/stats/threshold",
     "/stats/fps", "/stats/ms/total", "/stats/ms/hough", "/stats/cross_track_px", "/stats/tracked_cross_track_px",
-    "/stats/tracked_angle_deg", "/camera/track",
+    "/stats/tracked_angle_deg", "/camera/track", "/detection/reliability",
 }
 
 
@@ -105,6 +106,14 @@ def test_recording_reads_back_with_the_detections(start_server):
         assert data["/stats/votes"][frame]["Scalars:scalars"] == [sent["votes"]]
         n_points = len(data["/camera/features"][frame]["Points2D:positions"])
         assert n_points == sent["total_points"]
+        # Why the frame is (un)reliable, as the page and the viser panel say it.
+        said = data["/detection/reliability"][frame]["TextDocument:text"][0]
+        verdict = "**RELIABLE**" if sent["reliable"] else "**UNRELIABLE**" if sent["found"] else "**NO LINE**"
+        assert said.startswith(verdict), said
+        for check in sent["reliability_checks"]:
+            assert check_text(check) in said, (check, said)
+        if sent["unreliable_reason"]:
+            assert sent["unreliable_reason"] in said
     image = data["/camera/image"][common[0]]
     assert bytes(image["EncodedImage:blob"][0][:3]) == b"\xff\xd8\xff"
     assert image["EncodedImage:media_type"] == ["image/jpeg"]

@@ -168,6 +168,21 @@ def test_a_rest_patch_moves_the_viser_control(server, client):
     assert (state["version"], state["source"]) == (response.json()["version"], "rest"), "echoed back to the store"
 
 
+def test_the_readout_says_which_test_failed_and_why(server, client):
+    server.client.post("/api/presets/default/apply").raise_for_status()
+    server.client.patch("/api/params", json={"min_votes": 5000}).raise_for_status()
+
+    def says_why(message: dict) -> bool:
+        text = str(message.get("updates", {}).get("_markdown", "")) \
+            if message["type"] == "GuiUpdateMessage" else ""
+        return "**UNRELIABLE**" in text and "✗ votes" in text and "< 5000" in text \
+            and "fewer than min_votes 5000" in text and "✓ vote_fraction" in text
+    try:
+        client.wait_for(says_why, "a readout naming the failed min_votes test")
+    finally:
+        server.client.post("/api/presets/default/apply").raise_for_status()
+
+
 def test_an_invalid_combination_is_refused_and_the_control_springs_back(server, client):
     controls = client.controls()
     before = params(server)

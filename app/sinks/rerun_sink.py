@@ -50,6 +50,7 @@ from cabletrack.app.params_store import ParamsState
 from cabletrack.app.rerun_web import rerun_executable
 from cabletrack.app.results import FrameResult
 from cabletrack.app.sinks import palette
+from cabletrack.app.sinks.reliability_text import reliability_markdown
 from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sinks.drawing import colormapped, frame_line, hough_peak
 from cabletrack.detector import linespace
@@ -75,7 +76,10 @@ def blueprint() -> rrb.Blueprint:
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial2DView(origin="camera", name="camera: features, line, steering"),
-                rrb.TextLogView(origin="params", name="params changes"),
+                rrb.Horizontal(
+                    rrb.TextDocumentView(origin="detection/reliability", name="reliability: tests and reason"),
+                    rrb.TextLogView(origin="params", name="params changes"),
+                ),
                 row_shares=[4, 1],
             ),
             rrb.Vertical(
@@ -178,6 +182,8 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
     else:
         out.append(("hough/peak", rr.Clear(recursive=False)))
 
+    out.append(("detection/reliability", rr.TextDocument(reliability_markdown(d),
+                                                         media_type=rr.MediaType.MARKDOWN)))
     # uint32 counts: the SDK converts int64 tensors about three times slower
     out.append(("histogram/counts", rr.BarChart(d.histogram.astype(np.uint32), color=(180, 180, 180))))
 

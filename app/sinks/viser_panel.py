@@ -43,6 +43,7 @@ from cabletrack.app.samples import SampleClips
 from cabletrack.app.settings import Settings
 from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sinks.drawing import annotate, colormapped, hough_peak
+from cabletrack.app.sinks.reliability_text import reliability_markdown
 from cabletrack.app.sources import SourceNotFound, SourceSpec, resolve
 from cabletrack.detector import Detection
 from cabletrack.detector.params import FIELD_NAMES, NULLABLE_FIELDS, DetectorParams, field_specs
@@ -557,7 +558,8 @@ class ViserPanel(QueuedSink):
         source = self.parts.source.status()
         recording = self.parts.rerun.active_recording
         self.readout.content = "\n\n".join([
-            f"{steering} · **reliable** {'yes' if d.reliable else 'NO'}",
+            f"{steering}",
+            reliability_markdown(d),
             f"**votes / total** {d.votes} / {d.total_points} · **fps** {fps:.1f}" if fps is not None
             else f"**votes / total** {d.votes} / {d.total_points}",
             peak_text(d),
