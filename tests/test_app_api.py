@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import base64
+
 import cv2
 import numpy as np
 import pytest
@@ -63,6 +65,28 @@ def test_detect_multipart_with_query_overrides(server):
     assert body["overrides"] == {"row_step": 4, "polarity": "dark", "refine": False}
     # the live params are untouched by an override
     assert server.client.get("/api/params").json()["params"]["row_step"] == 1
+
+
+def test_detect_annotated_returns_the_image_with_the_live_overlays(server):
+    plain = server.client.post("/api/detect", content=encoded(".png"),
+                               headers={"content-type": "application/octet-stream"}).json()
+    assert plain["annotated_jpeg_base64"] is None
+    response = server.client.post("/api/detect", params={"annotated": "true"}, content=encoded(".png"),
+                                  headers={"content-type": "application/octet-stream"})
+    assert response.status_code == 200, response.text
+    body = response.json()
+    image = cv2.imdecode(np.frombuffer(base64.b64decode(body["annotated_jpeg_base64"]), np.uint8),
+                         cv2.IMREAD_COLOR)
+    assert image.shape == (480, 640, 3)
+    # The fitted line is drawn red on the gray frame, along the cable, through the steering column.
+    b, g, r = (image[..., k].astype(int) for k in range(3))
+    red = (r - np.maximum(b, g)) > 60
+    assert body["found"] and np.unique(np.nonzero(red)[0]).size > 300, "a line along the frame"
+    middle = np.nonzero(red[238:243].any(axis=0))[0]
+    assert middle.size and abs(np.median(middle) - body["steering_x_px"]) < 4
+    bad = server.client.post("/api/detect", params={"annotated": "maybe"}, content=encoded(".png"),
+                             headers={"content-type": "application/octet-stream"})
+    assert errors_by_field(bad) == {"annotated": "must be true or false"}
 
 
 def test_detect_rejects_what_is_not_an_image(server):

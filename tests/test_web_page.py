@@ -198,6 +198,13 @@ def test_upload_shows_detection_or_the_servers_message(page, tmp_path):
     page.set_input_files("#upload", str(image))
     page.wait_for_function("() => document.getElementById('detect-result').textContent.includes('640×480')")
     assert "line found" in result.inner_text()
+    assert "✓ vote_fraction" in result.inner_text() and "✓ line_score" in result.inner_text()
+    # The image itself, with the live frame's overlays, drawn at its own size.
+    page.wait_for_function("() => { const i = document.getElementById('detect-image');"
+                           " return !i.hidden && i.complete && i.naturalWidth === 640 && i.naturalHeight === 480; }")
+    page.set_input_files("#upload", str(notes))   # a bad file after a good one hides the old picture
+    page.wait_for_function("() => document.getElementById('detect-result').classList.contains('error')")
+    assert page.locator("#detect-image").is_hidden()
 
 
 def test_uploaded_video_plays_and_a_bad_one_shows_the_servers_message(page, server, tmp_path):

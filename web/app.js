@@ -293,15 +293,24 @@ async function detectUpload(file) {
   const out = $("detect-result");
   out.classList.remove("error");
   out.textContent = `Detecting in ${file.name}…`;
+  const picture = $("detect-image");
+  picture.hidden = true;
   try {
-    const d = await api("POST", "/detect", file);
+    const d = await api("POST", "/detect?annotated=true", file);
     out.textContent = [
       `${file.name}: ${d.image_shape[1]}×${d.image_shape[0]} px`,
       d.found ? `line found, ${d.reliable ? "reliable" : "NOT reliable"}` : "no line found",
+      ...(d.unreliable_reason ? [d.unreliable_reason] : []),
       `offset ${fmt(d.steering_offset, 2, true)} · angle ${fmt(d.angle_deg, 1, true)}° · x ${fmt(d.steering_x_px, 0)} px`
         + ` · cross-track ${fmt(d.cross_track_px, 0, true)} px`,
       `votes ${d.votes} / ${d.total_points} · threshold ${fmt(d.threshold, 0)} · polarity ${d.polarity_used}`,
+      ...(d.reliability_checks ?? []).map((check) => `${check.passed ? "✓" : "✗"} ${checkText(check)}`),
     ].join("\n");
+    if (d.annotated_jpeg_base64) {
+      picture.src = `data:image/jpeg;base64,${d.annotated_jpeg_base64}`;
+      picture.alt = `${file.name} with its features, line and steering drawn as on the live frame`;
+      picture.hidden = false;
+    }
   } catch (err) {
     out.classList.add("error");
     out.textContent = `${file.name}: ${err.message}`;

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import threading
 from typing import Any
 
@@ -16,6 +17,7 @@ from cabletrack.app.api.models import DetectResponse
 from cabletrack.app.limits import FrameTooLarge, accumulator_errors, check_pixels, image_kind, image_size
 from cabletrack.app.params_store import ParamsError, build_params
 from cabletrack.app.service import Service
+from cabletrack.app.sinks.drawing import annotate
 from cabletrack.detector import Detector, DetectorParams, as_gray
 from cabletrack.detector.params import FIELD_NAMES, field_specs
 
@@ -158,9 +160,14 @@ async def read_upload(request: Request, limit_bytes: int, limit_flag: str = "--m
                                                "also when the params' accumulator is too large for the image)"}})
 async def detect(request: Request, service: Service = Depends(get_service)):
     """Detect the line in an uploaded image with the live params, or with params overridden
-    in the query (e.g. ``?row_step=4&polarity=bright``)."""
+    in the query (e.g. ``?row_step=4&polarity=bright``); ``?annotated=true`` also returns the
+    image with the live frame's overlays."""
+    query = dict(request.query_params)
+    annotated = query.pop("annotated", "false").strip().lower()
+    if annotated not in _TRUE | _FALSE:
+        raise field_errors_response([("annotated", "must be true or false")], "query")
     try:
-        overrides = parse_overrides(dict(request.query_params))
+        overrides = parse_overrides(query)
         state = service.store.state
         params = build_params(state.params, overrides) if overrides else state.params
     except ParamsError as exc:
@@ -171,5 +178,16 @@ async def detect(request: Request, service: Service = Depends(get_service)):
     if errors:
         raise field_errors_response(errors, "query")
     detection = await run_in_threadpool(_detectors.detect, gray, params)
+    image = await run_in_threadpool(annotated_jpeg_base64, gray, detection) \
+        if annotated in _TRUE else None
     return {**detection.to_dict(), "image_shape": list(gray.shape),
-            "params_version": None if overrides else state.version, "overrides": overrides}
+            "params_version": None if overrides else state.version, "overrides": overrides,
+            "annotated_jpeg_base64": image}
+
+
+def annotated_jpeg_base64(gray: np.ndarray, detection: Any) -> str:
+    """``gray`` with the overlays of the live stream (``drawing.annotate``), as base64 JPEG."""
+    ok, jpeg = cv2.imencode(".jpg", annotate(gray, detection), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return base64.b64encode(jpeg.tobytes()).decode("ascii")

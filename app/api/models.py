@@ -139,6 +139,9 @@ class DetectResponse(DetectionFields):
     image_shape: list[int] = Field(description="[rows, cols] of the uploaded image")
     params_version: int | None = Field(description="Version of the live params used; null with query overrides")
     overrides: dict[str, Any] = Field(description="Params overridden by the query")
+    annotated_jpeg_base64: str | None = Field(
+        None, description="With ?annotated=true: the image with the live stream's overlays (voters, "
+                          "other points, the line, its ends, the steering marker), a base64 JPEG")
 
 
 class PresetInfo(BaseModel):
