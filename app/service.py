@@ -154,7 +154,8 @@ class Service:
     def urls(self) -> dict[str, Any]:
         base = self.settings.base_url
         return {"web_url": f"{base}/", "docs_url": f"{base}/docs", "viser_url": self.extra_urls.get("viser_url"),
-                "rerun_web_url": self.rerun_web_url, "rerun_grpc_url": self.rerun.grpc_url if self.rerun else ""}
+                "rerun_web_url": self.rerun_web_url, "rerun_grpc_url": self.rerun.grpc_url if self.rerun else "",
+                "stale_after_ms": self.settings.stale_after_ms}
 
     def metrics(self) -> dict[str, Any]:
         source = self.pipeline.status()

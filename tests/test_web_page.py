@@ -62,6 +62,8 @@ def test_page_loads_and_frames_keep_arriving(page):
     first = frame_index(page)
     page.wait_for_function(f"() => Number(document.getElementById('frame-index').textContent) >= {first + 15}")
     assert page.locator("#link-state").inner_text() == "live", page.locator("#banner").inner_text()
+    # The page's staleness limit is the server's (GET /api/ui), not one of its own.
+    page.wait_for_function("() => document.getElementById('link-state').title.includes('500 ms')")
     # The MJPEG frames decode into the <img> at the clip's size.
     page.wait_for_function("() => document.getElementById('video').naturalWidth === 640")
     fps = float(page.locator("#fps").inner_text())
@@ -205,6 +207,16 @@ def test_upload_shows_detection_or_the_servers_message(page, tmp_path):
     page.set_input_files("#upload", str(notes))   # a bad file after a good one hides the old picture
     page.wait_for_function("() => document.getElementById('detect-result').classList.contains('error')")
     assert page.locator("#detect-image").is_hidden()
+
+
+def test_a_path_the_server_may_not_play_points_to_the_upload_control(page, server):
+    assert "Start here" in page.locator("#start-here").inner_text()
+    page.locator("#source-input").fill("/etc/hostname")
+    page.locator("#source-form button[type=submit]").click()
+    error = page.locator("#source-error")
+    error.wait_for(state="visible")
+    assert '"play a video file" just below' in error.inner_text() and "/etc/hostname" in error.inner_text()
+    assert server.client.put("/api/source", json={"source": "/etc/hostname"}).status_code == 403
 
 
 def test_uploaded_video_plays_and_a_bad_one_shows_the_servers_message(page, server, tmp_path):

@@ -4,7 +4,9 @@ import { api, getToken, setToken } from "./api.js";
 import { ParamsPanel } from "./params.js";
 import { drawGauge, drawHeatmap, drawHistogram, drawOverlay, drawTimings, TIMING_SERIES } from "./plots.js";
 
-const STALE_AFTER_MS = 1000;     // no frame for this long: the steering must not be trusted
+// No frame for this long: the steering must not be trusted. The server's --stale-after-ms, from
+// GET /api/ui (until it answers, the server's default).
+let staleAfterMs = 500;
 const SOURCE_POLL_MS = 1000;
 const HISTORY_FRAMES = 150;      // about 5 s at 30 fps in the timing plot
 const FPS_WINDOW_FRAMES = 30;
@@ -150,7 +152,7 @@ function showReliability(f) {
 }
 
 function isStale() {
-  return !view.socketOpen || performance.now() - view.lastMessageAt > STALE_AFTER_MS;
+  return !view.socketOpen || performance.now() - view.lastMessageAt > staleAfterMs;
 }
 
 // The banner, the link pill and the reliability light: what the operator may trust right now.
@@ -277,6 +279,8 @@ function onParamsState(state) {
 
 async function loadLinks() {
   const urls = await api("GET", "/ui");
+  staleAfterMs = urls.stale_after_ms;
+  $("link-state").title = `stale after ${staleAfterMs} ms without a frame (the server's --stale-after-ms)`;
   for (const [id, url, missing] of [["link-viser", urls.viser_url, "viser panel not running"],
     ["link-rerun", urls.rerun_web_url, "Rerun web viewer off"]]) {
     const link = $(id);
@@ -420,11 +424,17 @@ function wire() {
   });
   $("source-form").addEventListener("submit", async (event) => {
     event.preventDefault();
+    const source = $("source-input").value.trim();
     try {
-      showSource(await api("PUT", "/source", { source: $("source-input").value.trim() }));
+      showSource(await api("PUT", "/source", { source }));
       showError("source-error", null);
     } catch (err) {
-      showError("source-error", err);
+      // 403: a path outside the folders a network client may play from. The server words it for
+      // API clients; here the way in is the page's own upload control.
+      showError("source-error", err.status === 403
+        ? `${source} is outside the folders this server may play from: choose the file under `
+          + `"play a video file" just below and the page uploads it (or start the server with --source).`
+        : err);
     }
   });
   $("pause").addEventListener("click", () => sourceAction(view.source?.state === "paused" ? "resume" : "pause"));
@@ -506,7 +516,7 @@ async function start() {
   connect();
   setInterval(pollSource, SOURCE_POLL_MS);
   setInterval(() => { if (view.recording) loadRecordings().catch(() => {}); }, SOURCE_POLL_MS);
-  setInterval(updateStatus, STALE_AFTER_MS / 4);
+  setInterval(updateStatus, 100);  // the stale light within 0.1 s of the limit
 }
 
 wire();

@@ -266,6 +266,8 @@ class UiUrls(BaseModel):
     viser_url: str | None = Field(description="Null until a viser panel runs")
     rerun_web_url: str | None = Field(description="Null when the web viewer is off")
     rerun_grpc_url: str
+    stale_after_ms: float = Field(description="The server's --stale-after-ms: steering older than this is "
+                                              "stale; the web page uses the same limit")
 
 
 class RerunInfo(BaseModel):

@@ -28,7 +28,7 @@ def metrics(service: Service = Depends(get_service)):
 
 @router.get("/ui", response_model=UiUrls)
 def ui(service: Service = Depends(get_service)):
-    """The URLs as actually bound."""
+    """The URLs as actually bound, and the staleness limit the page shares with the server."""
     return service.urls()
 
 
