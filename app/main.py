@@ -142,6 +142,21 @@ class Server(uvicorn.Server):
         await super().shutdown(sockets)
 
 
+class StateChangesAndErrors(logging.Filter):
+    """uvicorn's access log for what an operator reads it for: calls that change state and
+    calls that failed. The page polls ``GET /api/source`` every second and controllers poll
+    steering many times a second; 174 such lines in 14 minutes buried the real events."""
+
+    QUIET_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        args = record.args
+        if not isinstance(args, tuple) or len(args) != 5:
+            return True  # not uvicorn's access line: keep it
+        _client, method, _path, _http, status_code = args
+        return method not in self.QUIET_METHODS or int(status_code) >= 400
+
+
 def make_server(settings: Settings, log_level: str = "info", on_started=None) -> Server:
     """A uvicorn server for the app; ``on_started(service)`` runs once the port is bound."""
     app = create_app(settings)
@@ -150,4 +165,8 @@ def make_server(settings: Settings, log_level: str = "info", on_started=None) ->
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=log_level,
                             timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S, lifespan="on",
                             ws_per_message_deflate=False)
+    # After the Config, which sets uvicorn's logging up afresh.
+    access = logging.getLogger("uvicorn.access")
+    if not any(isinstance(f, StateChangesAndErrors) for f in access.filters):
+        access.addFilter(StateChangesAndErrors())
     return Server(config, app.state.service, on_started)

@@ -275,3 +275,21 @@ def test_dropped_stream_is_retried_with_backoff(start_server):
 def test_root_serves_a_page(live_server):
     response = live_server.client.get("/")
     assert response.status_code == 200 and "text/html" in response.headers["content-type"]
+
+
+def test_the_access_log_keeps_state_changes_and_errors_not_polls(live_server):
+    marker = "/api/source/samples?access-log-probe"
+    for _ in range(5):
+        assert live_server.client.get(marker).status_code == 200
+        live_server.steering()
+    assert live_server.client.get("/api/no-such-route").status_code == 404
+    live_server.client.patch("/api/params", json={"row_step": 2}).raise_for_status()
+    live_server.client.patch("/api/params", json={"row_step": 1}).raise_for_status()
+
+    def logged() -> list[str]:
+        return [line for line in live_server.log().splitlines() if '" ' in line and "HTTP/1.1" in line]
+    live_server.wait_for(lambda: sum("PATCH /api/params" in line for line in logged()) == 2,
+                         what="the two PATCH lines in the server log")
+    lines = logged()
+    assert any("GET /api/no-such-route" in line and "404" in line for line in lines), lines
+    assert not any("access-log-probe" in line or "GET /api/steering" in line for line in lines), lines
