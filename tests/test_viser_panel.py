@@ -23,7 +23,7 @@ from websockets.sync.client import ClientConnection, connect
 
 from cabletrack.app.settings import Settings
 from cabletrack.app.sinks.viser_panel import FRAME_NODE, frame_click_px, frame_point_world, frame_rotation, refusal
-from cabletrack.detector.params import FIELD_NAMES
+from cabletrack.detector.params import FIELD_NAMES, field_specs
 from conftest import SAMPLE_CLIP, ServerProcess, free_port, frames_after, on_the_cable, sample_truth
 
 HEADER_BYTES = 16
@@ -127,6 +127,14 @@ def test_every_parameter_has_a_control(client):
     labels = client.controls()
     missing = [n for n in FIELD_NAMES if n not in labels and f"{n} (0 = off)" not in labels]
     assert missing == []
+    # Each number's slider spans the field's whole range, so every value the params accept
+    # can be set from the panel (the off position of a nullable field sits below it).
+    for spec in field_specs():
+        if spec["type"] not in ("int", "float"):
+            continue
+        props = (labels.get(spec["name"]) or labels[f"{spec['name']} (0 = off)"])["props"]
+        assert props["max"] == spec["max"], (spec["name"], props["max"], spec["max"])
+        assert props["min"] == (0 if spec["nullable"] else spec["min"]), spec["name"]
 
 
 def test_a_slider_moved_over_the_protocol_changes_the_params(server, client):

@@ -66,9 +66,6 @@ assert sorted(n for names in FOLDERS.values() for n in names) == sorted(FIELD_NA
 
 # Where a slider ends when the field's own maximum is too far to drag to usefully; a value
 # beyond it (set over REST) widens the slider.
-SLIDER_MAX = {"background_window_px": 601, "contrast_min_gray": 64.0, "width_min_px": 128, "width_max_px": 256,
-              "gap_max_px": 16, "noisy_row_max_points": 64, "row_step": 16, "angle_step_deg": 5.0,
-              "intercept_bin_px": 64, "min_votes": 200, "processing_width_px": 1920}
 FLOAT_STEP = {"contrast_min_gray": 0.5, "contrast_noise_k": 0.1, "angle_max_deg": 0.5, "angle_step_deg": 0.05,
               "min_vote_fraction": 0.01, "min_peak_margin": 0.01, "min_line_score": 0.01}
 NULLABLE_OFF = 0  # slider position of a nullable field's None ("never")
@@ -327,7 +324,9 @@ class ViserPanel(QueuedSink):
         else:
             low = NULLABLE_OFF if spec["nullable"] else spec["min"]
             label = f"{name} (0 = off)" if spec["nullable"] else name
-            high = max(SLIDER_MAX.get(name, spec["max"]), value)
+            # The field's whole range (a shorter slider made values the params accept unreachable
+            # from the panel: row_step stopped at 16 of 256); its box takes exact values.
+            high = spec["max"]
             step = FLOAT_STEP.get(name, 1.0) if spec["type"] == "float" else 1
             handle = gui.add_slider(label, min=low, max=high, step=step, initial_value=value, hint=hint)
         handle.on_update(functools.partial(self._on_control, name))
