@@ -70,22 +70,33 @@ class ParamsState:
     source: str
     changed: dict[str, Any]
     changed_at: float  # unix s
+    preset: str | None = None               # the preset last loaded (or started with)
+    preset_params: DetectorParams | None = None  # ... and its params, to tell edits from it
+
+    @property
+    def preset_modified(self) -> bool:
+        """The live params differ from the last loaded preset's."""
+        return self.preset_params is not None and self.params != self.preset_params
 
     def to_dict(self) -> dict[str, Any]:
         return {"version": self.version, "params": self.params.to_dict(), "source": self.source,
-                "changed": self.changed, "changed_at": self.changed_at}
+                "changed": self.changed, "changed_at": self.changed_at, "preset": self.preset,
+                "preset_modified": self.preset_modified}
 
 
 class ParamsStore:
     """Versioned, thread-safe params. Reading the current state takes no lock."""
 
     def __init__(self, initial: DetectorParams, source: str = "startup",
-                 check: Callable[[DetectorParams, DetectorParams], list[tuple[str, str]]] | None = None):
+                 check: Callable[[DetectorParams, DetectorParams], list[tuple[str, str]]] | None = None,
+                 preset: str | None = None):
         """``check(current, proposed)``, when given, returns ``(field, problem)`` pairs that refuse a
-        change for reasons ``DetectorParams`` cannot see (the accumulator for the frame size)."""
+        change for reasons ``DetectorParams`` cannot see (the accumulator for the frame size).
+        ``preset`` names the preset ``initial`` was loaded from, if any."""
         self._lock = threading.Lock()
         self._check = check
-        self._state = ParamsState(1, initial, source, initial.to_dict(), time.time())
+        self._state = ParamsState(1, initial, source, initial.to_dict(), time.time(), preset,
+                                  initial if preset is not None else None)
         self._subscribers: list[Callable[[ParamsState], None]] = []
 
     @property
@@ -96,12 +107,15 @@ class ParamsStore:
         """Apply a partial update; the store is unchanged when any field is bad or the check refuses."""
         with self._lock:
             params = build_params(self._state.params, changes)
-            return self._commit(params, source)
+            return self._commit(params, source, self._state.preset, self._state.preset_params)
 
-    def replace(self, params: DetectorParams, source: str) -> ParamsState:
-        """Make ``params`` live; raises :class:`ParamsError` (and keeps the state) when the check refuses them."""
+    def replace(self, params: DetectorParams, source: str, preset: str | None = None) -> ParamsState:
+        """Make ``params`` live (``preset``: the name of the preset they are); raises
+        :class:`ParamsError` (and keeps the state) when the check refuses them."""
         with self._lock:
-            return self._commit(params, source)
+            if preset is None:
+                return self._commit(params, source, self._state.preset, self._state.preset_params)
+            return self._commit(params, source, preset, params)
 
     def subscribe(self, callback: Callable[[ParamsState], None]) -> Callable[[], None]:
         """Call ``callback(state)`` after every change (in the writer's thread: keep it quick).
@@ -115,13 +129,15 @@ class ParamsStore:
                     self._subscribers.remove(callback)
         return unsubscribe
 
-    def _commit(self, params: DetectorParams, source: str) -> ParamsState:
+    def _commit(self, params: DetectorParams, source: str, preset: str | None,
+                preset_params: DetectorParams | None) -> ParamsState:
         errors = self._check(self._state.params, params) if self._check is not None else []
         if errors:
             raise ParamsError(errors)
         old = self._state.params.to_dict()
         changed = {k: v for k, v in params.to_dict().items() if old[k] != v}
-        state = ParamsState(self._state.version + 1, params, source, changed, time.time())
+        state = ParamsState(self._state.version + 1, params, source, changed, time.time(), preset,
+                            preset_params)
         self._state = state
         log.info("params v%d from %s: %s", state.version, source,
                  ", ".join(f"{k}={v!r}" for k, v in changed.items()) or "no change")

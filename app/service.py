@@ -43,7 +43,7 @@ class Service:
             initial = self.presets.load(settings.preset)
         except KeyError:
             raise ValueError(f"unknown preset {settings.preset!r}; known: {', '.join(self.presets.names())}") from None
-        self.store = ParamsStore(initial, check=self._check_params)
+        self.store = ParamsStore(initial, check=self._check_params, preset=settings.preset)
         self.pipeline = Pipeline(self.store, stale_after_ms=settings.stale_after_ms,
                                  as_fast_as_possible=settings.as_fast_as_possible,
                                  loop=settings.loop, folder_fps=settings.folder_fps,

@@ -175,6 +175,22 @@ def test_preset_save_load_delete_and_reset(server):
     client.post("/api/presets/default/apply").raise_for_status()
 
 
+def test_params_name_the_preset_they_came_from_and_whether_edited(server):
+    client = server.client
+    state = client.post("/api/presets/default/apply").json()
+    assert (state["preset"], state["preset_modified"]) == ("default", False)
+    edited = client.patch("/api/params", json={"row_step": 4}).json()
+    assert (edited["preset"], edited["preset_modified"]) == ("default", True)
+    lighting = client.put("/api/lighting", json={"mode": "artificial"})
+    assert lighting.status_code == 200
+    back = client.patch("/api/params", json={"row_step": 1, "polarity": "dark"}).json()
+    assert (back["preset"], back["preset_modified"]) == ("default", False), "edited back: the preset again"
+    assert client.get("/api/params").json()["preset"] == "default"
+    paper = client.post("/api/presets/paper/apply").json()
+    assert (paper["preset"], paper["preset_modified"]) == ("paper", False)
+    client.post("/api/presets/default/apply").raise_for_status()
+
+
 def test_path_like_names_are_rejected(server):
     client = server.client
     for name in ("..", "a.b", "x" * 65, "..%2F..%2Fetc", "%2e%2e"):

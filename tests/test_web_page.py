@@ -153,6 +153,22 @@ def test_a_typed_value_applies_only_when_committed(page, server):
     server.wait_for(lambda: params_now(server)[1]["row_step"] == start + 1, what="row_step stepped up")
 
 
+def test_the_preset_menu_shows_the_live_state(page, server):
+    # The fixture applied "default": the menu says so, and one edit makes it "modified".
+    live = page.locator("#preset-live")
+    page.wait_for_function("() => document.getElementById('preset-live').textContent === 'live params: default'")
+    assert page.locator("#preset-select").input_value() == "default"
+    assert "default (built in, live)" in page.locator("#preset-select option[value=default]").inner_text()
+    server.client.patch("/api/params", json={"row_step": 3}).raise_for_status()
+    page.wait_for_function("() => document.getElementById('preset-live').textContent === 'live params: default (modified)'")
+    assert "live, modified" in page.locator("#preset-select option[value=default]").inner_text()
+    assert "live" not in page.locator("#preset-select option[value=paper]").inner_text()
+    state = server.client.post("/api/presets/paper/apply").json()
+    assert state["preset"] == "paper" and state["preset_modified"] is False
+    page.wait_for_function("() => document.getElementById('preset-select').value === 'paper'")
+    assert live.inner_text() == "live params: paper"
+
+
 def test_changes_made_elsewhere_move_the_controls(page, server):
     server.client.patch("/api/params", json={"width_max_px": 31}).raise_for_status()
     page.wait_for_function("() => document.querySelector('[data-param=width_max_px][type=range]').value === '31'")
@@ -217,6 +233,9 @@ def test_a_path_the_server_may_not_play_points_to_the_upload_control(page, serve
     error.wait_for(state="visible")
     assert '"play a video file" just below' in error.inner_text() and "/etc/hostname" in error.inner_text()
     assert server.client.put("/api/source", json={"source": "/etc/hostname"}).status_code == 403
+    page.locator("#source-input").fill(SAMPLE_CLIP)   # a source it may play clears the message
+    page.locator("#source-form button[type=submit]").click()
+    error.wait_for(state="hidden")
 
 
 def test_uploaded_video_plays_and_a_bad_one_shows_the_servers_message(page, server, tmp_path):

@@ -238,13 +238,39 @@ async function loadRecordings() {
   }));
 }
 
+// The preset the live params came from, and whether they were edited since: the menu names it
+// ("default (live, modified)") and shows it selected whenever that changes.
+const livePreset = { name: null, modified: false };
+
+function presetLabel(option) {
+  const live = option.value === livePreset.name;
+  const notes = [option.dataset.builtin === "true" ? "built in" : null,
+    live ? (livePreset.modified ? "live, modified" : "live") : null].filter(Boolean);
+  return notes.length ? `${option.value} (${notes.join(", ")})` : option.value;
+}
+
+function showLivePreset(state) {
+  const changed = state.preset !== livePreset.name || state.preset_modified !== livePreset.modified;
+  livePreset.name = state.preset ?? null;
+  livePreset.modified = Boolean(state.preset_modified);
+  const select = $("preset-select");
+  for (const option of select.options) option.textContent = presetLabel(option);
+  if (changed && [...select.options].some((o) => o.value === livePreset.name)) {
+    select.value = livePreset.name;
+    onPresetSelected();
+  }
+  $("preset-live").textContent = livePreset.name == null ? "live params: no preset loaded"
+    : `live params: ${livePreset.name}${livePreset.modified ? " (modified)" : ""}`;
+}
+
 async function loadPresets(selected) {
   const { presets } = await api("GET", "/presets");
   const select = $("preset-select");
-  const keep = selected ?? select.value;
+  const keep = selected ?? (select.value || livePreset.name);
   select.replaceChildren(...presets.map((p) => {
-    const option = new Option(p.builtin ? `${p.name} (built in)` : p.name, p.name);
+    const option = new Option(p.name, p.name);
     option.dataset.builtin = p.builtin;
+    option.textContent = presetLabel(option);
     return option;
   }));
   if (presets.some((p) => p.name === keep)) select.value = keep;
@@ -269,6 +295,7 @@ async function applyPreset(name) {
 
 function onParamsState(state) {
   $("params-version").textContent = state.version;
+  showLivePreset(state);
   const entries = Object.entries(state.changed || {});
   // A preset or the startup changes everything: name the fields only when there are a few.
   const changed = entries.length > 3 ? `${entries.length} fields` : entries.map(([k, v]) => `${k}=${v}`).join(", ");

@@ -50,6 +50,8 @@ class ParamsResponse(BaseModel):
     source: str = Field(description="Who made the last change: startup, rest, ui, viser, lighting or preset")
     changed: dict[str, Any] = Field(description="Fields the last change altered, with their new values")
     changed_at: float = Field(description="Unix time of the last change, s")
+    preset: str | None = Field(None, description="The preset last loaded, or the one the server started with")
+    preset_modified: bool = Field(False, description="The live params differ from that preset's")
     params: DetectorParamsModel  # type: ignore[valid-type]
 
 

@@ -80,6 +80,6 @@ def apply_preset(name: str = PresetName, service: Service = Depends(get_service)
     """Make the preset the live params (``paper`` or ``default`` resets to those)."""
     params = _load(service, name)
     try:
-        return service.store.replace(params, "preset").to_dict()
+        return service.store.replace(params, "preset", preset=name).to_dict()
     except ParamsError as exc:
         raise field_errors_response(exc.errors, "preset") from None

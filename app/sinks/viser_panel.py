@@ -443,7 +443,7 @@ class ViserPanel(QueuedSink):
 
     def _load_preset(self, name: str) -> str:
         params = self.parts.presets.load(name)
-        self.parts.store.replace(params, "viser")
+        self.parts.store.replace(params, "viser", preset=name)
         self._show_params(params)
         return f"loaded preset {name}"
 
