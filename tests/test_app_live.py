@@ -278,6 +278,7 @@ def test_root_serves_a_page(live_server):
 
 
 def test_the_access_log_keeps_state_changes_and_errors_not_polls(live_server):
+    already = len(live_server.log().splitlines())  # earlier tests' lines
     marker = "/api/source/samples?access-log-probe"
     for _ in range(5):
         assert live_server.client.get(marker).status_code == 200
@@ -287,7 +288,7 @@ def test_the_access_log_keeps_state_changes_and_errors_not_polls(live_server):
     live_server.client.patch("/api/params", json={"row_step": 1}).raise_for_status()
 
     def logged() -> list[str]:
-        return [line for line in live_server.log().splitlines() if '" ' in line and "HTTP/1.1" in line]
+        return [line for line in live_server.log().splitlines()[already:] if "HTTP/1.1" in line]
     live_server.wait_for(lambda: sum("PATCH /api/params" in line for line in logged()) == 2,
                          what="the two PATCH lines in the server log")
     lines = logged()

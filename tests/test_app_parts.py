@@ -318,6 +318,34 @@ def test_the_track_runs_on_scene_time_whatever_the_pace_of_the_reads(pauses_s, l
 
 # --- the annotated frame at any orientation -----------------------------------------------------
 
+def test_the_overlay_draws_the_tracked_line_and_state_also_while_coasting():
+    import dataclasses
+    from cabletrack.app.sinks.drawing import STEERING_BGR, annotate
+    from cabletrack.detector import Detector
+    from cabletrack.detector.track import Tracker
+    rng = np.random.default_rng(1)
+    gray = np.clip(np.full((480, 640), 120.0) + rng.normal(0.0, 2.0, (480, 640)), 0, 255)
+    gray[:, 200:208] -= 45.0
+    gray = gray.astype(np.uint8)
+    detector, tracker = Detector(DetectorParams.default()), Tracker()
+    for _ in range(5):
+        track = tracker.update(detector.detect(gray, polarity="dark"), 1 / 30)
+    assert track.state == "tracking" and track.angle_deg is not None
+    # A frame with no line: the tracker's line is still drawn, with its state.
+    empty = detector.detect(np.full((480, 640), 120, np.uint8), polarity="dark")
+    coasting = dataclasses.replace(track, state="coasting")
+    def magenta(image):  # STEERING_BGR, antialiased over the gray
+        b, g, r = (image[..., k].astype(int) for k in range(3))
+        return (r - g > 40) & (b - g > 40)
+    assert STEERING_BGR == (255, 0, 255)
+    drawn = magenta(annotate(np.full((480, 640), 120, np.uint8), empty, coasting))
+    column = round(track.steering_x_px)
+    assert abs(column - 203.5) < 3
+    assert drawn[:, column - 2:column + 3].any(axis=1).sum() > 400, "the tracked line, top to bottom"
+    assert drawn[:30, 400:].any(), "its state, top right"
+    assert not magenta(annotate(np.full((480, 640), 120, np.uint8), empty)).any()
+
+
 def test_the_overlay_draws_a_flat_line_across_and_no_steering_marker():
     from cabletrack.app.sinks.drawing import LINE_BGR, STEERING_BGR, annotate, frame_line
     from cabletrack.detector import Detector

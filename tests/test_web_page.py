@@ -72,6 +72,10 @@ def test_page_loads_and_frames_keep_arriving(page):
     assert "votes" in page.locator("#peak-label").inner_text(), page.locator("#peak-label").inner_text()
     light = page.locator("#reliable-light").inner_text()
     assert light in ("RELIABLE", "UNRELIABLE", "NO LINE"), light
+    # The tracker's view, which /api/steering tells the controller to act on, beside the raw line.
+    page.wait_for_function("() => document.getElementById('track-state').textContent === 'tracking'")
+    assert 0.0 < float(page.locator("#track-confidence").inner_text()) <= 1.0
+    assert page.locator("#track-cross").inner_text().endswith(" px")
 
 
 def test_row_step_slider_and_polarity_change_params_and_frames(page, server):

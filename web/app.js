@@ -101,6 +101,11 @@ function draw() {
   $("steer-angle").textContent = f.angle_deg == null ? "–" : `${fmt(f.angle_deg, 1, true)}°`;
   $("steer-x").textContent = f.steering_x_px == null ? "–" : `${fmt(f.steering_x_px, 0)} px`;
   $("steer-cross").textContent = f.cross_track_px == null ? "–" : `${fmt(f.cross_track_px, 0, true)} px`;
+  $("track-state").textContent = f.state ?? "–";
+  $("track-confidence").textContent = fmt(f.confidence, 2);
+  $("track-offset").textContent = fmt(f.tracked_steering_offset, 2, true);
+  $("track-angle").textContent = f.tracked_angle_deg == null ? "–" : `${fmt(f.tracked_angle_deg, 1, true)}°`;
+  $("track-cross").textContent = f.tracked_cross_track_px == null ? "–" : `${fmt(f.tracked_cross_track_px, 0, true)} px`;
   if (f.frame_shape) params.setFrameShape(f.frame_shape);
   drawGauge($("gauge"), f.steering_offset, f.angle_deg, f.reliable && !isStale());
   $("votes").textContent = `${f.votes ?? "–"} / ${f.total_points ?? "–"}`;

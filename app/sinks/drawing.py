@@ -16,6 +16,7 @@ import numpy as np
 
 from cabletrack.app.sinks import palette
 from cabletrack.detector import Detection
+from cabletrack.detector.track import TrackState
 
 VOTER_BGR, OTHER_POINT_BGR, LINE_BGR, END_BGR, STEERING_BGR, CENTRE_BGR = map(palette.bgr, (
     palette.VOTER, palette.OTHER_POINT, palette.LINE, palette.END, palette.STEERING, palette.CENTRE))
@@ -58,10 +59,10 @@ def frame_line(angle_deg: float, cross_track_px: float, shape: tuple[int, int]) 
     return np.array([base + low * along, base + high * along])
 
 
-def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
+def annotate(gray: np.ndarray, d: Detection, track: TrackState | None = None) -> np.ndarray:
     """The frame in colour with features (voters green, others orange), the line (any
     orientation), its ends, the image centre and, where the line crosses the middle row,
-    the steering marker there.
+    the steering marker there; with ``track``, the tracker's line and its state too.
 
     Parameters
     ----------
@@ -69,6 +70,9 @@ def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
         ``(rows, cols)`` uint8, the frame the detection was made on.
     d : Detection
         Its detection.
+    track : TrackState or None
+        The tracker's view after this frame: what ``/api/steering`` tells the controller
+        to act on (its line also while the detection has none, when coasting).
 
     Returns
     -------
@@ -85,6 +89,8 @@ def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
         image[r[voters], c[voters]] = VOTER_BGR
     middle = rows // 2
     cv2.line(image, (cols // 2, middle - 12), (cols // 2, middle + 12), CENTRE_BGR, 1)
+    if track is not None:
+        _draw_track(image, track)
     if not d.found:
         cv2.putText(image, "no line", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, LINE_BGR, 1, cv2.LINE_AA)
         return image
@@ -104,6 +110,20 @@ def annotate(gray: np.ndarray, d: Detection) -> np.ndarray:
         cv2.putText(image, f"{d.angle_deg:+.0f} deg, cross-track {d.cross_track_px:+.0f} px {verdict}",
                     (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, STEERING_BGR, 1, cv2.LINE_AA)
     return image
+
+
+def _draw_track(image: np.ndarray, track: TrackState) -> None:
+    """The tracker's line (thin, the steering colour) and its state and confidence, top right."""
+    rows, cols = image.shape[:2]
+    if track.angle_deg is not None and track.cross_track_px is not None:
+        line = frame_line(track.angle_deg, track.cross_track_px, (rows, cols))
+        if line is not None:
+            start, end = map(tuple, np.rint(line).astype(int).tolist())
+            cv2.line(image, start, end, STEERING_BGR, 1, cv2.LINE_AA)
+    text = f"track: {track.state} {track.confidence:.2f}"
+    (width, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+    cv2.putText(image, text, (max(cols - width - 8, 0), 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, STEERING_BGR, 1,
+                cv2.LINE_AA)
 
 
 def colormapped(accumulator: np.ndarray) -> np.ndarray:

@@ -80,7 +80,7 @@ class StreamHub(QueuedSink):
             loop.call_soon_threadsafe(self.messages_with_arrays.publish,
                                       result.summary_json[:-1] + "," + dumps(arrays)[1:])
         if self.jpegs.readers:
-            ok, jpeg = cv2.imencode(".jpg", annotate(result.gray, result.detection),
+            ok, jpeg = cv2.imencode(".jpg", annotate(result.gray, result.detection, result.track),
                                     [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             if ok:
                 loop.call_soon_threadsafe(self.jpegs.publish, jpeg.tobytes())

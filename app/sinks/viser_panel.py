@@ -524,7 +524,7 @@ class ViserPanel(QueuedSink):
         if self._proposal is None:  # while a proposal waits, the frame node holds its frame and preview
             if self._shown is None or self._shown.gray.shape != r.gray.shape:
                 self.frame_node.render_width, self.frame_node.render_height = frame_size_units(r.gray.shape)
-            self.frame_node.image = cv2.cvtColor(annotate(r.gray, r.detection), cv2.COLOR_BGR2RGB)
+            self.frame_node.image = cv2.cvtColor(annotate(r.gray, r.detection, r.track), cv2.COLOR_BGR2RGB)
             self._shown = r
         accumulator = r.detection.accumulator
         if accumulator is not None:
