@@ -114,8 +114,10 @@ class ParamsStore:
         :class:`ParamsError` (and keeps the state) when the check refuses them."""
         with self._lock:
             if preset is None:
-                return self._commit(params, source, self._state.preset, self._state.preset_params)
-            return self._commit(params, source, preset, params)
+                preset, preset_params = self._state.preset, self._state.preset_params
+            else:
+                preset_params = params
+            return self._commit(params, source, preset, preset_params)
 
     def subscribe(self, callback: Callable[[ParamsState], None]) -> Callable[[], None]:
         """Call ``callback(state)`` after every change (in the writer's thread: keep it quick).

@@ -131,27 +131,29 @@ function draw() {
   updateStatus();
 }
 
-// Each test that decides `reliable`, its value against its limit, and why not in words.
+// One test that decides `reliable` against its limit, "✓ votes 480 ≥ 12", as the Python views
+// say it (app/sinks/reliability_text.py).
 function checkText(check) {
+  const mark = check.passed ? "✓" : "✗";
   const digits = check.name === "votes" ? 0 : 2;
   if (check.name === "angle_deg") {
-    return `angle ${fmt(check.value, 1, true)}° ${check.passed ? "inside" : "outside"} ±${fmt(check.limit, 0)}°`;
+    return `${mark} angle ${fmt(check.value, 1, true)}° ${check.passed ? "inside" : "outside"} ±${fmt(check.limit, 0)}°`;
   }
-  return `${check.name} ${fmt(check.value, digits)} ${check.passed ? "≥" : "<"} ${fmt(check.limit, digits)}`;
+  return `${mark} ${check.name} ${fmt(check.value, digits)} ${check.passed ? "≥" : "<"} ${fmt(check.limit, digits)}`;
 }
 
 let shownChecks = "";
 function showReliability(f) {
-  $("unreliable-reason").textContent = f.reliable ? "" : (f.unreliable_reason ?? "");
+  $("unreliable-reason").textContent = f.unreliable_reason ?? "";
   const checks = f.reliability_checks ?? [];
-  const key = JSON.stringify(checks.map((c) => [checkText(c), c.passed]));
+  const key = JSON.stringify(checks.map(checkText));
   if (key === shownChecks) return;
   shownChecks = key;
   $("reliability-checks").replaceChildren(...checks.map((check) => {
     const item = document.createElement("li");
     item.className = check.passed ? "check-pass" : "check-fail";
     item.dataset.check = check.name;
-    item.textContent = `${check.passed ? "✓" : "✗"} ${checkText(check)}`;
+    item.textContent = checkText(check);
     return item;
   }));
 }
@@ -340,7 +342,7 @@ async function detectUpload(file) {
       `offset ${fmt(d.steering_offset, 2, true)} · angle ${fmt(d.angle_deg, 1, true)}° · x ${fmt(d.steering_x_px, 0)} px`
         + ` · cross-track ${fmt(d.cross_track_px, 0, true)} px`,
       `votes ${d.votes} / ${d.total_points} · threshold ${fmt(d.threshold, 0)} · polarity ${d.polarity_used}`,
-      ...(d.reliability_checks ?? []).map((check) => `${check.passed ? "✓" : "✗"} ${checkText(check)}`),
+      ...(d.reliability_checks ?? []).map(checkText),
     ].join("\n");
     if (d.annotated_jpeg_base64) {
       picture.src = `data:image/jpeg;base64,${d.annotated_jpeg_base64}`;

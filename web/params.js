@@ -142,11 +142,12 @@ export class ParamsPanel {
       });
       const editing = () => box.value !== shown;
       const markEditing = () => row.classList.toggle("editing", editing());
+      const typed = () => (box.value.trim() === "" ? NaN : Number(box.value));
       const commit = () => {
         if (!editing()) return;
         shown = box.value;
         markEditing();
-        const value = box.value.trim() === "" ? box.value : Number(box.value);
+        const value = typed();
         if (Number.isFinite(value)) slider.value = value;
         send(Number.isFinite(value) ? value : box.value);
       };
@@ -160,8 +161,7 @@ export class ParamsPanel {
           markEditing();
         } else if (event.key === "ArrowUp" || event.key === "ArrowDown") {
           event.preventDefault();
-          const base = Number.isFinite(Number(box.value)) && box.value.trim() !== "" ? Number(box.value)
-            : Number(slider.value);
+          const base = Number.isFinite(typed()) ? typed() : Number(slider.value);
           const next = base + (event.key === "ArrowUp" ? step : -step);
           box.value = String(spec.type === "int" ? Math.round(next) : Number(next.toPrecision(12)));
           commit();

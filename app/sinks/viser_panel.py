@@ -64,8 +64,6 @@ FOLDERS: dict[str, tuple[str, ...]] = {
 # A parameter without a control could only be tuned over REST: fail at import instead.
 assert sorted(n for names in FOLDERS.values() for n in names) == sorted(FIELD_NAMES), "every field needs a control"
 
-# Where a slider ends when the field's own maximum is too far to drag to usefully; a value
-# beyond it (set over REST) widens the slider.
 FLOAT_STEP = {"contrast_min_gray": 0.5, "contrast_noise_k": 0.1, "angle_max_deg": 0.5, "angle_step_deg": 0.05,
               "min_vote_fraction": 0.01, "min_peak_margin": 0.01, "min_line_score": 0.01}
 NULLABLE_OFF = 0  # slider position of a nullable field's None ("never")
