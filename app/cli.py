@@ -37,7 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="largest video for POST /api/source/upload (default 500)")
     serve.add_argument("--max-image-pixels", type=int,
                        help="largest frame (width x height) for uploads and file sources (default 40000000)")
-    serve.add_argument("--rerun-memory-limit", help="live gRPC buffer for late viewers, e.g. 256MB or 10%%")
+    serve.add_argument("--rerun-memory-limit", help="live gRPC buffer for late viewers, e.g. 8MB (default) or 1%%")
+    serve.add_argument("--rerun-live-fps", type=float,
+                       help="most frames per second sent to live Rerun viewers; recordings get every frame "
+                            "(default 10)")
     serve.add_argument("--no-rerun-web-viewer", dest="rerun_web_viewer", action="store_false", default=None,
                        help="do not serve the Rerun web viewer at /rerun/")
     serve.add_argument("--udp-target", metavar="HOST:PORT",

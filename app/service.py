@@ -68,7 +68,7 @@ class Service:
         self.rerun = RerunSink(bind_host=s.host, grpc_port=s.rerun_grpc_port, memory_limit=s.rerun_memory_limit,
                                recordings_dir=s.recordings_dir, min_free_mb=s.record_min_free_mb,
                                jpeg_quality=s.jpeg_quality, cors_origins=self._cors_origins(),
-                               max_frames=s.sink_queue_frames)
+                               max_frames=s.sink_queue_frames, live_fps_max=s.rerun_live_fps)
         for sink in (self.stream, self.rerun, self.latest_frame):
             self.add_sink(sink)
         if s.udp_target is not None:

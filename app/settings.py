@@ -20,7 +20,12 @@ class Settings(BaseSettings):
     viser_port: int = Field(8080, ge=1, le=65535, description="Port of the viser panel")
     rerun_grpc_port: int = Field(9876, ge=1, le=65535, description="Port of the live Rerun gRPC server")
     rerun_web_viewer: bool = Field(True, description="Serve the Rerun web viewer at /rerun/")
-    rerun_memory_limit: str = Field("256MB", description="Live gRPC buffer for late viewers; oldest data goes first")
+    rerun_memory_limit: str = Field("8MB", description="Live gRPC buffer for late viewers, oldest data dropped first. "
+                                    "Kept short: a viewer that joins must take all of it before it is current, and "
+                                    "the history belongs to the .rrd recordings")
+    rerun_live_fps: float = Field(10.0, gt=0, le=240, description="Most frames per second sent to live Rerun "
+                                  "viewers (recordings get every frame): a web viewer falls behind a stream "
+                                  "faster than it can draw")
     source: str | None = Field(None, description="Video file, camera index, stream URL, image folder, "
                                                  "sample clip name or synthetic:<scenario>; default: a sample clip")
     loop: bool = Field(True, description="Restart files and folders at their end")

@@ -33,6 +33,7 @@ import subprocess
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,6 +69,8 @@ FINALIZE_MAX_BYTES = 1_000_000_000  # the footer rewrite reads the whole file in
 FINALIZE_WAIT_S = 8.0  # stop answers within this; a longer rewrite finishes in the background
 FINALIZE_TIMEOUT_S = 900.0
 SHUTDOWN_FINALIZE_S = 12.0  # at server shutdown, wait this long for a rewrite, then give it up
+LIVE_DUE_TOLERANCE_S = 0.002  # frame times jitter: a frame this early still counts as due
+HOUGH_VIEW_ASPECT = 4 / 3  # width / height the accumulator image is stretched towards
 _CLEARED = ("camera/line", "camera/ends", "camera/steering", "camera/track")
 
 
@@ -103,15 +106,36 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
+def hough_repeats(shape: tuple[int, int], aspect: float = HOUGH_VIEW_ASPECT) -> tuple[int, int]:
+    """Whole-number ``(row_repeat, col_repeat)`` that bring the accumulator image near ``aspect``
+    (width / height), so the view is not a thin strip: 180 angles by 93 offsets is 3 times
+    taller than wide. Whole repeats keep every cell a crisp block."""
+    n_angles, n_offsets = shape
+    return max(1, round(n_offsets / (aspect * n_angles))), max(1, round(aspect * n_angles / n_offsets))
+
+
+def hough_image(accumulator: np.ndarray) -> rr.EncodedImage:
+    """The accumulator as a viridis heatmap stretched by ``hough_repeats``, PNG-encoded: about
+    4 KB where the raw RGB would be 150 KB per frame."""
+    row_repeat, col_repeat = hough_repeats(accumulator.shape)
+    rgb = np.repeat(np.repeat(colormapped(accumulator), row_repeat, axis=0), col_repeat, axis=1)
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return rr.EncodedImage(contents=png.tobytes(), media_type="image/png")
+
+
 def hough_axes(angles_deg: np.ndarray, offsets_px: np.ndarray) -> rr.Points2D:
-    """Tick labels for the accumulator image (``Detection.accumulator``, one row per angle):
-    angles down the left edge (the ends, and the rows nearest 0 and +-45 deg that lie inside),
-    cross-track offsets along the bottom."""
+    """Tick labels for the accumulator image (``Detection.accumulator``, one row per angle,
+    shown stretched by ``hough_repeats``): angles down the left edge (the ends, and the rows
+    nearest 0 and +-45 deg that lie inside), cross-track offsets along the bottom."""
     n_angles, n_offsets = len(angles_deg), len(offsets_px)
+    row_repeat, col_repeat = hough_repeats((n_angles, n_offsets))
     inside = [a for a in (-45.0, 0.0, 45.0) if angles_deg[0] <= a <= angles_deg[-1]]
     rows = sorted({0, n_angles - 1, *(int(np.argmin(np.abs(angles_deg - a))) for a in inside)})
     cols = np.linspace(0, n_offsets - 1, 5).round().astype(int)
-    positions = [(0.0, i + 0.5) for i in rows] + [(j + 0.5, float(n_angles)) for j in cols]
+    positions = ([(0.0, (i + 0.5) * row_repeat) for i in rows]
+                 + [((j + 0.5) * col_repeat, float(n_angles * row_repeat)) for j in cols])
     labels = [f"{angles_deg[i]:+.0f} deg" for i in rows] + [f"{offsets_px[j]:+.0f} px" for j in cols]
     return rr.Points2D(positions, labels=labels, radii=0.3, colors=(255, 255, 255), show_labels=True)
 
@@ -172,12 +196,14 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
     elif truth is not None:
         out.append(("camera/truth", rr.Clear(recursive=False)))
 
-    out.append(("hough/accumulator", rr.Image(colormapped(d.accumulator), color_model="RGB")))
+    out.append(("hough/accumulator", hough_image(d.accumulator)))
     peak = hough_peak(d.accumulator)
     if peak is not None and d.accumulator[peak] > 0:
         i, j = peak
+        row_repeat, col_repeat = hough_repeats(d.accumulator.shape)
         out.append(("hough/peak", rr.Points2D(
-            [(j + 0.5, i + 0.5)], radii=1.2, colors=(255, 60, 60),
+            [((j + 0.5) * col_repeat, (i + 0.5) * row_repeat)], radii=1.2 * min(row_repeat, col_repeat),
+            colors=(255, 60, 60),
             labels=[f"peak {d.angles_deg[i]:+.0f} deg, {d.offsets_px[j]:+.0f} px: {int(d.accumulator[i, j])} votes"])))
     else:
         out.append(("hough/peak", rr.Clear(recursive=False)))
@@ -201,6 +227,70 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class FrameLog:
+    """One frame's entities, built once and logged to every stream at the frame's times.
+
+    ``occasional`` entities change rarely (the heatmap's axes, the threshold marker): each is
+    ``(path, key, make)`` and is logged only when its key differs from the last one logged.
+    The viewer shows the latest value at any time, so the timeline stays right at a fraction
+    of the cost.
+    """
+
+    frame_index: int
+    captured_at: float          # unix s
+    video_time_s: float | None
+    entities: list[tuple[str, Any]]
+    occasional: tuple[tuple[str, tuple, Callable[[], Any]], ...] = ()
+
+
+class StreamWriter:
+    """Logs frames to one ``RecordingStream``. Call it from one thread only: ``set_time`` is
+    per thread, and the keys of the occasional entities are this stream's."""
+
+    def __init__(self, stream: rr.RecordingStream):
+        self.stream = stream
+        self._logged: dict[str, tuple] = {}
+
+    def log_frame(self, frame: FrameLog) -> None:
+        stream = self.stream
+        stream.set_time("frame", sequence=frame.frame_index)
+        stream.set_time("capture_time", timestamp=frame.captured_at)
+        if frame.video_time_s is not None:
+            stream.set_time("video_time", duration=frame.video_time_s)
+        for path, key, make in frame.occasional:
+            if self._logged.get(path) != key:
+                stream.log(path, make())
+                self._logged[path] = key
+        for path, entity in frame.entities:
+            stream.log(path, entity)
+
+
+class LiveWriter(QueuedSink):
+    """The live gRPC stream, logged in a thread of its own and newest frame first.
+
+    A viewer slow to read blocks rerun's sender: a web viewer joining a busy server held
+    ``log`` for 21 s while it caught up. Here that block holds only this thread; frames that
+    arrive meanwhile replace each other (counted as ``dropped``), so the viewer resumes at the
+    newest one. Recordings are written from the sink's own thread and miss nothing; the
+    worker never waits on either (``rr.log`` releases the GIL while it blocks: measured, the
+    other threads ran on with at most a 37 ms gap).
+    """
+
+    tick_interval_s = 1.0
+
+    def __init__(self, stream: rr.RecordingStream):
+        super().__init__("rerun-live", max_frames=1)
+        self.writer = StreamWriter(stream)
+
+    def handle_frame(self, frame: FrameLog) -> None:
+        self.writer.log_frame(frame)
+
+    def handle_event(self, event: tuple[str, Any]) -> None:
+        path, entity = event
+        self.writer.stream.log(path, entity)
+
+
 @dataclass
 class Recording:
     id: str
@@ -209,13 +299,13 @@ class Recording:
     stopped_at: float | None = None
     frames: int = 0
     error: str | None = None
-    stream: rr.RecordingStream | None = field(default=None, repr=False)
+    writer: StreamWriter | None = field(default=None, repr=False)
     last_flush: float = 0.0
     finalizer: _Finalizer | None = field(default=None, repr=False)
 
     @property
     def active(self) -> bool:
-        return self.stream is not None
+        return self.writer is not None
 
     def to_dict(self) -> dict[str, Any]:
         try:
@@ -305,7 +395,7 @@ class RerunSink(QueuedSink):
 
     def __init__(self, *, bind_host: str, grpc_port: int, memory_limit: str, recordings_dir: Path,
                  min_free_mb: float = 64.0, jpeg_quality: int = 80, cors_origins: list[str] | None = None,
-                 max_frames: int = 4):
+                 max_frames: int = 4, live_fps_max: float = 10.0):
         super().__init__("rerun", max_frames)
         self.recording_id = str(uuid.uuid4())
         self.recordings_dir = recordings_dir
@@ -313,13 +403,16 @@ class RerunSink(QueuedSink):
         self.jpeg_quality = jpeg_quality
         self.memory_limit = memory_limit
         self.live = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        # Newest first: a viewer that joins late draws the current frame before the history.
         self._server = rr.GrpcServerSink(bind_ip=bind_host, port=grpc_port, server_memory_limit=memory_limit,
-                                         cors_allow_origin=cors_origins or [])
+                                         newest_first=True, cors_allow_origin=cors_origins or [])
         self.live.set_sinks(self._server, default_blueprint=blueprint())
         self.grpc_url = self._server.uri
+        self._live = LiveWriter(self.live)
+        self.live_period_s = 1.0 / live_fps_max
+        self._live_due_monotonic = 0.0
         self._recordings: dict[str, Recording] = {}
         self._active: Recording | None = None
-        self._logged: dict[tuple[int, str], tuple] = {}  # (stream, path) -> what was logged
         self._last_rate: tuple[int, float] | None = None  # (frame_index, captured_monotonic)
         self.last_recording_error: str | None = None
         self._last_params: ParamsState | None = None
@@ -328,6 +421,14 @@ class RerunSink(QueuedSink):
         threading.Thread(target=self._repair_interrupted, name="rerun-repair", daemon=True).start()
 
     # --- API side (other threads) --------------------------------------------------------------
+    def start(self) -> None:
+        self._live.start()
+        super().start()
+
+    def metrics(self) -> dict[str, Any]:
+        """This sink's queue, plus the live stream's: its drops are frames a slow viewer skipped."""
+        return {**super().metrics(), "live": self._live.metrics()}
+
     def start_recording(self, path: Path, timeout_s: float = 10.0) -> dict[str, Any]:
         return self._command(_RecordingCommand("start", path), timeout_s)
 
@@ -389,36 +490,30 @@ class RerunSink(QueuedSink):
         if self._last_rate is not None and r.captured_monotonic > self._last_rate[1]:
             fps = (r.frame_index - self._last_rate[0]) / (r.captured_monotonic - self._last_rate[1])
         self._last_rate = (r.frame_index, r.captured_monotonic)
-        entities = frame_entities(r, jpeg.tobytes(), fps)
-        histogram = r.detection.histogram
-        marker_key = (len(histogram), int(np.clip(round(r.detection.threshold), 0, len(histogram) - 1)),
+        d = r.detection
+        histogram = d.histogram
+        marker_key = (len(histogram), int(np.clip(round(d.threshold), 0, len(histogram) - 1)),
                       max(int(histogram.max()), 1) // MARKER_HEIGHT_STEP)
-        for stream in self._streams():
-            stream.set_time("frame", sequence=r.frame_index)
-            stream.set_time("capture_time", timestamp=r.captured_at)
-            if r.video_time_s is not None:
-                stream.set_time("video_time", duration=r.video_time_s)
-            key = (len(r.detection.angles_deg), float(r.detection.angles_deg[0]), len(r.detection.offsets_px),
-                   float(r.detection.offsets_px[0]))
-            self._log_if_changed(stream, "hough/axes", key,
-                                 lambda: hough_axes(r.detection.angles_deg, r.detection.offsets_px))
-            self._log_if_changed(stream, "histogram/threshold", marker_key, lambda: threshold_marker(*marker_key))
-            for path, entity in entities:
-                stream.log(path, entity)
+        axes_key = (d.accumulator.shape, float(d.angles_deg[0]), float(d.offsets_px[0]))
+        frame = FrameLog(r.frame_index, r.captured_at, r.video_time_s, frame_entities(r, jpeg.tobytes(), fps), (
+            ("hough/axes", axes_key, lambda: hough_axes(d.angles_deg, d.offsets_px)),
+            ("histogram/threshold", marker_key, lambda: threshold_marker(*marker_key)),
+        ))
+        now, due = r.captured_monotonic, self._live_due_monotonic
+        if now >= due - LIVE_DUE_TOLERANCE_S:
+            self._live.offer(frame)
+            # Due times step by the period, so 30 fps thins evenly to 10; after a pause the
+            # schedule restarts from now rather than bursting to catch up.
+            self._live_due_monotonic = due + self.live_period_s if now - due < self.live_period_s \
+                else now + self.live_period_s
         if self._active is not None:
+            self._active.writer.log_frame(frame)
             self._active.frames += 1
-
-    def _log_if_changed(self, stream: rr.RecordingStream, path: str, key: tuple, entity) -> None:
-        """Log slow-changing entities only when they change: the viewer shows the latest
-        value at any time, so the timeline stays right at a fraction of the cost."""
-        if self._logged.get((id(stream), path)) != key:
-            stream.log(path, entity())
-            self._logged[(id(stream), path)] = key
 
     def handle_event(self, event: Any) -> None:
         if isinstance(event, ParamsState):
             self._last_params = event
-            self._log_params(event, self._streams())
+            self._log_params(event)
         elif isinstance(event, _RecordingCommand):
             try:
                 if event.action == "start":
@@ -438,13 +533,14 @@ class RerunSink(QueuedSink):
             return
         try:
             # Regular flushes keep the file readable up to the last second if the server is killed.
-            rec.stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
+            rec.writer.stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
         except Exception as exc:
             self._fail(rec, f"write failed (disk full or unwritable?): {exc}")
 
     def on_stop(self) -> None:
         if self._active is not None:
             self._stop()
+        self._live.close()
         self.live.flush(timeout_sec=1.0)
         self.live.disconnect()
         with self._repair_lock:
@@ -462,9 +558,6 @@ class RerunSink(QueuedSink):
         if free_mb < self.min_free_mb:
             return f"disk full: {free_mb:.0f} MB free, below the {self.min_free_mb:.0f} MB kept free"
         return None
-
-    def _streams(self) -> list[rr.RecordingStream]:
-        return [self.live] if self._active is None else [self.live, self._active.stream]
 
     def _start(self, path: Path) -> dict[str, Any]:
         if self._active is not None:
@@ -487,9 +580,9 @@ class RerunSink(QueuedSink):
             self._recordings[rec.id] = rec
             log.error("recording %s: %s", rec.id, rec.error)
             raise OSError(rec.error) from None
-        rec.stream, rec.last_flush = stream, time.monotonic()
+        rec.writer, rec.last_flush = StreamWriter(stream), time.monotonic()
         if self._last_params is not None:  # the file starts with the params it was made with
-            self._log_params(self._last_params, [stream])
+            rec.writer.stream.log("params", params_entry(self._last_params))
         self._recordings[rec.id] = self._active = rec
         self.last_recording_error = None
         log.info("recording %s started: %s", rec.id, path)
@@ -501,9 +594,8 @@ class RerunSink(QueuedSink):
         if rec is None:
             raise LookupError("no recording is running")
         self._active = None
-        stream, rec.stream = rec.stream, None
+        stream, rec.writer = rec.writer.stream, None
         rec.stopped_at = time.time()
-        self._forget(stream)
         log.info("recording %s stopped: %d frames, %s", rec.id, rec.frames, rec.path)
         if not _close_stream(stream):
             rec.error = self.last_recording_error = "the file did not finish writing in time"
@@ -526,23 +618,25 @@ class RerunSink(QueuedSink):
         stream carries on. The error is reported once the file is as complete as it will be."""
         log.error("recording %s stopped: %s", rec.id, message)
         self._active = None
-        stream, rec.stream = rec.stream, None
+        stream, rec.writer = rec.writer.stream, None
         rec.stopped_at = time.time()
-        self._forget(stream)
         if writable:  # what is still batched fits in the space kept free: write it out
             _close_stream(stream)
         else:  # a sink that failed to write may never finish closing: abandon it in a daemon thread
             threading.Thread(target=stream.disconnect, name="rerun-abandon", daemon=True).start()
         rec.error = self.last_recording_error = message
 
-    def _forget(self, stream: rr.RecordingStream) -> None:
-        self._logged = {k: v for k, v in self._logged.items() if k[0] != id(stream)}
+    def _log_params(self, state: ParamsState) -> None:
+        entry = params_entry(state)
+        self._live.notify(("params", entry))
+        if self._active is not None:
+            self._active.writer.stream.log("params", entry)
 
-    def _log_params(self, state: ParamsState, streams: list[rr.RecordingStream]) -> None:
-        changes = ", ".join(f"{k}={v!r}" for k, v in state.changed.items()) or "no change"
-        entry = rr.TextLog(f"v{state.version} from {state.source}: {changes}", level="INFO")
-        for stream in streams:
-            stream.log("params", entry)
+
+def params_entry(state: ParamsState) -> rr.TextLog:
+    """One line in the params log: the version, who changed it and what."""
+    changes = ", ".join(f"{k}={v!r}" for k, v in state.changed.items()) or "no change"
+    return rr.TextLog(f"v{state.version} from {state.source}: {changes}", level="INFO")
 
 
 def _close_stream(stream: rr.RecordingStream, timeout_s: float = 5.0) -> bool:
