@@ -1,5 +1,12 @@
 """The worker: read a frame, make it gray, detect, track, publish to the steering store and every sink.
 
+Each frame's stages are timed (``FrameResult.stage_ms``): ``decode``, the source's read (for a
+file: demux, decode and colour conversion in OpenCV; for the generated scene, its rendering;
+for a camera or stream, also the wait for the device's next frame), ``gray``, ``detect`` and
+``total``, capture to steering available. A frame is captured when its read starts, so
+``total`` counts the decode, except for live sources, whose read mostly waits for the device:
+their frames are captured when the read returns, and ``total`` starts there.
+
 One thread owns the source and the detector, so neither needs a lock. Other threads
 talk to it through commands (switch source, pause, step, seek) that it runs between
 frames, and through the params store, whose version it checks before every frame.
@@ -162,8 +169,9 @@ class Pipeline:
         self._frame_index = 0
         self._last_position: int | None = None
         self._frame_times: deque[float] = deque(maxlen=120)
-        self._latency_ms: deque[float] = deque(maxlen=2000)
-        self._detect_ms: deque[float] = deque(maxlen=2000)
+        # (total, detect, decode) ms of each recent frame: one deque, so that metrics() reads the
+        # three of the same frames.
+        self._frame_ms: deque[tuple[float, float, float]] = deque(maxlen=2000)
         self.detector_errors = 0
         self.corrupt_frames = 0  # frames of the current source that did not decode and were skipped
         self._tracker = Tracker()
@@ -255,14 +263,13 @@ class Pipeline:
     def metrics(self) -> dict[str, Any]:
         times = list(self._frame_times)
         fps = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 2 and times[-1] > times[0] else 0.0
-        detect = np.array(self._detect_ms) if self._detect_ms else None
+        frame_ms = np.array(self._frame_ms).reshape(-1, 3)
+        latency, detect, decode = frame_ms.T
         frame_period_ms = 1e3 / fps if fps else None
         return {
             "frames": self._frame_index, "fps": fps, "detector_errors": self.detector_errors,
-            "latency_ms": _percentiles(self._latency_ms),
-            "detect_ms": _percentiles(self._detect_ms),
-            "detector_share": (float(detect.mean()) / frame_period_ms
-                               if detect is not None and frame_period_ms else None),
+            "latency_ms": _percentiles(latency), "detect_ms": _percentiles(detect), "decode_ms": _percentiles(decode),
+            "detector_share": float(detect.mean()) / frame_period_ms if len(detect) and frame_period_ms else None,
             "sinks": {s.name: s.metrics() for s in self._sinks},
         }
 
@@ -288,9 +295,10 @@ class Pipeline:
             return
         if not self._paced_wait():
             return
+        t_read = time.perf_counter()
         frame = self._read()
         if frame is not None:
-            self._process(frame)
+            self._process(frame, t_read)
 
     @property
     def alive(self) -> bool:
@@ -358,9 +366,12 @@ class Pipeline:
             self._clock = (self._clock[0], self._clock[1] + 1)
         return frame
 
-    def _process(self, frame: SourceFrame) -> None:
-        t_read = time.perf_counter()
-        captured_at = time.time()
+    def _process(self, frame: SourceFrame, t_read: float) -> None:
+        """Detect, track and publish ``frame``, whose read started at ``t_read`` (perf_counter s)."""
+        t_decoded = time.perf_counter()
+        # See the module docstring: a live source's read is mostly the wait for its device.
+        t_captured = t_decoded if self._source.live else t_read
+        captured_at = time.time() - (t_decoded - t_captured)
         state = self.store.state
         if state.version != self._params_version:  # params apply between frames, never mid-frame
             old = self._detector.params
@@ -371,7 +382,7 @@ class Pipeline:
         try:
             gray = as_gray(frame.image)
             t_gray = time.perf_counter()
-            dt_s = self._track_step(self._scene_time(frame, t_read), gray.shape)
+            dt_s = self._track_step(self._scene_time(frame, t_captured), gray.shape)
             prior = self._tracker.prior() if self._track_priors else None
             detection = self._detector.detect(gray, prior=prior)
         except Exception as exc:
@@ -390,31 +401,31 @@ class Pipeline:
                    "video_time_s": frame.video_time_s, "source_fps": self._source.fps,
                    "params_version": state.version, **detection.to_dict(),
                    **track_summary(detection, track)}
-        stage_ms = {"gray": (t_gray - t_read) * 1e3, "detect": (t_detect - t_gray) * 1e3}
-        result = FrameResult(index, frame.position, captured_at, t_read, frame.video_time_s,
+        stage_ms = {"decode": (t_decoded - t_read) * 1e3, "gray": (t_gray - t_decoded) * 1e3,
+                    "detect": (t_detect - t_gray) * 1e3}
+        result = FrameResult(index, frame.position, captured_at, t_captured, frame.video_time_s,
                              self._source.fps, gray, detection, state.params, state.version,
                              frame.truth, stage_ms, summary, track)
         self.steering.update(result)
-        stage_ms["total"] = (time.perf_counter() - t_read) * 1e3
+        stage_ms["total"] = (time.perf_counter() - t_captured) * 1e3
         for sink in self._sinks:
             sink.offer(result)
         self._frame_index = index + 1
         self._last_position = frame.position
-        self._frame_times.append(t_read)
-        self._latency_ms.append(stage_ms["total"])
-        self._detect_ms.append(stage_ms["detect"])
+        self._frame_times.append(t_captured)
+        self._frame_ms.append((stage_ms["total"], stage_ms["detect"], stage_ms["decode"]))
 
-    def _scene_time(self, frame: SourceFrame, t_read: float) -> float:
+    def _scene_time(self, frame: SourceFrame, t_captured: float) -> float:
         """The frame's scene time, s (see the module docstring)."""
         if frame.video_time_s is not None:
             return frame.video_time_s
         last, fps = self._last_scene_s, self._source.fps
         if last is None or not fps:
-            return t_read
+            return t_captured
         # After a gap the read time wins, and _track_step resets. A source whose fps is set
         # too low runs this clock ahead of the reads; the track's motion is then per frame at
         # that fps, which is still self-consistent.
-        return max(t_read, last + 1.0 / fps)
+        return max(t_captured, last + 1.0 / fps)
 
     def _track_step(self, scene_s: float, shape: tuple[int, ...]) -> float:
         """Seconds of scene time since the last tracked frame; resets the tracker first when the
@@ -555,8 +566,8 @@ class Pipeline:
         self.state, self.message = state, message
 
 
-def _percentiles(samples: deque[float]) -> dict[str, float] | None:
-    if not samples:
+def _percentiles(samples_ms: np.ndarray) -> dict[str, float] | None:
+    if not len(samples_ms):
         return None
-    p50, p95, p99 = np.percentile(np.fromiter(samples, float), [50, 95, 99])
-    return {"p50": float(p50), "p95": float(p95), "p99": float(p99), "max": float(max(samples))}
+    p50, p95, p99 = np.percentile(samples_ms, [50, 95, 99])
+    return {"p50": float(p50), "p95": float(p95), "p99": float(p99), "max": float(samples_ms.max())}

@@ -39,7 +39,7 @@ class FrameResult:
 
     frame_index: int            # counts processed frames over the whole run
     source_frame: int           # position within the source (jumps on seek and loop)
-    captured_at: float          # unix s, when the frame was read
+    captured_at: float          # unix s, when its read started (a live source's: when the read returned)
     captured_monotonic: float   # perf_counter s of the same moment, for latencies
     video_time_s: float | None
     source_fps: float
@@ -48,7 +48,7 @@ class FrameResult:
     params: DetectorParams
     params_version: int
     truth: dict[str, Any] | None
-    stage_ms: dict[str, float]  # read, gray, detect, total (read to steering available)
+    stage_ms: dict[str, float]  # decode, gray, detect, total (capture to steering available; app/pipeline.py)
     summary: dict[str, Any]     # JSON-safe: frame fields, the detection dict and the track fields
     track: TrackState | None = None
 

@@ -41,8 +41,9 @@ class WrittenClip:
 
 
 def write_clip(name: str, out_dir: Path, seconds: float = CLIP_SECONDS,
-               fps: float = CLIP_FPS) -> WrittenClip:
-    """Render scenario ``name`` to ``out_dir/NAME.mp4`` and its truth to ``out_dir/NAME.json``.
+               fps: float = CLIP_FPS, shape: tuple[int, int] = (480, 640)) -> WrittenClip:
+    """Render scenario ``name`` to ``out_dir/NAME.mp4`` and its truth to ``out_dir/NAME.json``,
+    ``shape`` (rows, cols) px a frame.
 
     Both files are written under temporary names and renamed into place, so a reader (or a
     second server generating the same clip) never sees half a clip. Raises ``KeyError`` for
@@ -55,11 +56,9 @@ def write_clip(name: str, out_dir: Path, seconds: float = CLIP_SECONDS,
     tmp_video = out_dir / f".{name}.{os.getpid()}.tmp.mp4"
     writer = None
     truths = []
-    shape = None
     try:
-        for frame, truth in video_frames(name, n_frames=round(seconds * fps), fps=fps):
+        for frame, truth in video_frames(name, n_frames=round(seconds * fps), shape=shape, fps=fps):
             if writer is None:
-                shape = frame.shape
                 writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*"mp4v"), fps,
                                          (shape[1], shape[0]), isColor=False)
                 if not writer.isOpened():

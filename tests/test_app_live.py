@@ -187,6 +187,9 @@ def test_metrics_report_sinks_and_latency(live_server):
     for sink in metrics["sinks"].values():
         assert sink["alive"] and sink["errors"] == 0 and sink["dropped"] >= 0
     assert metrics["latency_ms"]["p50"] < 50 and metrics["rss_mb"] > 0
+    # Each frame's capture->steering holds its decode, so every percentile of it is at least the decode's.
+    decode, latency = metrics["decode_ms"], metrics["latency_ms"]
+    assert 0 < decode["p50"] <= latency["p50"] and decode["p99"] <= latency["p99"] and decode["max"] <= latency["max"]
 
 
 def test_ui_and_rerun_urls_are_the_bound_ones(live_server):

@@ -128,7 +128,7 @@ class TrackFields(BaseModel):
 class SteeringResponse(TrackFields, DetectionFields):
     frame_index: int | None = Field(description="Frames processed this run before this one; null before the first")
     source_frame: int | None = Field(description="Position of the frame within its source")
-    captured_at: float | None = Field(description="Unix time the frame was read, s")
+    captured_at: float | None = Field(description="Unix time the frame was captured: its read started (a camera's or stream's: the read returned), s")
     video_time_s: float | None = Field(description="Media time of the frame; null for live sources")
     source_fps: float | None
     params_version: int | None
@@ -255,8 +255,12 @@ class Metrics(BaseModel):
     fps: float = Field(description="Processed frames per second, over the last ~120 frames")
     source_fps: float | None
     detector_errors: int
-    latency_ms: Percentiles | None = Field(description="Frame read to steering available")
+    latency_ms: Percentiles | None = Field(description="Capture to steering available: from the start of the "
+                                           "frame's read (its decode counted), or for a camera or stream "
+                                           "from the read's return")
     detect_ms: Percentiles | None
+    decode_ms: Percentiles | None = Field(description="The source's read of a frame: demux, decode and colour "
+                                          "conversion (for a camera or stream also the wait for the next frame)")
     detector_share: float | None = Field(description="Detector time as a fraction of the frame period")
     sinks: dict[str, SinkMetrics]
     rss_mb: float

@@ -3,7 +3,8 @@
 A real ``cabletrack serve`` in a subprocess on free loopback ports, and asyncio clients that
 are cheap enough to run by the dozen on the same two cores as the server: WebSocket readers,
 an MJPEG reader on raw streams, clients that never read, an open-loop steering load (in a
-process of its own), RSS sampling and a probe of the client's own event-loop lag.
+process of its own), RSS sampling, a probe of the client's own event-loop lag, and the web
+page itself in headless Chromium.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import AsyncIterator, Iterator
+from contextlib import asynccontextmanager, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -318,3 +319,58 @@ async def loop_lag(lag_ms: list[float], stop: asyncio.Event, interval_s: float =
         due = loop.time() + interval_s
         await asyncio.sleep(interval_s)
         lag_ms.append((loop.time() - due) * 1e3)
+
+
+CHROMIUM = Path("/usr/bin/chromium")  # Debian's: no browser is downloaded
+CHROMIUM_ARGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic")
+PAGE_VIEWPORT = {"width": 1600, "height": 1000}
+
+
+@dataclass
+class OpenPage:
+    """The web page open in headless Chromium: the frame index it shows, and its processes' CPU."""
+
+    page: object  # playwright.async_api.Page
+    errors: list[str]
+
+    async def frame_index(self) -> int | None:
+        """The frame index the page shows now, None before its first frame."""
+        text = await self.page.locator("#frame-index").inner_text()
+        return int(text) if text.isdigit() else None
+
+    @staticmethod
+    def cpu_s() -> float:
+        """CPU time of every Chromium process this one started (browser, renderer, GPU, utility), s."""
+        total = 0.0
+        for child in psutil.Process().children(recursive=True):
+            try:
+                if "chrom" in child.name():
+                    total += sum(child.cpu_times()[:2])
+            except psutil.NoSuchProcess:
+                pass
+        return total
+
+
+@asynccontextmanager
+async def web_page(url: str) -> AsyncIterator[OpenPage]:
+    """The page at ``url`` in Debian's headless Chromium through Playwright (the test extras),
+    once it shows a frame; closed on exit. Raises ``RuntimeError`` when either is missing."""
+    try:
+        from playwright.async_api import async_playwright
+    except ImportError:
+        raise RuntimeError("the page needs playwright: run scripts/setup.sh test") from None
+    if not CHROMIUM.is_file():
+        raise RuntimeError(f"the page needs {CHROMIUM}: apt-get install chromium")
+    async with async_playwright() as playwright:
+        browser = await playwright.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
+        try:
+            page = await browser.new_page(viewport=PAGE_VIEWPORT)
+            errors: list[str] = []
+            page.on("pageerror", lambda error: errors.append(str(error)))
+            await page.goto(url)
+            await page.wait_for_function("/^\\d+$/.test(document.getElementById('frame-index').textContent)",
+                                         timeout=30_000)
+            yield OpenPage(page, errors)
+        finally:
+            await browser.close()
