@@ -50,7 +50,7 @@ class Service:
                                  open_source_fn=functools.partial(open_bounded,
                                                                   max_pixels=settings.max_image_pixels),
                                  track_priors=settings.track_priors)
-        self.stream = StreamHub(settings.jpeg_quality)
+        self.stream = StreamHub(settings.jpeg_quality, settings.preview_width_px)
         self.latest_frame = LatestFrame()  # the frame a calibration click lands on
         self.rerun: RerunSink | None = None
         self.web_assets = WebViewerAssets(settings.data_dir / "cache")

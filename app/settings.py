@@ -44,6 +44,10 @@ class Settings(BaseSettings):
     token: SecretStr | None = Field(None, description="Bearer token required by every state-changing call")
     sink_queue_frames: int = Field(4, ge=1, le=1000, description="Pending frames per sink before the oldest is dropped")
     jpeg_quality: int = Field(80, ge=10, le=100, description="JPEG quality of Rerun images and MJPEG frames")
+    preview_width_px: int | None = Field(960, ge=64, description=(
+        "Width of the annotated MJPEG frames, px: wider frames are scaled down (aspect kept) before the "
+        "overlays are drawn and encoded, as the page shows them no wider; positions in the JSON stay in "
+        "input px. None: full size"))
     udp_target: str | None = Field(None, description="HOST:PORT to push one JSON datagram per frame to "
                                                      "(app/sinks/udp.py has the schema); None: off")
 

@@ -357,8 +357,9 @@ async function detectUpload(file) {
 
 // --- click to calibrate -----------------------------------------------------------------------
 
-// The frame px under a click on the displayed image (object-fit: contain letterboxes it), or null
-// outside the picture.
+// The input-frame px under a click on the displayed image (object-fit: contain letterboxes it), or
+// null outside the picture. The server scales wide frames down for the stream (preview_width_px), so
+// the picture's own px are scaled back to the frame's, from the newest message's frame_shape.
 function framePosition(event) {
   const image = $("video");
   const [cols, rows] = [image.naturalWidth, image.naturalHeight];
@@ -367,7 +368,9 @@ function framePosition(event) {
   const scale = Math.min(box.width / cols, box.height / rows);
   const x = (event.clientX - box.left - (box.width - cols * scale) / 2) / scale;
   const y = (event.clientY - box.top - (box.height - rows * scale) / 2) / scale;
-  return x >= 0 && y >= 0 && x < cols && y < rows ? { x, y } : null;
+  if (!(x >= 0 && y >= 0 && x < cols && y < rows)) return null;
+  const [frameRows, frameCols] = view.latest?.frame_shape ?? [rows, cols];
+  return { x: x * frameCols / cols, y: y * frameRows / rows };
 }
 
 // "12 px (≈ 36 input px)": a px-valued param in processing px, with its meaning in the input frame.

@@ -37,7 +37,8 @@ async def frames_ws(websocket: WebSocket, arrays: bool = False):
 async def mjpeg(service: Service = Depends(get_service)):
     """The annotated frames: features (voters green, others orange), the line (red) at any
     orientation, its ends (yellow) and, where the line crosses the middle row, the steering
-    marker (magenta) there."""
+    marker (magenta) there; scaled down to at most ``preview_width_px`` wide (960 by default),
+    so a frame px is ``frame_shape[1] / width`` input px."""
     async def parts():
         async for jpeg in service.stream.jpegs.follow():
             yield (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n".encode()

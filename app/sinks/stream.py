@@ -56,9 +56,10 @@ class Latest:
 class StreamHub(QueuedSink):
     """The WebSocket and MJPEG channels. Call ``bind_loop`` from the event loop before start."""
 
-    def __init__(self, jpeg_quality: int = 80, max_frames: int = 2):
+    def __init__(self, jpeg_quality: int = 80, preview_width_px: int | None = None, max_frames: int = 2):
         super().__init__("stream", max_frames)
         self.jpeg_quality = jpeg_quality
+        self.preview_width_px = preview_width_px  # the annotated JPEGs' width at most (drawing.annotate)
         self.messages = Latest()  # str: one JSON object per frame
         self.messages_with_arrays = Latest()  # str: the same plus the detector's arrays
         self.jpegs = Latest()     # bytes: annotated JPEG
@@ -80,8 +81,8 @@ class StreamHub(QueuedSink):
             loop.call_soon_threadsafe(self.messages_with_arrays.publish,
                                       result.summary_json[:-1] + "," + dumps(arrays)[1:])
         if self.jpegs.readers:
-            ok, jpeg = cv2.imencode(".jpg", annotate(result.gray, result.detection, result.track),
-                                    [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+            image = annotate(result.gray, result.detection, result.track, self.preview_width_px)
+            ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             if ok:
                 loop.call_soon_threadsafe(self.jpegs.publish, jpeg.tobytes())
 
