@@ -31,7 +31,7 @@ def figures(tmp_path_factory) -> dict:
 
 def test_every_key_is_there(figures):
     assert {"sustained_fps", "source_fps", "capture_to_steering_ms", "steering_client_ms", "rss_mb",
-            "detect_ms", "decode_ms", "frame_shape", "page", "cpu_percent", "targets"} <= set(figures)
+            "detect_ms", "decode_ms", "frame_shape", "page", "cpu_percent", "cpu_ms_per_frame", "targets"} <= set(figures)
 
 
 def test_the_rendered_clip_is_what_the_server_decoded(figures):
@@ -54,4 +54,5 @@ def test_every_client_was_served(figures):
     assert figures["page"]["fps"] > 0 and figures["page"]["errors"] == []
     cpu = figures["cpu_percent"]
     assert cpu["server"] > 0 and cpu["page"] > 0 and cpu["machine"] >= 0.8 * cpu["server"]  # the server is part of the machine
+    assert figures["cpu_ms_per_frame"]["server"] > 0 and figures["cpu_ms_per_frame"]["page"] > 0
 

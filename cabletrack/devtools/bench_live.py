@@ -151,6 +151,11 @@ def report(result: dict, source_fps: float, frame_shape: list[int] | None) -> di
         "cpu_percent": {"server": _cpu_percent(result, "server_cpu_s"), "page": _cpu_percent(result, "page_cpu_s"),
                         "machine": _cpu_percent(result, "machine_cpu_s"), "cores": psutil.cpu_count()},
     }
+    # CPU per frame served hardly depends on how many cores other work leaves free, where fps does.
+    frames = end["frames"] - start["frames"]
+    figures["cpu_ms_per_frame"] = {
+        name: None if pct is None or not frames else pct * 10.0 * elapsed_s / frames
+        for name, pct in (("server", figures["cpu_percent"]["server"]), ("page", figures["cpu_percent"]["page"]))}
     targets = {
         "sustains the source fps": fps >= 0.97 * source_fps,
         f"p95 capture->steering <= {CAPTURE_TO_STEERING_P95_MAX_MS:g} ms":
@@ -223,9 +228,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  WebSocket messages        {figures['ws_messages']}  MJPEG frames {figures['mjpeg_frames']}")
     if page:
         print(f"  web page                  {page['fps']:.2f} frames shown per s, {len(page['errors'])} script errors")
+    per_frame = figures["cpu_ms_per_frame"]
     print(f"  CPU, % of one core        server {cpu['server']:.0f}"
           + (f", page {cpu['page']:.0f}" if cpu["page"] is not None else "")
           + f"; the whole machine {cpu['machine']:.0f} of {100 * cpu['cores']}")
+    print(f"  CPU ms per frame          server {per_frame['server']:.1f}"
+          + (f", page {per_frame['page']:.1f}" if per_frame["page"] is not None else ""))
     for name, ok in figures["targets"].items():
         print(f"  [{'ok' if ok else 'MISSED'}] {name}")
     return 0
