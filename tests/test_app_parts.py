@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import os
 import threading
 import time
 
@@ -15,7 +16,7 @@ from cabletrack.app.names import validate_preset_name
 from cabletrack.app.params_store import ParamsError, ParamsStore, PresetStore
 from cabletrack.app.pipeline import SteeringStore
 from cabletrack.app.results import dumps, empty_summary
-from cabletrack.app.sinks.base import QueuedSink
+from cabletrack.app.sinks.base import SINK_NICE, QueuedSink
 from cabletrack.app.sinks.stream import Latest
 from cabletrack.app.sources import (FrameUnreadable, ImageFolderSource, SourceError, SourceNotFound, SyntheticSource,
                          VideoFileSource, open_source, resolve)
@@ -178,6 +179,22 @@ def test_a_slow_sink_drops_its_oldest_frames_without_blocking():
     assert metrics["dropped"] >= 96 and metrics["errors"] == 1 and "bad frame" in metrics["last_error"]
     assert sink.handled[-2:] == [98, 99]  # the newest survive
     assert not metrics["alive"]
+
+
+def test_sink_threads_yield_the_cpu_to_the_worker():
+    class NiceProbe(QueuedSink):
+        def handle_frame(self, frame):
+            self.nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    probe = NiceProbe("probe")
+    probe.start()
+    probe.offer(0)
+    deadline = time.monotonic() + 5
+    while probe.delivered == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    probe.close()
+    base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())  # this thread's, unchanged
+    assert probe.nice == min(base + SINK_NICE, 19) and base == os.getpriority(os.PRIO_PROCESS, 0)
 
 
 def test_latest_gives_slow_readers_only_the_newest():

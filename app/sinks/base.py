@@ -3,18 +3,25 @@
 A sink subclasses :class:`QueuedSink` and implements ``handle_frame`` (and, if it wants
 them, ``handle_event`` for params changes and commands, and ``tick`` for periodic work).
 Everything a sink does happens in its one thread, so per-thread state such as Rerun's
-``set_time`` stays consistent.
+``set_time`` stays consistent. That thread runs at nice ``SINK_NICE``, below the worker.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
 from typing import Any
 
 log = logging.getLogger("cabletrack.sinks")
+# Sink threads run at a lower CPU priority than the worker and the event loop. At 1080p with
+# the web page open on the same 2 cores (bench-live), the machine is at 165 % of 200 % and the
+# steering path's tail is time spent waiting for a core: sinks at nice 10 cut capture ->
+# steering p95 from 17.2 to 14.6 ms (means of 3 runs each). A sink that falls behind drops
+# frames, which is its contract anyway.
+SINK_NICE = 10
 
 
 class QueuedSink:
@@ -79,6 +86,7 @@ class QueuedSink:
         pass
 
     def _run(self) -> None:
+        _lower_this_threads_priority(SINK_NICE)
         next_tick = time.monotonic() + self.tick_interval_s
         while True:
             with self._wake:
@@ -111,3 +119,13 @@ class QueuedSink:
                 log.exception("sink %s: %s failed (%d errors so far)", self.name,
                               getattr(fn, "__name__", fn), self.errors)
             return False
+
+
+def _lower_this_threads_priority(increment: int) -> None:
+    """Raise the calling thread's nice value by ``increment`` (Linux: nice is per thread).
+    Best effort: where a thread id is not a process id (macOS), the thread keeps its priority."""
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, min(os.getpriority(os.PRIO_PROCESS, tid) + increment, 19))
+    except OSError as exc:
+        log.debug("sink thread priority unchanged: %s", exc)
