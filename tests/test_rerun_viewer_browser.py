@@ -26,14 +26,14 @@ SCREENSHOT = ROOT / "artifacts" / "rerun_viewer.png"
 STREAMED_BEFORE_S = 30.0  # the live buffer (8 MB) is full and dropping its oldest data by then
 CURRENT_WITHIN_S = 2.0    # the bound for the newest frame a joining viewer shows
 # On this 2-core machine the viewer renders on SwiftShader, a software rasteriser, and its
-# drawing, not the stream, sets how fast it takes in data (measured 2026-12-22, 10 live frames
-# a second): at 1280x800 it had not caught up after 90 s; at 640x400 it started in 12-13 s,
-# drew its first data (then 10 s old), held still for 10 s more, then caught up at 0.3-0.5 s
-# a second: current 44 and 60 s after its first data (two runs). A browser with a GPU should
-# not have this limit, but none is measured here. So the test checks that a late viewer does
-# get current and draws the image, at the smaller size, within VIEWER_START_S.
+# drawing, not the stream, sets how fast it takes in data; its intake goes by the number of
+# chunks, so the live stream batches every 0.5 s (measured 2026-12-22, 10 live frames a
+# second): at 640x400 it became current 16-21 s after its first data (three runs; 44-95 s with
+# rerun's 200 ms batches); at 1280x800 it had not caught up after 240 s. A browser with a GPU
+# should not have this limit, but none is measured here. So the test checks that a late viewer
+# does get current and draws the image, at the smaller size, within VIEWER_START_S.
 VIEWPORT = {"width": 640, "height": 400}
-VIEWER_START_S = 150.0
+VIEWER_START_S = 240.0
 
 if not CHROMIUM.is_file():
     pytest.skip("no /usr/bin/chromium: install Debian's chromium package (apt-get install chromium)",

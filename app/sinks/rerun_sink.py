@@ -62,9 +62,14 @@ APPLICATION_ID = "cabletrack"
 MARKER_HEIGHT_STEP = 500  # counts; the marker's height follows the histogram peak in steps
 FLUSH_INTERVAL_S = 1.0
 FLUSH_TIMEOUT_S = 2.0
-# The file stream batches once per flush interval (the live stream keeps rerun's 200 ms, for the
-# viewer's latency): 5x fewer, bigger chunks on disk, and our own flush bounds what a kill loses.
+# The file stream batches once per flush interval: 5x fewer, bigger chunks on disk than rerun's
+# 200 ms, and our own flush bounds what a kill loses.
 FILE_FLUSH_NUM_BYTES = 8 * 2**20
+# The live stream batches every 0.5 s. A web viewer's intake is set by the number of chunks, one
+# per entity per batch: with rerun's 200 ms, a viewer joining late on this 2-core machine
+# (SwiftShader, 640x400) became current 44-95 s after its first data; with 0.5 s, 16-21 s. The
+# cost is up to 0.5 s more lag in the viewer.
+LIVE_FLUSH_TICK_S = 0.5
 FINALIZE_MAX_BYTES = 1_000_000_000  # the footer rewrite reads the whole file into memory
 FINALIZE_WAIT_S = 8.0  # stop answers within this; a longer rewrite finishes in the background
 FINALIZE_TIMEOUT_S = 900.0
@@ -402,7 +407,8 @@ class RerunSink(QueuedSink):
         self.min_free_mb = min_free_mb
         self.jpeg_quality = jpeg_quality
         self.memory_limit = memory_limit
-        self.live = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        self.live = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id,
+                                       batcher_config=rr.ChunkBatcherConfig(flush_tick=LIVE_FLUSH_TICK_S))
         # Newest first: a viewer that joins late draws the current frame before the history.
         self._server = rr.GrpcServerSink(bind_ip=bind_host, port=grpc_port, server_memory_limit=memory_limit,
                                          newest_first=True, cors_allow_origin=cors_origins or [])
