@@ -12,11 +12,13 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import free_port
 from cabletrack.app.names import validate_preset_name
 from cabletrack.app.params_store import ParamsError, ParamsStore, PresetStore
 from cabletrack.app.pipeline import SteeringStore
 from cabletrack.app.results import dumps, empty_summary
-from cabletrack.app.sinks.base import SINK_NICE, QueuedSink
+from cabletrack.app.sinks.base import SINK_NICE, QueuedSink, at_sink_priority
+from cabletrack.app.sinks.rerun_sink import RerunSink
 from cabletrack.app.sinks.stream import Latest
 from cabletrack.app.sources import (FrameUnreadable, ImageFolderSource, SourceError, SourceNotFound, SyntheticSource,
                          VideoFileSource, open_source, resolve)
@@ -195,6 +197,54 @@ def test_sink_threads_yield_the_cpu_to_the_worker():
     probe.close()
     base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())  # this thread's, unchanged
     assert probe.nice == min(base + SINK_NICE, 19) and base == os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def thread_nice_by_id() -> dict[int, tuple[str, int]]:
+    """This process's threads: native id -> (name, nice), from /proc (Linux)."""
+    threads = {}
+    for task in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{task}/stat") as f:
+                stat = f.read()
+        except FileNotFoundError:  # it ended meanwhile
+            continue
+        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        threads[int(task)] = (name, int(stat[stat.rindex(")") + 2:].split()[16]))  # field 19: nice
+    return threads
+
+
+def test_objects_built_at_sink_priority_start_their_threads_below_the_worker():
+    base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    def build():
+        started = threading.Event()
+        child = threading.Thread(target=lambda: (setattr(child, "nice", os.getpriority(
+            os.PRIO_PROCESS, threading.get_native_id())), started.set()))
+        child.start()
+        started.wait(5)
+        return child
+
+    child = at_sink_priority(build)
+    assert child.nice == min(base + SINK_NICE, 19)
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == base
+    with pytest.raises(ZeroDivisionError):
+        at_sink_priority(lambda: 1 / 0)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="reads thread priorities from /proc")
+def test_rerun_live_streams_native_threads_run_below_the_worker(tmp_path):
+    before = thread_nice_by_id()
+    sink = RerunSink(bind_host="127.0.0.1", grpc_port=free_port(), memory_limit="8MB", recordings_dir=tmp_path)
+    try:
+        new = {tid: v for tid, v in thread_nice_by_id().items() if tid not in before}
+        base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        rerun_threads = {tid: (name, nice) for tid, (name, nice) in new.items()
+                         if name.startswith(("ChunkBatcher", "RecordingStream", "message_proxy"))}
+        assert any(name.startswith("ChunkBatcher") for name, _ in rerun_threads.values()), new
+        assert all(nice == min(base + SINK_NICE, 19) for _, nice in rerun_threads.values()), rerun_threads
+    finally:
+        sink.start()
+        sink.close()
 
 
 def test_latest_gives_slow_readers_only_the_newest():

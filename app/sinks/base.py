@@ -13,7 +13,7 @@ import os
 import threading
 import time
 from collections import deque
-from typing import Any
+from typing import Any, Callable, TypeVar
 
 log = logging.getLogger("cabletrack.sinks")
 # Sink threads run at a lower CPU priority than the worker and the event loop. At 1080p with
@@ -22,6 +22,7 @@ log = logging.getLogger("cabletrack.sinks")
 # steering p95 from 17.2 to 14.6 ms (means of 3 runs each). A sink that falls behind drops
 # frames, which is its contract anyway.
 SINK_NICE = 10
+T = TypeVar("T")
 
 
 class QueuedSink:
@@ -119,6 +120,29 @@ class QueuedSink:
                 log.exception("sink %s: %s failed (%d errors so far)", self.name,
                               getattr(fn, "__name__", fn), self.errors)
             return False
+
+
+def at_sink_priority(build: Callable[[], T]) -> T:
+    """Call ``build`` in a short-lived thread at nice ``SINK_NICE`` and return its result.
+
+    For objects that start their own native threads (Rerun's batcher and gRPC server): on
+    Linux a new thread inherits its creator's nice value, so they run below the worker too.
+    """
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        _lower_this_threads_priority(SINK_NICE)
+        try:
+            box["result"] = build()
+        except BaseException as exc:  # re-raised in the caller's thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=run, name="sink-build", daemon=True)
+    thread.start()
+    thread.join()
+    if "error" in box:
+        raise box["error"]
+    return box["result"]
 
 
 def _lower_this_threads_priority(increment: int) -> None:

@@ -52,7 +52,7 @@ from cabletrack.app.rerun_web import rerun_executable
 from cabletrack.app.results import FrameResult
 from cabletrack.app.sinks import palette
 from cabletrack.app.sinks.reliability_text import reliability_markdown
-from cabletrack.app.sinks.base import QueuedSink
+from cabletrack.app.sinks.base import QueuedSink, at_sink_priority
 from cabletrack.app.sinks.drawing import colormapped, frame_line, hough_peak
 from cabletrack.detector import linespace
 
@@ -407,12 +407,8 @@ class RerunSink(QueuedSink):
         self.min_free_mb = min_free_mb
         self.jpeg_quality = jpeg_quality
         self.memory_limit = memory_limit
-        self.live = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id,
-                                       batcher_config=rr.ChunkBatcherConfig(flush_tick=LIVE_FLUSH_TICK_S))
-        # Newest first: a viewer that joins late draws the current frame before the history.
-        self._server = rr.GrpcServerSink(bind_ip=bind_host, port=grpc_port, server_memory_limit=memory_limit,
-                                         newest_first=True, cors_allow_origin=cors_origins or [])
-        self.live.set_sinks(self._server, default_blueprint=blueprint())
+        self.live, self._server = at_sink_priority(
+            lambda: self._live_stream(bind_host, grpc_port, memory_limit, cors_origins or []))
         self.grpc_url = self._server.uri
         self._live = LiveWriter(self.live)
         self.live_period_s = 1.0 / live_fps_max
@@ -425,6 +421,17 @@ class RerunSink(QueuedSink):
         self._closing = False
         self._repair_lock = threading.Lock()  # no repair starts once shutdown has begun
         threading.Thread(target=self._repair_interrupted, name="rerun-repair", daemon=True).start()
+
+    def _live_stream(self, bind_host: str, grpc_port: int, memory_limit: str,
+                     cors_origins: list[str]) -> tuple[rr.RecordingStream, rr.GrpcServerSink]:
+        """The live stream and its gRPC server; their native threads start here."""
+        live = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id,
+                                  batcher_config=rr.ChunkBatcherConfig(flush_tick=LIVE_FLUSH_TICK_S))
+        # Newest first: a viewer that joins late draws the current frame before the history.
+        server = rr.GrpcServerSink(bind_ip=bind_host, port=grpc_port, server_memory_limit=memory_limit,
+                                   newest_first=True, cors_allow_origin=cors_origins)
+        live.set_sinks(server, default_blueprint=blueprint())
+        return live, server
 
     # --- API side (other threads) --------------------------------------------------------------
     def start(self) -> None:
