@@ -45,6 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="do not serve the Rerun web viewer at /rerun/")
     serve.add_argument("--udp-target", metavar="HOST:PORT",
                        help="push one JSON datagram of steering per frame to this address (default off)")
+    serve.add_argument("--mavlink", metavar="URL",
+                       help="send guidance to a vehicle over MAVLink, e.g. udpout:192.168.2.1:14550 (BlueOS); "
+                            "needs pip install 'cabletrack[vehicle]' (default off)")
+    serve.add_argument("--mavlink-target-system", type=int, help="the vehicle's MAVLink system id (default 1)")
+    serve.add_argument("--guidance-rate-hz", type=float, help="guidance and MANUAL_CONTROL rate (default 20)")
+    serve.add_argument("--guidance-search", action="store_true", default=None,
+                       help="turn slowly on the spot to find a line lost for guidance_search_after_s")
     serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"],
                        help="server log detail (default: %(default)s)")
     return serve

@@ -16,7 +16,10 @@ from urllib.parse import quote
 import psutil
 
 from cabletrack.app.calibration import LatestFrame, calibrate
+from cabletrack.app.guidance import Controller
+from cabletrack.app.guidance_loop import GuidanceLoop
 from cabletrack.app.limits import FALLBACK_FRAME_SHAPE, accumulator_errors, open_bounded
+from cabletrack.app.mavlink_out import MavlinkLink, MavlinkUnavailable
 from cabletrack.app.params_store import ParamsStore, PresetStore
 from cabletrack.app.pipeline import Pipeline
 from cabletrack.app.rerun_web import WebViewerAssets
@@ -55,6 +58,12 @@ class Service:
         self.rerun: RerunSink | None = None
         self.web_assets = WebViewerAssets(settings.data_dir / "cache")
         self.extra_urls: dict[str, str] = {}  # e.g. {"viser_url": ...}, set by UIs that start later
+        try:
+            link = None if settings.mavlink_target is None else MavlinkLink(settings.mavlink_target)
+        except (MavlinkUnavailable, OSError) as exc:
+            raise ValueError(f"--mavlink {settings.mavlink}: {exc}") from None
+        self.guidance = GuidanceLoop(self._steering_answer, Controller(settings.guidance_config()), link,
+                                     settings.guidance_rate_hz)
         self.started_at = time.time()
         self._process = psutil.Process(os.getpid())
         self._unsubscribe = None
@@ -80,6 +89,7 @@ class Service:
                                        params_errors=self.params_errors))
         if panel is not None:  # None (logged) on a host it cannot protect
             self.extra_urls["viser_url"] = panel.url
+        self.guidance.start()
         if s.record is not None:
             try:
                 self.rerun.start_recording(Path(s.record))
@@ -107,9 +117,17 @@ class Service:
         self.begin_shutdown()
         if self._unsubscribe is not None:
             self._unsubscribe()
+        self.guidance.close()  # the vehicle gets neutral commands before anything else stops
         self.pipeline.stop()
         for sink in self.pipeline.sinks:
             sink.close()
+
+    def _steering_answer(self) -> dict[str, Any]:
+        """The steering answer exactly as ``/api/steering`` serves it, ``stale`` included."""
+        return json.loads(self.pipeline.steering.json())
+
+    def guidance_status(self) -> dict[str, Any]:
+        return self.guidance.status()
 
     # --- params against the frames they will see ---------------------------------------------------
     def frame_shape(self) -> tuple[tuple[int, int], str]:

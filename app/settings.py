@@ -5,11 +5,16 @@ from __future__ import annotations
 import ipaddress
 from pathlib import Path
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from cabletrack.app.guidance import GuidanceConfig
+from cabletrack.app.mavlink_out import GCS_COMPONENT, MavlinkTarget, validate_url
 from cabletrack.app.names import parse_target, validate_preset_name
 from cabletrack.resources import bundled_clips_dir
+
+
+_GUIDANCE = GuidanceConfig()
 
 
 class Settings(BaseSettings):
@@ -55,6 +60,60 @@ class Settings(BaseSettings):
         "input px. None: full size"))
     udp_target: str | None = Field(None, description="HOST:PORT to push one JSON datagram per frame to "
                                                      "(app/sinks/udp.py has the schema); None: off")
+    mavlink: str | None = Field(None, description=(
+        "MAVLink link to the vehicle, e.g. udpout:192.168.2.1:14550 (BlueOS) or udpout:127.0.0.1:14550: "
+        "HEARTBEAT as a ground station and MANUAL_CONTROL at guidance_rate_hz. None: off. Needs the "
+        "'vehicle' extra (pymavlink)"))
+    mavlink_target_system: int = Field(1, ge=1, le=255, description="System id of the vehicle (ArduSub: 1)")
+    mavlink_source_system: int = Field(255, ge=1, le=255, description=(
+        "System id this service sends as; ArduSub obeys MANUAL_CONTROL only from its SYSID_MYGCS (255)"))
+    mavlink_source_component: int = Field(GCS_COMPONENT, ge=0, le=255,
+                                          description="Component id this service sends as")
+    guidance_rate_hz: float = Field(20.0, ge=1.0, le=50.0, description=(
+        "Fixed rate of guidance commands (and MAVLink MANUAL_CONTROL), Hz: at most 50"))
+    guidance_cruise_surge: float = Field(_GUIDANCE.cruise_surge, ge=0, le=1,
+                                         description="Forward command while following, of full scale")
+    guidance_turn_in_place_deg: float = Field(_GUIDANCE.turn_in_place_deg, gt=0, le=90, description=(
+        "Heading error, degrees, at which the forward command has fallen to 0"))
+    guidance_sway_gain: float = Field(_GUIDANCE.sway_gain, ge=0, le=20,
+                                      description="Sway per cross-track offset (fraction of half the frame width)")
+    guidance_yaw_gain: float = Field(_GUIDANCE.yaw_gain, ge=0, le=20, description="Yaw rate per radian of heading error")
+    guidance_surge_max: float = Field(_GUIDANCE.surge_max, ge=0, le=1, description="Largest surge command")
+    guidance_sway_max: float = Field(_GUIDANCE.sway_max, ge=0, le=1, description="Largest sway command")
+    guidance_yaw_rate_max: float = Field(_GUIDANCE.yaw_rate_max, ge=0, le=1, description="Largest yaw rate command")
+    guidance_hold_s: float = Field(_GUIDANCE.hold_s, ge=0, le=60, description=(
+        "After the line is lost: seconds of holding heading at guidance_hold_surge before stopping"))
+    guidance_hold_surge: float = Field(_GUIDANCE.hold_surge, ge=0, le=1, description="Forward command while holding")
+    guidance_search: bool = Field(_GUIDANCE.search, description="After guidance_search_after_s without the "
+                                                               "line, turn slowly on the spot to find it")
+    guidance_search_after_s: float = Field(_GUIDANCE.search_after_s, ge=0, le=600,
+                                           description="Seconds without the line before searching")
+    guidance_search_yaw_rate: float = Field(_GUIDANCE.search_yaw_rate, ge=-1, le=1,
+                                            description="Yaw rate while searching; the sign is the direction")
+
+    @field_validator("mavlink")
+    @classmethod
+    def _mavlink(cls, value: str | None) -> str | None:
+        return None if value is None else validate_url(value)
+
+    @model_validator(mode="after")
+    def _guidance_consistent(self) -> "Settings":
+        try:
+            self.guidance_config()
+        except ValueError as exc:
+            raise ValueError(f"guidance settings (guidance_*, CABLETRACK_GUIDANCE_*) do not fit together: {exc}") from None
+        return self
+
+    def guidance_config(self) -> GuidanceConfig:
+        return GuidanceConfig(**{name: getattr(self, f"guidance_{name}")
+                                 for name in GuidanceConfig.__dataclass_fields__})
+
+    @property
+    def mavlink_target(self) -> MavlinkTarget | None:
+        if self.mavlink is None:
+            return None
+        return MavlinkTarget(self.mavlink, self.mavlink_target_system, self.mavlink_source_system,
+                             self.mavlink_source_component)
 
     @field_validator("udp_target")
     @classmethod

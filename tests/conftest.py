@@ -8,7 +8,9 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import httpx
@@ -47,6 +49,56 @@ def on_the_cable(frames: list[dict], tolerance_px: float = 8.0) -> int:
     truths = sample_truth()
     return sum(s["reliable"] and abs(s["steering_x_px"] - truths[s["source_frame"]]["steering_x_px"])
                < tolerance_px for s in frames)
+
+
+class MjpegCamera:
+    """An HTTP MJPEG camera (multipart/x-mixed-replace, as IP cameras serve) on a fixed port.
+
+    ``stop`` closes the listening socket and every connection, like a camera losing power;
+    ``stall`` keeps the connections open but sends nothing, like a hung encoder.
+    """
+
+    def __init__(self, port: int, jpegs: list[bytes], fps: float = 30.0):
+        self.port, self.jpegs, self.period_s = port, jpegs, 1.0 / fps
+        self.stalled = threading.Event()
+        self._server: ThreadingHTTPServer | None = None
+
+    def start(self) -> None:
+        camera = self
+        self._stopping = threading.Event()
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+            def do_GET(self):
+                self.send_response(200)
+                self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
+                self.end_headers()
+                i = 0
+                try:
+                    while not camera._stopping.is_set():
+                        if camera.stalled.is_set():
+                            time.sleep(0.05)
+                            continue
+                        jpeg = camera.jpegs[i % len(camera.jpegs)]
+                        self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\n"
+                                         + f"Content-Length: {len(jpeg)}\r\n\r\n".encode() + jpeg + b"\r\n")
+                        i += 1
+                        time.sleep(camera.period_s)
+                except OSError:
+                    pass  # the client went away
+
+        ThreadingHTTPServer.allow_reuse_address = True
+        self._server = ThreadingHTTPServer(("127.0.0.1", self.port), Handler)
+        self._server.daemon_threads = True
+        threading.Thread(target=self._server.serve_forever, daemon=True).start()
+
+    def stop(self) -> None:
+        self._stopping.set()
+        self._server.shutdown()
+        self._server.server_close()
+        time.sleep(2 * self.period_s)  # handlers leave their loop and close their connections
 
 
 class ServerProcess:

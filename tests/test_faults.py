@@ -16,7 +16,6 @@ import socket
 import tempfile
 import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import cv2
@@ -26,7 +25,7 @@ import pytest
 import rerun as rr
 from rerun_bindings import check_for_rrd_footer
 
-from conftest import ROOT, SAMPLE_CLIP, ServerProcess, free_port
+from conftest import ROOT, SAMPLE_CLIP, MjpegCamera, ServerProcess, free_port
 from test_app_rerun import read_rrd
 
 CLIP = ROOT / "sample_videos" / f"{SAMPLE_CLIP}.mp4"
@@ -173,56 +172,6 @@ def clip_jpegs() -> list[bytes]:
         jpegs.append(cv2.imencode(".jpg", frame[1])[1].tobytes())
     capture.release()
     return jpegs
-
-
-class MjpegCamera:
-    """An HTTP MJPEG camera (multipart/x-mixed-replace, as IP cameras serve) on a fixed port.
-
-    ``stop`` closes the listening socket and every connection, like a camera losing power;
-    ``stall`` keeps the connections open but sends nothing, like a hung encoder.
-    """
-
-    def __init__(self, port: int, jpegs: list[bytes], fps: float = 30.0):
-        self.port, self.jpegs, self.period_s = port, jpegs, 1.0 / fps
-        self.stalled = threading.Event()
-        self._server: ThreadingHTTPServer | None = None
-
-    def start(self) -> None:
-        camera = self
-        self._stopping = threading.Event()
-
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args):
-                pass
-
-            def do_GET(self):
-                self.send_response(200)
-                self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
-                self.end_headers()
-                i = 0
-                try:
-                    while not camera._stopping.is_set():
-                        if camera.stalled.is_set():
-                            time.sleep(0.05)
-                            continue
-                        jpeg = camera.jpegs[i % len(camera.jpegs)]
-                        self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\n"
-                                         + f"Content-Length: {len(jpeg)}\r\n\r\n".encode() + jpeg + b"\r\n")
-                        i += 1
-                        time.sleep(camera.period_s)
-                except OSError:
-                    pass  # the client went away
-
-        ThreadingHTTPServer.allow_reuse_address = True
-        self._server = ThreadingHTTPServer(("127.0.0.1", self.port), Handler)
-        self._server.daemon_threads = True
-        threading.Thread(target=self._server.serve_forever, daemon=True).start()
-
-    def stop(self) -> None:
-        self._stopping.set()
-        self._server.shutdown()
-        self._server.server_close()
-        time.sleep(2 * self.period_s)  # handlers leave their loop and close their connections
 
 
 @pytest.fixture

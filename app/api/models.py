@@ -266,6 +266,34 @@ class Metrics(BaseModel):
     rss_mb: float
 
 
+class MotionCommandModel(BaseModel):
+    surge: float = Field(description="Forward command, -1..1 of full scale (+ forward)")
+    sway: float = Field(description="Sideways command, -1..1 (+ to starboard)")
+    yaw_rate: float = Field(description="Yaw rate command, -1..1 (+ clockwise seen from above)")
+    mode: Literal["following", "holding", "stopped", "searching", "stale"] = Field(
+        description="following a tracked line; holding heading, slowed, just after losing it; stopped; "
+                    "searching (turning on the spot, if configured); stale: no fresh frame, neutral")
+    reason: str
+    frame_index: int | None = Field(description="The frame whose steering the command came from")
+
+
+class MavlinkInfo(BaseModel):
+    url: str
+    target_system: int
+    source_system: int
+    source_component: int
+
+
+class GuidanceStatus(BaseModel):
+    command: MotionCommandModel = Field(description="The newest command, sent or not")
+    rate_hz: float = Field(description="Commands per second")
+    sent: int = Field(description="MANUAL_CONTROL messages sent")
+    errors: int = Field(description="Ticks whose controller or send failed (their command was neutral)")
+    last_error: str | None
+    alive: bool
+    mavlink: MavlinkInfo | None = Field(description="The MAVLink link, or null when the output is off")
+
+
 class UiUrls(BaseModel):
     web_url: str
     docs_url: str
