@@ -1,0 +1,5 @@
+"""The cable-following simulator: a seabed world with a cable, a vehicle and its camera.
+
+``world``, ``vehicle`` and ``camera`` are pure (numpy and the project's scene generator);
+the closed loop through the live service is ``cabletrack sim``.
+"""
