@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from schemathesis import GenerationMode
@@ -24,7 +24,9 @@ from schemathesis.checks import not_a_server_error
 from cabletrack.app.sources import SourceNotFound, resolve
 from conftest import SAMPLE_CLIP, ServerProcess
 from cabletrack.detector import Detector, DetectorParams
-from cabletrack.detector.detect import MIN_LINE_POINTS
+from cabletrack.detector import letterbox
+from cabletrack.detector.detect import MIN_LINE_POINTS, as_gray
+from cabletrack.detector.linespace import PASS_HALF_RANGE_DEG
 from cabletrack.detector.params import FIELD_NAMES, field_specs
 
 FUZZ_SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
@@ -207,17 +209,25 @@ UNKNOWN_KEYS = st.dictionaries(st.from_regex(r"[a-z_]{1,10}", fullmatch=True).fi
                                st.integers(), max_size=2)
 
 
-def assert_consistent(d, rows: int, cols: int, params: DetectorParams) -> None:
+def assert_consistent(d, image: np.ndarray, params: DetectorParams) -> None:
+    rows, cols = image.shape[:2]
     assert d.frame_shape == (rows, cols)
+    # Detected at the picture inside any black bars (a random frame may have some), averaged
+    # down to processing_width_px.
+    picture = letterbox.picture_box(as_gray(image))
     width = params.processing_width_px
     processing_rows, processing_cols = d.processing_shape
-    assert processing_cols == (cols if width is None or cols <= width else width)
+    assert processing_cols == (picture.shape[1] if width is None or picture.shape[1] <= width else width)
+    assert processing_rows <= picture.shape[0] <= rows and picture.shape[1] <= cols
     assert 0 <= d.votes <= d.total_points == len(d.features) == len(d.voter_mask)
     assert int(d.voter_mask.sum()) == d.votes
-    scan_lines = math.ceil(processing_rows / params.row_step)
-    if params.angle_max_deg > 45:  # the column pass
-        scan_lines += math.ceil(processing_cols / params.row_step)
-    assert d.rows_used + d.rows_bypassed == scan_lines
+    row_lines = math.ceil(processing_rows / params.row_step)
+    scan_lines = d.rows_used + d.rows_bypassed
+    if params.angle_max_deg > PASS_HALF_RANGE_DEG:  # the column pass, unless the row pass's reliable line ended the search
+        assert scan_lines == row_lines + math.ceil(processing_cols / params.row_step) \
+            or (scan_lines == row_lines and d.reliable), (scan_lines, row_lines)
+    else:
+        assert scan_lines == row_lines
     assert d.found == (d.votes >= MIN_LINE_POINTS)
     assert d.polarity_used in ("dark", "bright")
     assert not d.reliable or d.found
@@ -244,6 +254,14 @@ def assert_consistent(d, rows: int, cols: int, params: DetectorParams) -> None:
     json.dumps(d.to_dict(arrays=True), allow_nan=False)
 
 
+def _barred_frame() -> np.ndarray:
+    """A 20 x 38 frame with black bars left and right and a dark line between them."""
+    frame = np.full((20, 38), 200, np.uint8)
+    frame[:, :11] = frame[:, 27:] = 0
+    frame[:, 18:20] = 40
+    return frame
+
+
 def _detect_or_value_error(detector: Detector, image, **kwargs):
     try:
         return detector.detect(image, **kwargs)
@@ -256,13 +274,14 @@ def _detect_or_value_error(detector: Detector, image, **kwargs):
 @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
 @given(image=images(), preset=st.sampled_from(["paper", "default"]),
        polarity=st.sampled_from([None, "dark", "bright", "auto"]))
+@example(image=_barred_frame(), preset="default", polarity="dark")  # black bars, a reliable line: found in CI
 def test_detect_on_any_array_raises_value_error_or_is_consistent(image, preset, polarity):
     detector = Detector(DetectorParams.preset(preset))
     d = _detect_or_value_error(detector, image, polarity=polarity)
     if d is None:
         return
     assert image.dtype != np.bool_ and image.dtype.kind != "c", "bool/complex must be refused"
-    assert_consistent(d, image.shape[0], image.shape[1], detector.params)
+    assert_consistent(d, image, detector.params)
     # Same frame, same params, same answer (the detector keeps buffers between calls).
     again = detector.detect(image, polarity=polarity)
     assert again.to_dict().keys() == d.to_dict().keys()
@@ -291,7 +310,7 @@ def test_params_raise_value_error_naming_fields_or_detect_consistently(values, u
     frame[:, shape[1] // 3: shape[1] // 3 + 3] //= 4  # a dark line, so something is found
     d = _detect_or_value_error(Detector(params), frame)
     if d is not None:
-        assert_consistent(d, *shape, params)
+        assert_consistent(d, frame, params)
 
 
 def test_non_arrays_and_unknown_polarities_are_value_errors():
