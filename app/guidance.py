@@ -44,7 +44,9 @@ class GuidanceConfig:
     yaw_gain : yaw rate per radian of heading error.
     surge_max, sway_max, yaw_rate_max : limits of each command's magnitude, 0..1.
     hold_s : seconds after the line was last followed during which the vehicle holds its
-        heading at ``hold_surge``; then it stops.
+        heading at ``hold_surge``; then it stops. The default carries a vehicle with a
+        0.5 m/s full surge 3 m on, over a cable buried for 3 m beyond the camera's view
+        (about 1.5 m ahead of a camera 2 m up with a 90 deg field of view); 0 stops at once.
     hold_surge : forward command while holding, at most ``cruise_surge``.
     search_after_s : seconds after the line was last followed when searching starts, if
         ``search`` is on (at least ``hold_s``).
@@ -58,10 +60,10 @@ class GuidanceConfig:
     surge_max: float = 0.8
     sway_max: float = 0.6
     yaw_rate_max: float = 0.6
-    hold_s: float = 1.0
-    hold_surge: float = 0.15
+    hold_s: float = 24.0
+    hold_surge: float = 0.25
     search: bool = False
-    search_after_s: float = 5.0
+    search_after_s: float = 30.0
     search_yaw_rate: float = 0.2
 
     def __post_init__(self) -> None:

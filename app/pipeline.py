@@ -244,6 +244,11 @@ class Pipeline:
         self._wake.set()
         return command
 
+    @property
+    def source(self) -> FrameSource | None:
+        """The open source (read-only use from other threads: it may be switched at any time)."""
+        return self._source
+
     def status(self) -> dict[str, Any]:
         reconnect_attempts = self._reconnect_attempts  # before the message: see _schedule_reconnect
         source, spec = self._source, self._spec

@@ -24,6 +24,7 @@ from cabletrack.app.params_store import ParamsStore, PresetStore
 from cabletrack.app.pipeline import Pipeline
 from cabletrack.app.rerun_web import WebViewerAssets
 from cabletrack.app.settings import Settings
+from cabletrack.app.sim_source import SimSource
 from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sinks.rerun_sink import RerunSink
 from cabletrack.app.sinks.stream import StreamHub
@@ -128,6 +129,13 @@ class Service:
 
     def guidance_status(self) -> dict[str, Any]:
         return self.guidance.status()
+
+    def simulation(self) -> SimSource:
+        """The playing simulator source; LookupError when the source is no simulation."""
+        source = self.pipeline.source
+        if not isinstance(source, SimSource):
+            raise LookupError("the source is not a simulation: play sim:<scenario> (PUT /api/source)")
+        return source
 
     # --- params against the frames they will see ---------------------------------------------------
     def frame_shape(self) -> tuple[tuple[int, int], str]:

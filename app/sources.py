@@ -4,6 +4,8 @@ A source spec is one string:
 
 - ``sway_drift`` or ``sample:sway_drift``: a sample clip (with its truth), see ``samples.py``;
 - ``synthetic:<scenario>``: the generator, endless, with ground truth;
+- ``sim:<scenario>[?seed=N&port=P]``: the camera of a simulated vehicle that the service's
+  MAVLink commands drive (``sim_source.py``);
 - ``0``, ``1``, ...: a camera index;
 - ``rtsp://...``, ``http(s)://...`` and other URLs: anything ``cv2.VideoCapture`` opens;
 - a folder: its images in name order; any other path: a video file.
@@ -37,7 +39,7 @@ import numpy as np
 
 from cabletrack.app.samples import SampleClips
 
-SourceKind = Literal["sample", "file", "camera", "stream", "folder", "synthetic"]
+SourceKind = Literal["sample", "file", "camera", "stream", "folder", "synthetic", "sim"]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 _URL = re.compile(r"^[a-z][a-z0-9+.-]*://", re.IGNORECASE)
 #: URL schemes a network client may open: network streams only. FFmpeg also reads local data
@@ -103,7 +105,7 @@ def resolve(spec: str, allowed_dirs: Sequence[Path] | None = None,
     spec = spec.strip()
     if not spec:
         raise SourceNotFound("empty source: give a file, folder, camera index, URL, "
-                             "sample clip name or synthetic:<scenario>")
+                             "sample clip name, synthetic:<scenario> or sim:<scenario>")
     kind, _, rest = spec.partition(":")
     if kind == "synthetic":
         from cabletrack.detector.synthetic import VIDEO_SCENARIOS
@@ -111,6 +113,10 @@ def resolve(spec: str, allowed_dirs: Sequence[Path] | None = None,
             raise SourceNotFound(f"unknown synthetic scenario {rest!r}; choose one of "
                                  f"{', '.join(VIDEO_SCENARIOS)}")
         return SourceSpec("synthetic", rest, spec)
+    if kind == "sim":
+        from cabletrack.app.sim_source import parse_options
+        parse_options(rest)
+        return SourceSpec("sim", rest, spec)
     samples = SampleClips.for_data_dir(None) if samples is None else samples
     clip = samples.path(rest if kind == "sample" else spec)
     if clip is not None:
@@ -365,6 +371,12 @@ def open_source(spec: SourceSpec, *, loop: bool = True, folder_fps: float = 10.0
         return CaptureSource(spec)
     if spec.kind == "folder":
         return ImageFolderSource(spec, folder_fps, loop)
+    if spec.kind == "sim":
+        try:
+            from cabletrack.app.sim_source import SimSource
+        except ImportError as exc:
+            raise SourceError(f"the simulator needs the 'vehicle' extra (pip install 'cabletrack[vehicle]'): {exc}") from None
+        return SimSource(spec)
     return SyntheticSource(spec)
 
 

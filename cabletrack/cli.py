@@ -17,6 +17,8 @@ COMMANDS = {
     "bench": ("cabletrack.detector.bench", "main", "detector speed against the OpenCV baseline"),
     "make-videos": ("cabletrack.detector.__main__", "make_videos_main",
                     "render the sample clips with their ground truth"),
+    "sim": ("cabletrack.sim.run", "main",
+            "closed-loop cable following: a simulated vehicle driven through the live service by MAVLink"),
     "bench-live": ("cabletrack.devtools.bench_live", "main",
                    "the live service's frame rate and latency with every sink busy"),
     "stress": ("cabletrack.devtools.stress", "main", "load and slow clients on the live service"),

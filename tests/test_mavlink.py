@@ -129,8 +129,10 @@ def test_mavlink_commands_steer_towards_the_line_and_go_neutral_when_frames_stop
         server.client.put("/api/source", json={"source": f"http://127.0.0.1:{left.port}/video.mjpg"}
                           ).raise_for_status()
         listener.wait_for(lambda m: m.y < 0 and m.r > 0, 30, "towards port", since=switched_at)
-        port_side = [c for t, c in listener.of_type("MANUAL_CONTROL", since=switched_at) if not is_neutral(c)]
-        assert port_side and all(c.y < 0 for c in port_side), [c.to_dict() for c in port_side if c.y >= 0]
+        # Until the new camera's line is tracked the controller holds heading (no sway, no yaw);
+        # never a command towards starboard.
+        after_switch = [c for _, c in listener.of_type("MANUAL_CONTROL", since=switched_at)]
+        assert not [c.to_dict() for c in after_switch if c.y > 0 or (c.y == 0 and c.r != 0)]
 
         # Shutdown: the last word to the vehicle is neutral.
         stopping_at = time.monotonic()

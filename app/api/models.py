@@ -6,6 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
+from cabletrack.app.sources import SourceKind
 from cabletrack.detector.params import field_specs
 
 _SPEC_TYPES: dict[str, Any] = {"int": int, "float": float, "bool": bool}
@@ -167,7 +168,7 @@ class PresetSaveRequest(BaseModel):
 
 class SourceStatus(BaseModel):
     spec: str | None = Field(description="The source as given")
-    kind: Literal["sample", "file", "camera", "stream", "folder", "synthetic"] | None
+    kind: SourceKind | None
     state: Literal["idle", "opening", "playing", "paused", "reconnecting", "ended", "error"]
     message: str | None = Field(description="Why the source is in error or reconnecting; while playing, "
                                             "the last frame skipped as unreadable, if any")
@@ -292,6 +293,43 @@ class GuidanceStatus(BaseModel):
     last_error: str | None
     alive: bool
     mavlink: MavlinkInfo | None = Field(description="The MAVLink link, or null when the output is off")
+
+
+class SimStatus(BaseModel):
+    scenario: str
+    seed: int
+    description: str
+    fps: float
+    frame_shape: list[int] = Field(description="(rows, cols) of the simulated camera")
+    mavlink_port: int = Field(description="UDP port its autopilot listens on for MANUAL_CONTROL")
+    frames: int
+    time_s: float = Field(description="Simulated time, s")
+    ended: bool = Field(description="The vehicle has travelled the cruise length, or the time ran out")
+    cruise_length_m: float
+    travelled_m: float = Field(description="Cable length travelled along, m")
+    lateral_offset_m: float | None = Field(description="Vehicle to cable, m, + when the cable is to starboard")
+    lighting: Literal["natural", "spotlight"] = Field(description="The light at the vehicle: its controller "
+                                                                  "tells the vision side (PUT /api/lighting)")
+    commands_received: int
+    last_command: dict[str, int] | None = Field(description="The newest MANUAL_CONTROL's x, y, z, r")
+
+
+class SimRecord(BaseModel):
+    frame: int
+    time_s: float
+    x_m: float
+    y_m: float
+    heading_deg: float = Field(description="Compass heading, degrees clockwise from north")
+    s_m: float = Field(description="Arc length of the nearest cable point, m")
+    lateral_offset_m: float
+    in_view: bool = Field(description="Unburied cable in the camera's footprint")
+    buried: bool
+
+
+class SimMap(BaseModel):
+    step_m: float = Field(description="Spacing of the points along the cable, m")
+    points_m: list[list[float]] = Field(description="(x east, y north) of the cable, m")
+    buried: list[bool] = Field(description="The cable buried at each point")
 
 
 class UiUrls(BaseModel):

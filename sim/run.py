@@ -1,0 +1,233 @@
+"""``cabletrack sim``: closed-loop cable following through the real live service.
+
+For each scenario it starts ``cabletrack serve`` with the simulator as its source
+(``sim:<scenario>``) and ``--mavlink`` pointed at the simulated vehicle's autopilot, so the
+vehicle is driven by the MAVLink bytes the service sends. Meanwhile it acts as the rest of
+the vehicle: it tells the service which lighting is in use (``PUT /api/lighting``, as the
+paper's vehicle controller does) and logs the service's steering answers. At the end it
+joins those with the simulator's own records (``GET /api/sim/records``) and scores the run
+(``metrics.summarise``). The web page, Rerun and viser show the run live at the URLs the
+server prints (``--show-urls``).
+
+Usage: ``cabletrack sim [--scenario NAME | --all] [--seed N] [--preset default|paper] [--json]``,
+``cabletrack sim --list``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cabletrack.sim.metrics import FrameRecord, summarise
+from cabletrack.sim.vehicle import Pose
+from cabletrack.sim.world import REPORT_SEEDS, SCENARIOS, scenario
+
+POLL_INTERVAL_S = 0.01   # steering polls: faster than the 30 fps frames, so few are missed
+SIM_POLL_EVERY = 10      # the lighting, every this many steering polls
+READY_TIMEOUT_S = 90.0
+LIGHTING_MODES = {"natural": "natural", "spotlight": "artificial"}  # sim lighting -> PUT /api/lighting
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class Client:
+    """The few JSON calls the runner makes, with the standard library only."""
+
+    def __init__(self, base_url: str):
+        self.base_url = base_url
+
+    def get(self, path: str) -> Any:
+        with urllib.request.urlopen(self.base_url + path, timeout=10) as response:
+            return json.loads(response.read())
+
+    def put(self, path: str, body: dict[str, Any]) -> Any:
+        request = urllib.request.Request(self.base_url + path, data=json.dumps(body).encode(), method="PUT",
+                                         headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(request, timeout=10) as response:
+            return json.loads(response.read())
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    scenario: str
+    seed: int
+    preset: str
+    length_m: float | None = None     # stop after this much cable; None: the scenario's cruise length
+    serve_args: tuple[str, ...] = ()  # more `cabletrack serve` flags
+
+
+@dataclass
+class SteeringLog:
+    """The service's answers by source frame: tracked (state ``tracking`` and not stale)."""
+
+    tracked: dict[int, bool]
+
+    def at(self, frame: int, default: bool = False) -> bool:
+        return self.tracked.get(frame, default)
+
+
+def start_server(request: RunRequest, data_dir: Path, log_path: Path) -> tuple[subprocess.Popen, Client, dict]:
+    """``cabletrack serve`` on free loopback ports, the simulator its source; returns once healthy."""
+    port, mavlink_port = _free_port(), _free_port()
+    source = f"sim:{request.scenario}?seed={request.seed}&port={mavlink_port}"
+    if request.length_m is not None:
+        source += f"&length={request.length_m}"
+    command = [sys.executable, "-m", "cabletrack", "serve", "--source", source,
+               "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--preset", request.preset,
+               "--host", "127.0.0.1", "--port", str(port), "--rerun-grpc-port", str(_free_port()),
+               "--viser-port", str(_free_port()), "--data-dir", str(data_dir), *request.serve_args]
+    log = open(log_path, "wb")
+    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+    client = Client(f"http://127.0.0.1:{port}")
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"the server exited with {process.returncode}: see {log_path}")
+        try:
+            client.get("/api/sim")
+            return process, client, {"web_url": client.base_url + "/", "log": str(log_path)}
+        except (urllib.error.URLError, ConnectionError, OSError):
+            time.sleep(0.2)
+    process.kill()
+    raise RuntimeError(f"the server did not come up in {READY_TIMEOUT_S} s: see {log_path}")
+
+
+def follow(client: Client) -> tuple[SteeringLog, dict[str, Any]]:
+    """Poll steering and the simulator until the run ends, setting the lighting as it changes."""
+    tracked: dict[int, bool] = {}
+    lighting = None
+    polls = 0
+    status: dict[str, Any] = {}
+    while True:
+        if polls % SIM_POLL_EVERY == 0:
+            status = client.get("/api/sim")
+            if status["lighting"] != lighting:
+                client.put("/api/lighting", {"mode": LIGHTING_MODES[status["lighting"]]})
+                lighting = status["lighting"]
+            if status["ended"]:
+                return SteeringLog(tracked), status
+        steering = client.get("/api/steering")
+        if steering["source_frame"] is not None:
+            tracked[steering["source_frame"]] = steering["state"] == "tracking" and not steering["stale"]
+        polls += 1
+        time.sleep(POLL_INTERVAL_S)
+
+
+def records_with_tracking(raw: list[dict[str, Any]], log: SteeringLog) -> list[FrameRecord]:
+    """The simulator's records with the service's verdict; a frame the polls missed takes
+    the verdict of the newest frame before it that they saw."""
+    out, last = [], False
+    for r in raw:
+        last = log.at(r["frame"], last)
+        out.append(FrameRecord(r["time_s"], Pose(r["x_m"], r["y_m"], math.radians(r["heading_deg"])), r["s_m"],
+                               r["lateral_offset_m"], r["in_view"], last, r["buried"]))
+    return out
+
+
+def run(request: RunRequest, work_dir: Path, on_started=None) -> dict[str, Any]:
+    """One closed-loop run; returns its figures as a JSON-safe dict."""
+    data_dir = work_dir / f"{request.scenario}-{request.seed}-{request.preset}"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    process, client, urls = start_server(request, data_dir, data_dir / "server.log")
+    try:
+        if on_started is not None:
+            on_started(urls)
+        started = time.monotonic()
+        log, status = follow(client)
+        wall_s = time.monotonic() - started
+        raw = client.get("/api/sim/records")
+        guidance = client.get("/api/guidance")
+    finally:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+    records = records_with_tracking(raw, log)
+    summary = summarise(records).to_dict()
+    losses = {"count": summary.pop("losses"), "longest_s": summary.pop("longest_loss_s")}
+    return {"scenario": request.scenario, "seed": request.seed, "preset": request.preset,
+            "controller": "guidance (app/guidance.py) over MAVLink, defaults", **summary, "losses": losses,
+            "frames_polled": len(log.tracked), "sim_time_s": status["time_s"], "wall_s": wall_s,
+            "loop_fps": status["frames"] / wall_s if wall_s > 0 else None,
+            "commands_received": status["commands_received"], "guidance_errors": guidance["errors"]}
+
+
+def summary_line(result: dict[str, Any]) -> str:
+    def figure(value: float | None, digits: int = 3) -> str:
+        return "n/a" if value is None else f"{value:.{digits}f}"
+    losses = result["losses"]
+    return (f"{result['scenario']:16} seed {result['seed']:3}  followed {figure(result['followed_fraction'])}  "
+            f"cross-track rms {figure(result['cross_track_rms_m'])} m  max {figure(result['cross_track_max_m'])} m  "
+            f"losses {losses['count']} (longest {losses['longest_s']:.1f} s, reacquired {result['reacquired']})  "
+            f"{figure(result['loop_fps'], 1)} fps")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cabletrack sim", description=(
+        "Closed-loop cable following: a simulated vehicle's camera is the live service's source and "
+        "the service's MAVLink commands drive it. Prints each run's figures."))
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--scenario", choices=list(SCENARIOS), default="straight", help="the scenario (default: straight)")
+    which.add_argument("--all", action="store_true", help="every scenario, one after the other")
+    which.add_argument("--list", action="store_true", help="print the scenarios and exit")
+    parser.add_argument("--seed", type=int, action="append",
+                        help=f"layout seed; repeat for several (default {REPORT_SEEDS[0]}; seeds 0-9 are for "
+                             "tuning, 100-109 for reporting)")
+    parser.add_argument("--length-m", type=float, help="stop after this much cable, m (default: the scenario's "
+                                                      "cruise length, 45-70 m)")
+    parser.add_argument("--preset", default="default", help="detector preset of the service (default, paper, ...)")
+    parser.add_argument("--json", action="store_true", help="one JSON object per run")
+    parser.add_argument("--show-urls", action="store_true", help="print each run's web page URL to stderr")
+    parser.add_argument("--work-dir", type=Path, help="keep each run's data dir and server log here")
+    parser.add_argument("serve_args", nargs="*", metavar="-- SERVE_FLAG",
+                        help="more `cabletrack serve` flags after --, e.g. -- --guidance-search")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.list:
+        for name in SCENARIOS:
+            s = scenario(name, REPORT_SEEDS[0])
+            print(f"{name:16} {s.cruise_length_m:5.1f} m  {s.description}")
+        return 0
+    names = list(SCENARIOS) if args.all else [args.scenario]
+    seeds = args.seed or [REPORT_SEEDS[0]]
+    work = args.work_dir or Path(tempfile.mkdtemp(prefix="cabletrack-sim-"))
+    show = (lambda urls: print(f"{urls['web_url']}  (log {urls['log']})", file=sys.stderr, flush=True)) \
+        if args.show_urls else None
+    status = 0
+    for name in names:
+        for seed in seeds:
+            try:
+                result = run(RunRequest(name, seed, args.preset, args.length_m, tuple(args.serve_args)), work, show)
+            except RuntimeError as exc:
+                print(f"cabletrack sim: {name} seed {seed}: {exc}", file=sys.stderr)
+                status = 1
+                continue
+            if args.json:
+                print(json.dumps(result), flush=True)
+            else:
+                print(summary_line(result), flush=True)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
