@@ -349,3 +349,39 @@ def test_dead_source_then_dead_server_show_the_banner(page, server):
     server.kill()
     page.wait_for_function("() => document.getElementById('banner').textContent.includes('SERVER GONE')")
     assert page.locator("#link-state").inner_text() == "offline"
+
+
+def test_the_simulator_map_shows_the_cable_and_the_vehicles_track(page, tmp_path):
+    import numpy as np
+    pytest.importorskip("pymavlink", reason="the simulator needs the 'vehicle' extra")
+    from conftest import free_port
+    port = free_port()
+    sim_server = ServerProcess(tmp_path / "sim", "--source", f"sim:curves?seed=2&port={port}",
+                               "--mavlink", f"udpout:127.0.0.1:{port}")
+    try:
+        sim_page = page.context.browser.new_page(viewport=VIEWPORT)  # the module's browser
+        errors = []
+        sim_page.on("pageerror", lambda error: errors.append(str(error)))
+        try:
+            sim_page.goto(sim_server.url + "/")
+            sim_page.locator("#sim-card").wait_for(state="visible", timeout=15000)
+            sim_page.wait_for_function(
+                "document.getElementById('sim-status').textContent.includes('MAVLink commands')", timeout=15000)
+            sim_server.wait_for(lambda: sim_server.client.get("/api/sim").json()["travelled_m"] > 3.0,
+                                timeout_s=40, what="3 m travelled")
+            sim_page.wait_for_timeout(1500)  # the next poll draws it
+            png = sim_page.locator("#sim-map").screenshot()
+            status = sim_page.locator("#sim-status").inner_text()
+        finally:
+            sim_page.close()
+        SCREENSHOT.parent.mkdir(exist_ok=True)
+        (SCREENSHOT.parent / "sim_map.png").write_bytes(png)
+        image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(int)
+        b, g, r = image[..., 0], image[..., 1], image[..., 2]
+        cable = (b > 180) & (b > r + 80) & (b > g + 30)           # #50a0ff, antialiased
+        tracked = (g > 150) & (g > r + 60) & (g > b + 40)          # #3cdc3c
+        assert cable.sum() > 200, cable.sum()
+        assert tracked.sum() > 10, tracked.sum()  # 3 m of track at this map's 6 px/m, less the vehicle
+        assert "curves (seed 2)" in status and errors == []
+    finally:
+        sim_server.kill()

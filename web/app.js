@@ -3,6 +3,7 @@
 import { api, getToken, setToken } from "./api.js";
 import { ParamsPanel } from "./params.js";
 import { drawGauge, drawHeatmap, drawHistogram, drawOverlay, drawTimings, TIMING_SERIES } from "./plots.js";
+import { SimMap } from "./simmap.js";
 
 // No frame for this long: the steering must not be trusted. The server's --stale-after-ms, from
 // GET /api/ui (until it answers, the server's default).
@@ -197,9 +198,12 @@ function updateStatus() {
 
 // --- source, recordings, presets, lighting ----------------------------------------------------
 
+const simMap = new SimMap($("sim-card"), $("sim-map"), $("sim-status"));
+
 async function pollSource() {
   try {
     showSource(await api("GET", "/source"));
+    await simMap.update(view.source, view.latest?.state === "tracking");
   } catch {
     // The WebSocket close already reports a dead server; nothing more to show here.
   }

@@ -52,6 +52,7 @@ from cabletrack.app.rerun_web import rerun_executable
 from cabletrack.app.results import FrameResult
 from cabletrack.app.sinks import palette
 from cabletrack.app.sinks.reliability_text import reliability_markdown
+from cabletrack.app.sinks import sim_map
 from cabletrack.app.sinks.base import QueuedSink, at_sink_priority
 from cabletrack.app.sinks.drawing import colormapped, frame_line, hough_peak
 from cabletrack.detector import linespace
@@ -91,7 +92,13 @@ def blueprint() -> rrb.Blueprint:
                 row_shares=[4, 1],
             ),
             rrb.Vertical(
-                rrb.Spatial2DView(origin="hough", name="Hough accumulator (down: angle deg, across: cross-track px)"),
+                rrb.Tabs(
+                    rrb.Spatial2DView(origin="hough", name="Hough accumulator (down: angle deg, across: cross-track px)"),
+                    rrb.Spatial2DView(origin="map", name="map (simulator): cable, vehicle track, red: not tracked",
+                                      time_ranges=[rrb.VisibleTimeRange(
+                                          "frame", start=rrb.TimeRangeBoundary.infinite(),
+                                          end=rrb.TimeRangeBoundary.cursor_relative())]),
+                ),
                 rrb.BarChartView(origin="histogram", name="gray-level histogram (red: threshold)"),
                 rrb.Tabs(
                     rrb.TimeSeriesView(origin="stats", contents=["$origin/steering_x_px"], name="steering px"),
@@ -200,6 +207,9 @@ def frame_entities(r: FrameResult, jpeg: bytes, fps: float | None) -> list[tuple
         out.append(_line_entity("camera/truth", truth["angle_deg"], offset, (rows, cols), palette.TRUTH, 0.5, "truth"))
     elif truth is not None:
         out.append(("camera/truth", rr.Clear(recursive=False)))
+
+    if truth is not None and "sim" in truth:
+        out.append(("map/vehicle", sim_map.vehicle_point(truth["sim"], track is not None and track.state == "tracking")))
 
     out.append(("hough/accumulator", hough_image(d.accumulator)))
     peak = hough_peak(d.accumulator)
@@ -508,10 +518,13 @@ class RerunSink(QueuedSink):
         marker_key = (len(histogram), int(np.clip(round(d.threshold), 0, len(histogram) - 1)),
                       max(int(histogram.max()), 1) // MARKER_HEIGHT_STEP)
         axes_key = (d.accumulator.shape, float(d.angles_deg[0]), float(d.offsets_px[0]))
-        frame = FrameLog(r.frame_index, r.captured_at, r.video_time_s, frame_entities(r, jpeg.tobytes(), fps), (
-            ("hough/axes", axes_key, lambda: hough_axes(d.angles_deg, d.offsets_px)),
-            ("histogram/threshold", marker_key, lambda: threshold_marker(*marker_key)),
-        ))
+        occasional = [("hough/axes", axes_key, lambda: hough_axes(d.angles_deg, d.offsets_px)),
+                      ("histogram/threshold", marker_key, lambda: threshold_marker(*marker_key))]
+        if r.truth is not None and "sim" in r.truth:
+            cable_key = sim_map.map_key(r.truth["sim"])
+            occasional.append(("map/cable", cable_key, lambda: sim_map.cable_strips(*cable_key)))
+        frame = FrameLog(r.frame_index, r.captured_at, r.video_time_s, frame_entities(r, jpeg.tobytes(), fps),
+                         tuple(occasional))
         now, due = r.captured_monotonic, self._live_due_monotonic
         if now >= due - LIVE_DUE_TOLERANCE_S:
             self._live.offer(frame)
