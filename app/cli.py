@@ -30,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--as-fast-as-possible", action="store_true", default=None,
                        help="do not pace files at their own frame rate")
     serve.add_argument("--stale-after-ms", type=float, help="steering older than this is stale (default 500)")
+    serve.add_argument("--detector", choices=["cabletrack", "opencv"],
+                       help="the line detector; opencv: the OpenCV baseline, for comparisons (default cabletrack)")
     serve.add_argument("--no-track-priors", dest="track_priors", action="store_false", default=None,
                        help="detect every frame on its own, without the tracker's band, polarity and contrast")
     serve.add_argument("--max-upload-mb", type=float, help="largest image for POST /api/detect (default 25)")

@@ -47,7 +47,7 @@ from cabletrack.app.results import FrameResult, dumps, empty_summary, track_summ
 from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sources import (FrameSource, FrameUnreadable, SourceDropped, SourceError, SourceFrame, SourceSpec,
                          open_source)
-from cabletrack.detector import Detector, as_gray
+from cabletrack.detector import Detector, DetectorParams, as_gray
 from cabletrack.detector.track import Tracker
 
 log = logging.getLogger("cabletrack.pipeline")
@@ -144,9 +144,11 @@ class Pipeline:
     def __init__(self, store: ParamsStore, *, stale_after_ms: float = 500.0,
                  as_fast_as_possible: bool = False, loop: bool = True, folder_fps: float = 10.0,
                  open_source_fn: Callable[..., FrameSource] = open_source,
-                 track_priors: bool = True):
+                 track_priors: bool = True,
+                 detector_factory: Callable[[DetectorParams], Detector] = Detector):
         self.store = store
         self._track_priors = track_priors
+        self._detector_factory = detector_factory  # Detector, or the OpenCV baseline for comparisons
         self.steering = SteeringStore(stale_after_ms)
         self.as_fast_as_possible = as_fast_as_possible
         self._open_options = {"loop": loop, "folder_fps": folder_fps}
@@ -281,7 +283,7 @@ class Pipeline:
     # --- the worker ----------------------------------------------------------------------------------
     def _run(self) -> None:
         state = self.store.state
-        self._detector = Detector(state.params)
+        self._detector = self._detector_factory(state.params)
         self._params_version = state.version
         while not self._stopping:
             try:

@@ -32,7 +32,8 @@ from cabletrack.app.sinks.udp import UdpSink
 from cabletrack.app.sinks.viser_panel import PanelParts, start_panel
 from cabletrack.app.samples import SampleClips
 from cabletrack.app.sources import resolve
-from cabletrack.detector import DetectorParams
+from cabletrack.detector import Detector, DetectorParams
+from cabletrack.detector.baseline import BaselineDetector
 
 log = logging.getLogger("cabletrack")
 GIL_SWITCH_INTERVAL_S = 0.0005
@@ -53,7 +54,8 @@ class Service:
                                  loop=settings.loop, folder_fps=settings.folder_fps,
                                  open_source_fn=functools.partial(open_bounded,
                                                                   max_pixels=settings.max_image_pixels),
-                                 track_priors=settings.track_priors)
+                                 track_priors=settings.track_priors,
+                                 detector_factory=BaselineDetector if settings.detector == "opencv" else Detector)
         self.stream = StreamHub(settings.jpeg_quality, settings.preview_width_px)
         self.latest_frame = LatestFrame()  # the frame a calibration click lands on
         self.rerun: RerunSink | None = None

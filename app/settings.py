@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ipaddress
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -41,6 +42,9 @@ class Settings(BaseSettings):
     data_dir: Path = Field(Path("data"), description="Presets, recordings and cached viewer assets")
     preset: str = Field("default", description="Initial params: paper, default or a saved preset")
     stale_after_ms: float = Field(500.0, gt=0, description="Steering older than this is reported stale")
+    detector: Literal["cabletrack", "opencv"] = Field("cabletrack", description=(
+        "The line detector: cabletrack's, or the OpenCV baseline (blur, Canny, HoughLines) for "
+        "comparisons, e.g. driving the same guidance in cabletrack sim"))
     track_priors: bool = Field(True, description="Feed the tracker's prediction (band, polarity, contrast) "
                                                  "into the next detection; off: every frame on its own")
     max_upload_mb: float = Field(25.0, gt=0, description="Largest image accepted by POST /api/detect")

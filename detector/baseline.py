@@ -16,6 +16,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .detect import Detection
+from .params import DetectorParams
+
 
 @dataclass(frozen=True)
 class BaselineResult:
@@ -248,3 +251,70 @@ def single_threaded_opencv() -> Iterator[None]:
         yield
     finally:
         cv2.setNumThreads(previous)
+
+
+class BaselineDetector:
+    """The OpenCV baseline behind ``Detector``'s interface, for comparisons in the live
+    service: its tracker, guidance and sinks then run on the baseline's line.
+
+    ``detect`` returns a :class:`~cabletrack.detector.detect.Detection` with the baseline's
+    line (``reliable`` = ``found``: above the vote threshold), no feature points, no
+    visible ends (``cv2.HoughLines`` gives whole lines), a 1 x 1 empty accumulator and the
+    frame's histogram; ``threshold`` is the frame's mean gray level, as the baseline has
+    none. Only ``angle_max_deg`` of the params applies.
+    """
+
+    def __init__(self, params: DetectorParams):
+        self.params = params
+
+    @property
+    def params(self) -> DetectorParams:
+        return self._params
+
+    @params.setter
+    def params(self, params: DetectorParams) -> None:
+        self._params = params
+        self._baseline = OpenCVBaseline(angle_max_deg=min(params.angle_max_deg, 90.0))
+
+    def warmup(self) -> None:
+        """Nothing to compile."""
+
+    def detect(self, gray: np.ndarray, polarity: str | None = None, prior: object = None) -> Detection:
+        """The baseline's line in ``gray`` ((rows, cols) uint8) as a Detection; ``polarity``
+        names the polarity reported (edges have none) and ``prior`` is ignored."""
+        rows, cols = gray.shape
+        r = self._baseline.detect(gray)
+        histogram = np.bincount(gray.ravel(), minlength=256).astype(np.int64)
+        limit = int(rows * self._baseline._votes_fraction)
+        polarity = polarity or self._params.polarity
+        found = r.found
+        line = _line_fields(r.angle_deg, r.cross_track_px, r.steering_x_px, (rows, cols)) if found else \
+            dict.fromkeys(("steering_x_px", "steering_offset", "angle_deg", "slope", "intercept_px",
+                           "cross_track_px"))
+        return Detection(
+            found=found, reliable=found, **line, ends_px=None, votes=r.votes, total_points=0,
+            threshold=float(gray.mean()), contrast_offset=0.0,
+            polarity_used=polarity if polarity in ("dark", "bright") else "dark",
+            rows_used=rows, rows_bypassed=0, vote_fraction=r.votes / rows if found else 0.0,
+            peak_margin=1.0 if found else 0.0,
+            reliability_checks=[{"name": "votes", "value": float(r.votes), "limit": float(limit), "passed": found}],
+            unreliable_reason=None if found else
+            f"no edge line reached {limit} votes (a quarter of the frame's height) in Canny's edges",
+            features=np.zeros((0, 2), np.float32), voter_mask=np.zeros(0, np.bool_),
+            accumulator=np.zeros((1, 1), np.int32), angles_deg=np.zeros(1), offsets_px=np.zeros(1),
+            histogram=histogram, frame_shape=(rows, cols), processing_shape=(rows, cols),
+            timings_ms=dict(r.timings_ms))
+
+
+def _line_fields(angle_deg: float, cross_track_px: float, steering_x_px: float | None,
+                 shape: tuple[int, int]) -> dict[str, float | None]:
+    """Detection's position fields of the line at ``angle_deg`` and ``cross_track_px``."""
+    rows, cols = shape
+    slope = None if angle_deg == 90.0 else math.tan(math.radians(angle_deg))
+    # c = slope * r + intercept through the point cross_track_px along n from the centre.
+    a = math.radians(angle_deg)
+    centre_c, centre_r = cols / 2 + cross_track_px * math.cos(a), rows / 2 - cross_track_px * math.sin(a)
+    intercept = None if slope is None else centre_c - slope * centre_r
+    offset = None if steering_x_px is None else min(1.0, max(-1.0, (steering_x_px - cols / 2) / (cols / 2)))
+    return {"steering_x_px": steering_x_px, "steering_offset": offset, "angle_deg": angle_deg, "slope": slope,
+            "intercept_px": intercept, "cross_track_px": cross_track_px}

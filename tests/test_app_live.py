@@ -297,3 +297,18 @@ def test_the_access_log_keeps_state_changes_and_errors_not_polls(live_server):
     lines = logged()
     assert any("GET /api/no-such-route" in line and "404" in line for line in lines), lines
     assert not any("access-log-probe" in line or "GET /api/steering" in line for line in lines), lines
+
+
+def test_the_opencv_baseline_can_drive_the_service_for_comparisons(start_server):
+    # --detector opencv: the same pipeline, tracker and steering answer on the baseline's line
+    # (an edge of the cable: about half its width off the truth).
+    from conftest import frames_after
+    server = start_server("--source", SAMPLE_CLIP, "--detector", "opencv")
+    truth = sample_truth(SAMPLE_CLIP)
+    frames = frames_after(server, 0, 40, timeout_s=20)
+    errors = [abs(s["steering_x_px"] - truth[s["source_frame"]]["steering_x_px"]) for s in frames
+              if truth[s["source_frame"]]["has_target"] and s["found"]]
+    assert len(errors) >= 30 and np.median(errors) < 10.0, errors
+    assert all(s["total_points"] == 0 and s["ends_px"] is None for s in frames)  # the baseline has neither
+    assert any(s["state"] == "tracking" for s in frames)
+    assert server.client.get("/api/metrics").json()["detector_errors"] == 0
