@@ -16,20 +16,22 @@ Usage: ``cabletrack sim [--scenario NAME | --all] [--seed N] [--preset default|p
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import math
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
+import threading
 import time
-import urllib.error
 import urllib.request
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from cabletrack import served
+from cabletrack.app.rerun_web import free_port
 from cabletrack.sim.metrics import FrameRecord, summarise
 from cabletrack.sim.vehicle import Pose
 from cabletrack.sim.world import REPORT_SEEDS, SCENARIOS, scenario
@@ -37,13 +39,8 @@ from cabletrack.sim.world import REPORT_SEEDS, SCENARIOS, scenario
 POLL_INTERVAL_S = 0.01   # steering polls: faster than the 30 fps frames, so few are missed
 SIM_POLL_EVERY = 10      # the lighting, every this many steering polls
 READY_TIMEOUT_S = 90.0
+PAGE_OPEN_TIMEOUT_S = 60.0
 LIGHTING_MODES = {"natural": "natural", "spotlight": "artificial"}  # sim lighting -> PUT /api/lighting
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 class Client:
@@ -53,8 +50,7 @@ class Client:
         self.base_url = base_url
 
     def get(self, path: str) -> Any:
-        with urllib.request.urlopen(self.base_url + path, timeout=10) as response:
-            return json.loads(response.read())
+        return served.get_json(self.base_url + path)
 
     def put(self, path: str, body: dict[str, Any]) -> Any:
         request = urllib.request.Request(self.base_url + path, data=json.dumps(body).encode(), method="PUT",
@@ -69,6 +65,8 @@ class RunRequest:
     seed: int
     preset: str
     length_m: float | None = None     # stop after this much cable; None: the scenario's cruise length
+    page: bool = False                # keep the web page open in headless Chromium meanwhile
+    detector: str = "cabletrack"      # or "opencv": the OpenCV baseline drives the same guidance
     serve_args: tuple[str, ...] = ()  # more `cabletrack serve` flags
 
 
@@ -80,32 +78,6 @@ class SteeringLog:
 
     def at(self, frame: int, default: bool = False) -> bool:
         return self.tracked.get(frame, default)
-
-
-def start_server(request: RunRequest, data_dir: Path, log_path: Path) -> tuple[subprocess.Popen, Client, dict]:
-    """``cabletrack serve`` on free loopback ports, the simulator its source; returns once healthy."""
-    port, mavlink_port = _free_port(), _free_port()
-    source = f"sim:{request.scenario}?seed={request.seed}&port={mavlink_port}"
-    if request.length_m is not None:
-        source += f"&length={request.length_m}"
-    command = [sys.executable, "-m", "cabletrack", "serve", "--source", source,
-               "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--preset", request.preset,
-               "--host", "127.0.0.1", "--port", str(port), "--rerun-grpc-port", str(_free_port()),
-               "--viser-port", str(_free_port()), "--data-dir", str(data_dir), *request.serve_args]
-    log = open(log_path, "wb")
-    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
-    client = Client(f"http://127.0.0.1:{port}")
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(f"the server exited with {process.returncode}: see {log_path}")
-        try:
-            client.get("/api/sim")
-            return process, client, {"web_url": client.base_url + "/", "log": str(log_path)}
-        except (urllib.error.URLError, ConnectionError, OSError):
-            time.sleep(0.2)
-    process.kill()
-    raise RuntimeError(f"the server did not come up in {READY_TIMEOUT_S} s: see {log_path}")
 
 
 def follow(client: Client) -> tuple[SteeringLog, dict[str, Any]]:
@@ -140,33 +112,68 @@ def records_with_tracking(raw: list[dict[str, Any]], log: SteeringLog) -> list[F
     return out
 
 
-def run(request: RunRequest, work_dir: Path, on_started=None) -> dict[str, Any]:
-    """One closed-loop run; returns its figures as a JSON-safe dict."""
-    data_dir = work_dir / f"{request.scenario}-{request.seed}-{request.preset}"
-    data_dir.mkdir(parents=True, exist_ok=True)
-    process, client, urls = start_server(request, data_dir, data_dir / "server.log")
+@contextmanager
+def page_open(url: str) -> Iterator[list[str]]:
+    """The web page at ``url`` open in headless Chromium (bench-live's, so the test extras)
+    in a thread of its own while the block runs; yields the page's script errors."""
+    from cabletrack.devtools.loadgen import web_page
+    ready, stop, errors, failure = threading.Event(), threading.Event(), [], []
+
+    async def hold() -> None:
+        async with web_page(url) as page:
+            ready.set()
+            while not stop.is_set():
+                await asyncio.sleep(0.2)
+            errors.extend(page.errors)
+
+    def main() -> None:
+        try:
+            asyncio.run(hold())
+        except Exception as exc:  # re-raised in the caller's thread
+            failure.append(exc)
+            ready.set()
+
+    thread = threading.Thread(target=main, name="sim-page", daemon=True)
+    thread.start()
+    ready.wait(PAGE_OPEN_TIMEOUT_S)
+    if failure:
+        raise RuntimeError(f"the web page did not open: {failure[0]}")
     try:
+        yield errors
+    finally:
+        stop.set()
+        thread.join(10)
+
+
+def run(request: RunRequest, work_dir: Path, on_started=None) -> dict[str, Any]:
+    """One closed-loop run; returns its figures as a JSON-safe dict. ``on_started(urls)``
+    is called once the server plays, with its web page and log."""
+    mavlink_port = free_port()
+    source = f"sim:{request.scenario}?seed={request.seed}&port={mavlink_port}"
+    if request.length_m is not None:
+        source += f"&length={request.length_m}"
+    data_dir = work_dir / f"{request.scenario}-{request.seed}-{request.preset}-{request.detector}"
+    with served.serve(source, "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--preset", request.preset,
+                      "--detector", request.detector, *request.serve_args, data_dir=data_dir, start_timeout_s=READY_TIMEOUT_S,
+                      log_level="info") as server:
+        client = Client(server.base_url)
         if on_started is not None:
-            on_started(urls)
-        started = time.monotonic()
-        log, status = follow(client)
-        wall_s = time.monotonic() - started
+            on_started({"web_url": server.base_url + "/", "log": str(server.log_path)})
+        with page_open(server.base_url + "/") if request.page else nullcontext([]) as page_errors:
+            started = time.monotonic()
+            log, status = follow(client)
+            wall_s = time.monotonic() - started
         raw = client.get("/api/sim/records")
         guidance = client.get("/api/guidance")
-    finally:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(20)
-        except subprocess.TimeoutExpired:
-            process.kill()
     records = records_with_tracking(raw, log)
     summary = summarise(records).to_dict()
     losses = {"count": summary.pop("losses"), "longest_s": summary.pop("longest_loss_s")}
-    return {"scenario": request.scenario, "seed": request.seed, "preset": request.preset,
+    return {"scenario": request.scenario, "seed": request.seed, "preset": request.preset, "detector": request.detector,
             "controller": "guidance (app/guidance.py) over MAVLink, defaults", **summary, "losses": losses,
             "frames_polled": len(log.tracked), "sim_time_s": status["time_s"], "wall_s": wall_s,
             "loop_fps": status["frames"] / wall_s if wall_s > 0 else None,
-            "commands_received": status["commands_received"], "guidance_errors": guidance["errors"]}
+            "commands_received": status["commands_received"], "guidance_errors": guidance["errors"],
+            "page": request.page, "page_errors": list(page_errors)}
 
 
 def summary_line(result: dict[str, Any]) -> str:
@@ -193,6 +200,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--length-m", type=float, help="stop after this much cable, m (default: the scenario's "
                                                       "cruise length, 45-70 m)")
     parser.add_argument("--preset", default="default", help="detector preset of the service (default, paper, ...)")
+    parser.add_argument("--detector", choices=["cabletrack", "opencv"], default="cabletrack",
+                        help="the service's line detector; opencv: the OpenCV baseline drives the same guidance")
+    parser.add_argument("--page", action="store_true", help="keep the web page open in headless Chromium "
+                                                            "during each run (needs the test extras)")
     parser.add_argument("--json", action="store_true", help="one JSON object per run")
     parser.add_argument("--show-urls", action="store_true", help="print each run's web page URL to stderr")
     parser.add_argument("--work-dir", type=Path, help="keep each run's data dir and server log here")
@@ -217,7 +228,9 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         for seed in seeds:
             try:
-                result = run(RunRequest(name, seed, args.preset, args.length_m, tuple(args.serve_args)), work, show)
+                request = RunRequest(name, seed, args.preset, args.length_m, args.page, args.detector,
+                                     tuple(args.serve_args))
+                result = run(request, work, show)
             except RuntimeError as exc:
                 print(f"cabletrack sim: {name} seed {seed}: {exc}", file=sys.stderr)
                 status = 1

@@ -1,6 +1,6 @@
 """Load-generation parts shared by ``cabletrack bench-live`` and ``cabletrack stress``.
 
-A real ``cabletrack serve`` in a subprocess on free loopback ports, and asyncio clients that
+A real ``cabletrack serve`` (``cabletrack.served``) with its process for RSS and CPU, and asyncio clients that
 are cheap enough to run by the dozen on the same two cores as the server: WebSocket readers,
 an MJPEG reader on raw streams, clients that never read, an open-loop steering load (in a
 process of its own), RSS sampling, a probe of the client's own event-loop lag, and the web
@@ -12,27 +12,20 @@ from __future__ import annotations
 import asyncio
 import json
 import multiprocessing
-import os
-import signal
 import socket
-import subprocess
-import sys
-import tempfile
 import time
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import httpx
 import numpy as np
 import psutil
 import websockets
 
+from cabletrack import served
 from cabletrack.app.api.stream import BOUNDARY
-from cabletrack.app.rerun_web import free_port
 
-ROOT = Path(__file__).resolve().parent.parent
 HOST = "127.0.0.1"
 MJPEG_BOUNDARY = f"--{BOUNDARY}\r\n".encode()
 SLOW_CLIENT_RCVBUF_BYTES = 4096  # a never-reading client's socket fills after a frame or two
@@ -63,39 +56,9 @@ class Served:
 @contextmanager
 def serve(source: str, *extra_args: str, env: dict[str, str] | None = None,
           start_timeout_s: float = 60.0) -> Iterator[Served]:
-    """Run ``cabletrack serve`` on ``source`` with its own ports and data dir until the
-    source plays; SIGTERM (then kill) on exit. Its stderr goes to ``server.log`` in the data
-    dir, which a failed start quotes."""
-    port = free_port()
-    base_url = f"http://{HOST}:{port}"
-    with tempfile.TemporaryDirectory(prefix="cabletrack-load-") as data_dir:
-        log_path = Path(data_dir) / "server.log"
-        with open(log_path, "wb") as log:
-            server = subprocess.Popen(
-                [sys.executable, "-m", "cabletrack", "serve", "--source", source, "--host", HOST, "--port", str(port),
-                 "--rerun-grpc-port", str(free_port()), "--viser-port", str(free_port()),
-                 "--data-dir", data_dir, "--no-rerun-web-viewer", "--log-level", "warning", *extra_args],
-                cwd=ROOT, env={**os.environ, **(env or {})}, stdout=subprocess.DEVNULL, stderr=log)
-        try:
-            deadline = time.monotonic() + start_timeout_s
-            while True:
-                try:
-                    status = httpx.get(base_url + "/api/source").json()
-                    if status["state"] == "playing":
-                        break
-                except httpx.TransportError:
-                    pass
-                if server.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"server did not start:\n{log_path.read_text(errors='replace')[-2000:]}")
-                time.sleep(0.2)
-            yield Served(base_url, port, psutil.Process(server.pid), status)
-        finally:
-            server.send_signal(signal.SIGTERM)
-            try:
-                server.wait(15)
-            except subprocess.TimeoutExpired:
-                server.kill()
-                server.wait()
+    """``cabletrack.served.serve`` with the server's process for RSS and CPU."""
+    with served.serve(source, *extra_args, env=env, start_timeout_s=start_timeout_s) as running:
+        yield Served(running.base_url, running.port, psutil.Process(running.process.pid), running.source)
 
 
 @dataclass
