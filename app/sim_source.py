@@ -6,7 +6,8 @@ bytes a real ArduSub vehicle would get from ``--mavlink``), renders its down-loo
 camera (``sim/camera.py``) and returns the frame with its truth. The worker paces it at
 its fps, so simulated and real time run together and the loop has the service's real
 latency. The run ends (``read`` gives None) once the vehicle has travelled the scenario's
-cruise length along the cable, or after ``max_time_s`` (the length at 5 cm/s).
+cruise length along the cable, after ``max_time_s`` (the length at 5 cm/s), or when it got no
+further along the cable for ``NO_PROGRESS_END_S``: ``end_reason`` says which.
 
 Spec: ``sim:<scenario>[?seed=N&port=P&fps=F&size=COLSxROWS&length=M]``; defaults seed 100 (the
 first report seed), port 14551 (so ``--mavlink udpout:127.0.0.1:14551``), 30 fps, 640x480,
@@ -30,6 +31,8 @@ from cabletrack.sim.world import REPORT_SEEDS, SCENARIOS, scenario
 
 DEFAULT_PORT = 14551
 SLOWEST_MEAN_SPEED_MPS = 0.05  # a run that has not covered its length at this mean speed ends
+NO_PROGRESS_END_S = 60.0       # and so does one whose vehicle got no further along the cable in this long
+PROGRESS_STEP_M = 0.1
 _SIZES = {(640, 480), (1280, 720)}
 
 
@@ -99,6 +102,8 @@ class SimSource(FrameSource):
         self._records: list[FrameRecord] = []
         self._lock = threading.Lock()
         self._ended = False
+        self.end_reason: str | None = None
+        self._best_travelled_m, self._progress_time_s = 0.0, 0.0
         self.autopilot = SimAutopilot(self.options.port)
 
     @property
@@ -113,7 +118,10 @@ class SimSource(FrameSource):
         time_s = self.time_s
         gray, view = render(self.scenario, self._state.pose, self.camera, self._position, time_s)
         travelled_m = view.s_m - self.scenario.start_s_m
-        if travelled_m >= self.length_m or time_s > self.max_time_s:
+        if travelled_m >= self._best_travelled_m + PROGRESS_STEP_M:
+            self._best_travelled_m, self._progress_time_s = travelled_m, time_s
+        self.end_reason = self._end_reason(travelled_m, time_s)
+        if self.end_reason is not None:
             self._ended = True
             return None
         record = FrameRecord(time_s, self._state.pose, view.s_m, view.lateral_offset_m, view.visible,
@@ -123,6 +131,15 @@ class SimSource(FrameSource):
         position = self._position
         self._position += 1
         return SourceFrame(gray, position, time_s, self._truth(view, record))
+
+    def _end_reason(self, travelled_m: float, time_s: float) -> str | None:
+        if travelled_m >= self.length_m:
+            return "travelled the length"
+        if time_s > self.max_time_s:
+            return f"out of time ({self.max_time_s:.0f} s)"
+        if time_s - self._progress_time_s > NO_PROGRESS_END_S:
+            return f"no progress along the cable for {NO_PROGRESS_END_S:.0f} s"
+        return None
 
     def _truth(self, view, record: FrameRecord) -> dict[str, Any]:
         """The frame's truth as the sinks draw it (``has_target``, ``angle_deg``,
@@ -152,6 +169,7 @@ class SimSource(FrameSource):
         return {"scenario": s.name, "seed": s.seed, "description": s.description,
                 "fps": self.fps, "frame_shape": list(self.camera.shape), "mavlink_port": self.options.port,
                 "frames": len(self._records), "time_s": last.time_s if last else 0.0, "ended": self._ended,
+                "end_reason": self.end_reason,
                 "cruise_length_m": self.length_m,
                 "travelled_m": (last.s_m - s.start_s_m) if last else 0.0,
                 "lateral_offset_m": last.lateral_offset_m if last else None,

@@ -172,6 +172,7 @@ def run(request: RunRequest, work_dir: Path, on_started=None) -> dict[str, Any]:
             "controller": "guidance (app/guidance.py) over MAVLink, defaults", **summary, "losses": losses,
             "frames_polled": len(log.tracked), "sim_time_s": status["time_s"], "wall_s": wall_s,
             "loop_fps": status["frames"] / wall_s if wall_s > 0 else None,
+            "end_reason": status["end_reason"],
             "commands_received": status["commands_received"], "guidance_errors": guidance["errors"],
             "page": request.page, "page_errors": list(page_errors)}
 

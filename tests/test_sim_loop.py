@@ -84,3 +84,17 @@ def test_the_recording_has_the_map_of_the_run(start_server, tmp_path):
         assert (x, -y) == pytest.approx((records[frame]["x_m"], records[frame]["y_m"]), abs=1e-4)
     track = [row[column][0] for _, row in sorted(vehicle.items())]
     assert math.dist(track[0], track[-1]) > 0.4  # it moved along the cable
+
+
+def test_a_run_whose_vehicle_gets_no_further_ends_after_a_minute():
+    from cabletrack.app.sim_source import NO_PROGRESS_END_S, SimSource
+    source = SimSource(resolve(f"sim:straight?seed={TUNING_SEED}&fps=2&port={free_port()}"))  # no commands come
+    try:
+        frames = 0
+        while source.read() is not None and frames < 1000:
+            frames += 1
+        assert frames == pytest.approx(NO_PROGRESS_END_S * 2, abs=2)
+        assert source.end_reason == f"no progress along the cable for {NO_PROGRESS_END_S:.0f} s"
+        assert source.status()["ended"] and source.read() is None
+    finally:
+        source.close()

@@ -304,7 +304,9 @@ class SimStatus(BaseModel):
     mavlink_port: int = Field(description="UDP port its autopilot listens on for MANUAL_CONTROL")
     frames: int
     time_s: float = Field(description="Simulated time, s")
-    ended: bool = Field(description="The vehicle has travelled the cruise length, or the time ran out")
+    ended: bool = Field(description="The run is over: see end_reason")
+    end_reason: str | None = Field(description="The cruise length travelled, the time out, or no progress "
+                                               "along the cable for a minute; null while it runs")
     cruise_length_m: float
     travelled_m: float = Field(description="Cable length travelled along, m")
     lateral_offset_m: float | None = Field(description="Vehicle to cable, m, + when the cable is to starboard")
