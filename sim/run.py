@@ -160,6 +160,7 @@ def run(request: RunRequest, work_dir: Path, on_started=None) -> dict[str, Any]:
         if on_started is not None:
             on_started({"web_url": server.base_url + "/", "log": str(server.log_path)})
         with page_open(server.base_url + "/") if request.page else nullcontext([]) as page_errors:
+            frames_before = client.get("/api/sim")["frames"]  # the page took time to open
             started = time.monotonic()
             log, status = follow(client)
             wall_s = time.monotonic() - started
@@ -171,7 +172,7 @@ def run(request: RunRequest, work_dir: Path, on_started=None) -> dict[str, Any]:
     return {"scenario": request.scenario, "seed": request.seed, "preset": request.preset, "detector": request.detector,
             "controller": "guidance (app/guidance.py) over MAVLink, defaults", **summary, "losses": losses,
             "frames_polled": len(log.tracked), "sim_time_s": status["time_s"], "wall_s": wall_s,
-            "loop_fps": status["frames"] / wall_s if wall_s > 0 else None,
+            "loop_fps": (status["frames"] - frames_before) / wall_s if wall_s > 0 else None,
             "end_reason": status["end_reason"],
             "commands_received": status["commands_received"], "guidance_errors": guidance["errors"],
             "page": request.page, "page_errors": list(page_errors)}
