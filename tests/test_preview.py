@@ -4,6 +4,7 @@ line is, on the drawing alone and through a real server's MJPEG stream."""
 from __future__ import annotations
 
 import threading
+import time
 
 import cv2
 import httpx
@@ -49,24 +50,44 @@ def test_the_mjpeg_stream_is_scaled_down_with_its_overlay_on_the_line(start_serv
     client = server.client
     client.post("/api/source/control", json={"action": "pause"}).raise_for_status()
     before = server.steering()["frame_index"]
-    # Paused, the stream sends nothing until the step: the one part read is the stepped frame.
-    step = threading.Timer(1.0, lambda: httpx.post(server.url + "/api/source/control", json={"action": "step"}))
-    step.start()
-    buffer = b""
-    with httpx.stream("GET", server.url + "/api/stream.mjpg", timeout=10) as response:
-        for chunk in response.iter_bytes():
-            buffer += chunk
-            start, end = buffer.find(b"\xff\xd8"), buffer.find(b"\xff\xd9")
-            if 0 <= start < end:
-                break
-    step.join()
-    jpeg = buffer[start:end + 2]
+    parts: list[tuple[float, bytes]] = []  # (arrival, JPEG)
+    stop = threading.Event()
+
+    def read_parts() -> None:
+        buffer = b""
+        try:
+            with httpx.stream("GET", server.url + "/api/stream.mjpg", timeout=10) as response:
+                for chunk in response.iter_bytes():
+                    buffer += chunk
+                    while (start := buffer.find(b"\xff\xd8")) >= 0 and (end := buffer.find(b"\xff\xd9", start)) > 0:
+                        parts.append((time.monotonic(), buffer[start:end + 2]))
+                        buffer = buffer[end + 2:]
+                    if stop.is_set():
+                        return
+        except httpx.HTTPError:
+            pass  # the server stopped at the test's end
+
+    reader = threading.Thread(target=read_parts, daemon=True)
+    reader.start()
+    # A new client first gets the paused frame; the part that arrives after the step is the
+    # stepped frame, which /api/steering then describes.
+    time.sleep(1.0)
+    stepped_at = time.monotonic()
+    client.post("/api/source/control", json={"action": "step"}).raise_for_status()
+    deadline = time.monotonic() + 5
+    while not [p for t, p in parts if t > stepped_at] and time.monotonic() < deadline:
+        time.sleep(0.02)
+    stop.set()
+    jpeg = next(p for t, p in parts if t > stepped_at)
     steering = server.steering()
     assert steering["frame_index"] == before + 1 and steering["found"]
     assert steering["frame_shape"] == [480, 640]  # positions stay in input px
     image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     assert image.shape == (240, 320, 3)
-    columns = np.flatnonzero(_red(image)[118:123].any(axis=0))
+    # A 1 px line at 320 px keeps little of its red through JPEG's halved chroma: its redness
+    # (red over the other channels), not its full colour, near the middle row.
+    b, g, r = (image[..., k].astype(int) for k in range(3))
+    columns = np.flatnonzero(((r - np.maximum(g, b)) > 40)[116:125].any(axis=0))
     assert columns.size, "the detected line crosses the middle row"
     assert abs(np.median(columns) - steering["steering_x_px"] / 2) < 3
     assert LINE_BGR[2] > 150 and max(LINE_BGR[:2]) < 90
