@@ -409,9 +409,9 @@ def _layout_seed(spec: SceneSpec) -> int:
     return spec.seed if spec.layout_seed is None else spec.layout_seed
 
 
-def _transmission(spec: SceneSpec) -> float:
-    """Fraction of the scene's own light that passes the backscatter veil."""
-    return 1.0 - _VEIL_LOSS * spec.backscatter
+def veil_transmission(backscatter: float) -> float:
+    """Fraction of the scene's own light that passes a backscatter veil of ``backscatter`` (0..1)."""
+    return 1.0 - _VEIL_LOSS * backscatter
 
 
 def _dark_water(spec: SceneSpec) -> float:
@@ -862,7 +862,8 @@ def _line_distractor(spec: SceneSpec) -> np.ndarray:
         angle_deg=spec.line_distractor_angle_deg, width_px=spec.line_distractor_width_px,
         cross_track_px=None, taper=0.0, sag_px=0.0, gaps=(), extent=spec.line_distractor_extent,
         line_distractor_x_px=None)
-    return _target(other, _line(other)) * np.float32(spec.line_distractor_contrast / _transmission(spec))
+    contrast = spec.line_distractor_contrast / veil_transmission(spec.backscatter)
+    return _target(other, _line(other)) * np.float32(contrast)
 
 
 def _haze(spec: SceneSpec) -> np.ndarray:
@@ -1028,7 +1029,7 @@ def render_scene(spec: SceneSpec) -> tuple[np.ndarray, SceneTruth]:
         image += _line_distractor(spec) * illum
     fish, fish_cover = _fish(spec) if spec.fish else (0.0, 0.0)
     line = _line(spec)
-    t = _transmission(spec)
+    t = veil_transmission(spec.backscatter)
     if spec.target != "none":                 # drawn at contrast / t so that it is `contrast` after the veil
         sign = -1.0 if spec.lighting == "natural" else 1.0
         image += _target(spec, line) * (1.0 - fish_cover) * (illum * (sign * spec.contrast / t))

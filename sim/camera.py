@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from cabletrack.detector.scene import SceneSpec, lattice_seed, render_scene
+from cabletrack.detector.scene import SceneSpec, lattice_seed, render_scene, veil_transmission
 
 from .vehicle import Pose
 from .world import CablePath, Scenario, Seabed
@@ -43,7 +43,6 @@ _MIN_VISIBLE_FRACTION = 0.05  # as the scene generator's truth: a target shows o
 _TILE_PX = 1024               # seabed tile side: 6.4 m at 160 px/m, more than a 640x480 frame's diagonal
 _TILE_OVERLAP_PX = 128        # width of the cross-fade that makes the tile periodic
 _TILE_PX_PER_M = 160.0
-_VEIL_LOSS = 0.75             # scene.py's veil: its transmission is 1 - 0.75 * backscatter
 
 
 @dataclass(frozen=True)
@@ -496,7 +495,7 @@ def _seabed_reflectance(scenario: Scenario, pose: Pose, camera: Camera, water: d
                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
     if water["blur_px"] >= 0.5:
         seen = cv2.GaussianBlur(seen, (0, 0), water["blur_px"])
-    keep = 1.0 - _VEIL_LOSS * water["backscatter"]
+    keep = veil_transmission(water["backscatter"])
     return cv2.convertScaleAbs(seen, alpha=keep, beta=128.0 * (1.0 - keep))
 
 

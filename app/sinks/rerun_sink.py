@@ -506,13 +506,37 @@ class RerunSink(QueuedSink):
 
     # --- the sink thread ---------------------------------------------------------------------------
     def handle_frame(self, r: FrameResult) -> None:
-        ok, jpeg = cv2.imencode(".jpg", r.gray, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-        if not ok:
-            raise RuntimeError("JPEG encoding failed")
         fps = None
         if self._last_rate is not None and r.captured_monotonic > self._last_rate[1]:
             fps = (r.frame_index - self._last_rate[0]) / (r.captured_monotonic - self._last_rate[1])
         self._last_rate = (r.frame_index, r.captured_monotonic)
+        live_due = self._live_due(r.captured_monotonic)
+        if not live_due and self._active is None:
+            return  # neither stream takes this frame: nothing to encode
+        frame = self._frame_log(r, fps)
+        if live_due:
+            self._live.offer(frame)
+        if self._active is not None:
+            self._active.writer.log_frame(frame)
+            self._active.frames += 1
+
+    def _live_due(self, now: float) -> bool:
+        """Whether the live stream takes a frame captured at ``now`` (monotonic s); if so, the
+        next one is due a period later."""
+        due = self._live_due_monotonic
+        if now < due - LIVE_DUE_TOLERANCE_S:
+            return False
+        # Due times step by the period, so 30 fps thins evenly to 10; after a pause the
+        # schedule restarts from now rather than bursting to catch up.
+        self._live_due_monotonic = due + self.live_period_s if now - due < self.live_period_s \
+            else now + self.live_period_s
+        return True
+
+    def _frame_log(self, r: FrameResult, fps: float | None) -> FrameLog:
+        """The frame's entities for every stream, its image JPEG-encoded once."""
+        ok, jpeg = cv2.imencode(".jpg", r.gray, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise RuntimeError("JPEG encoding failed")
         d = r.detection
         histogram = d.histogram
         marker_key = (len(histogram), int(np.clip(round(d.threshold), 0, len(histogram) - 1)),
@@ -523,18 +547,8 @@ class RerunSink(QueuedSink):
         if r.truth is not None and "sim" in r.truth:
             cable_key = sim_map.map_key(r.truth["sim"])
             occasional.append(("map/cable", cable_key, lambda: sim_map.cable_strips(*cable_key)))
-        frame = FrameLog(r.frame_index, r.captured_at, r.video_time_s, frame_entities(r, jpeg.tobytes(), fps),
-                         tuple(occasional))
-        now, due = r.captured_monotonic, self._live_due_monotonic
-        if now >= due - LIVE_DUE_TOLERANCE_S:
-            self._live.offer(frame)
-            # Due times step by the period, so 30 fps thins evenly to 10; after a pause the
-            # schedule restarts from now rather than bursting to catch up.
-            self._live_due_monotonic = due + self.live_period_s if now - due < self.live_period_s \
-                else now + self.live_period_s
-        if self._active is not None:
-            self._active.writer.log_frame(frame)
-            self._active.frames += 1
+        return FrameLog(r.frame_index, r.captured_at, r.video_time_s, frame_entities(r, jpeg.tobytes(), fps),
+                        tuple(occasional))
 
     def handle_event(self, event: Any) -> None:
         if isinstance(event, ParamsState):
