@@ -5,7 +5,9 @@ file: demux, decode and colour conversion in OpenCV; for the generated scene, it
 for a camera or stream, also the wait for the device's next frame), ``gray``, ``detect`` and
 ``total``, capture to steering available. A frame is captured when its read starts, so
 ``total`` counts the decode, except for live sources, whose read mostly waits for the device:
-their frames are captured when the read returns, and ``total`` starts there.
+their frames are captured when the read returns, and ``total`` starts there. A source that
+knows when it captured a frame says so (``SourceFrame.captured_perf_s``: the simulator, whose
+camera can hang before it renders), and ``decode`` and ``total`` count from there.
 
 One thread owns the source and the detector, so neither needs a lock. Other threads
 talk to it through commands (switch source, pause, step, seek) that it runs between
@@ -377,7 +379,10 @@ class Pipeline:
         """Detect, track and publish ``frame``, whose read started at ``t_read`` (perf_counter s)."""
         t_decoded = time.perf_counter()
         # See the module docstring: a live source's read is mostly the wait for its device.
-        t_captured = t_decoded if self._source.live else t_read
+        if frame.captured_perf_s is not None:
+            t_read = t_captured = frame.captured_perf_s
+        else:
+            t_captured = t_decoded if self._source.live else t_read
         captured_at = time.time() - (t_decoded - t_captured)
         state = self.store.state
         if state.version != self._params_version:  # params apply between frames, never mid-frame

@@ -5,7 +5,10 @@ newest MANUAL_CONTROL its autopilot received over MAVLink (``sim/autopilot.py``:
 bytes a real ArduSub vehicle would get from ``--mavlink``), renders its down-looking
 camera (``sim/camera.py``) and returns the frame with its truth. The worker paces it at
 its fps, so simulated and real time run together and the loop has the service's real
-latency. The run ends (``read`` gives None) once the vehicle has travelled the scenario's
+latency. Where the scenario says the camera freezes, ``read`` hangs for the freeze's length in
+real time while the vehicle moves on under the commands it receives, as a camera that stops
+delivering would; each freeze's outcome (``freezes``) says how soon the commands went neutral.
+The run ends (``read`` gives None) once the vehicle has travelled the scenario's
 cruise length along the cable, after ``max_time_s`` (the length at 5 cm/s), or when it got no
 further along the cable for ``NO_PROGRESS_END_S``: ``end_reason`` says which.
 
@@ -16,8 +19,10 @@ and the scenario's whole cruise length (``length`` cuts it short, m).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import parse_qs
@@ -25,9 +30,9 @@ from urllib.parse import parse_qs
 from cabletrack.app.sources import FrameSource, SourceFrame, SourceNotFound, SourceSpec
 from cabletrack.sim.autopilot import SimAutopilot
 from cabletrack.sim.camera import Camera, render
-from cabletrack.sim.metrics import FrameRecord
+from cabletrack.sim.metrics import FrameRecord, FreezeOutcome
 from cabletrack.sim.vehicle import VehicleState, step
-from cabletrack.sim.world import REPORT_SEEDS, SCENARIOS, scenario
+from cabletrack.sim.world import REPORT_SEEDS, SCENARIOS, CameraFreeze, scenario
 
 DEFAULT_PORT = 14551
 SLOWEST_MEAN_SPEED_MPS = 0.05  # a run that has not covered its length at this mean speed ends
@@ -99,6 +104,10 @@ class SimSource(FrameSource):
         self.max_time_s = self.length_m / SLOWEST_MEAN_SPEED_MPS
         self._state = VehicleState(self.scenario.start)
         self._position = 0
+        self._steps = 0  # of the vehicle, one per frame period, frozen or not
+        self._freezes_due = list(self.scenario.camera_freezes)
+        self.freezes: list[FreezeOutcome] = []
+        self._captured_s = time.monotonic()
         self._records: list[FrameRecord] = []
         self._lock = threading.Lock()
         self._ended = False
@@ -108,13 +117,16 @@ class SimSource(FrameSource):
 
     @property
     def time_s(self) -> float:
-        return self._position / self.fps
+        return self._steps / self.fps
 
     def read(self) -> SourceFrame | None:
         if self._ended:
             return None
         if self._position:
-            self._state = step(self._state, self.autopilot.command(), 1.0 / self.fps)
+            self._advance()
+        if self._freezes_due and self._records and self._records[-1].s_m >= self._freezes_due[0].at_m:
+            self._hang(self._freezes_due.pop(0))
+        captured_perf_s, self._captured_s = time.perf_counter(), time.monotonic()
         time_s = self.time_s
         gray, view = render(self.scenario, self._state.pose, self.camera, self._position, time_s)
         travelled_m = view.s_m - self.scenario.start_s_m
@@ -130,7 +142,30 @@ class SimSource(FrameSource):
             self._records.append(record)
         position = self._position
         self._position += 1
-        return SourceFrame(gray, position, time_s, self._truth(view, record))
+        return SourceFrame(gray, position, time_s, self._truth(view, record), captured_perf_s)
+
+    def _advance(self) -> None:
+        """Move the vehicle one frame period with the newest command it holds."""
+        self._state = step(self._state, self.autopilot.command(), 1.0 / self.fps)
+        self._steps += 1
+
+    def _hang(self, freeze: CameraFreeze) -> None:
+        """Deliver nothing for ``freeze.duration_s`` of real time while the vehicle moves on,
+        and note what it was told meanwhile. A source switch waits for the hang to end, as
+        it would for a real camera's read."""
+        start_s, start = self._records[-1].time_s, self._state.pose
+        steps = max(1, round(freeze.duration_s * self.fps))
+        began = time.monotonic()
+        for i in range(1, steps + 1):
+            delay = began + i / self.fps - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            self._advance()
+        neutral = next((c for c in self.autopilot.received_since(self._captured_s) if c.neutral), None)
+        end = self._state.pose
+        self.freezes.append(FreezeOutcome(
+            start_s, steps / self.fps, None if neutral is None else neutral.received_s - self._captured_s,
+            math.hypot(end.x_m - start.x_m, end.y_m - start.y_m)))
 
     def _end_reason(self, travelled_m: float, time_s: float) -> str | None:
         if travelled_m >= self.length_m:
@@ -175,6 +210,7 @@ class SimSource(FrameSource):
                 "lateral_offset_m": last.lateral_offset_m if last else None,
                 "lighting": s.lighting_at(last.s_m if last else s.start_s_m),
                 "commands_received": self.autopilot.received,
+                "freezes": [dataclasses.asdict(f) for f in self.freezes],
                 "last_command": None if received is None else dict(zip(("x", "y", "z", "r"), received.axes))}
 
     def close(self) -> None:

@@ -84,6 +84,9 @@ class SourceFrame:
     position: int               # frame number within the source
     video_time_s: float | None  # media time of the frame; None for live sources
     truth: dict[str, Any] | None = None
+    # When the source captured it (time.perf_counter s), for a source that knows: one whose
+    # read can wait before capturing. None: when the read started (returned, for live sources).
+    captured_perf_s: float | None = None
 
 
 def resolve(spec: str, allowed_dirs: Sequence[Path] | None = None,

@@ -13,11 +13,13 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 from cabletrack.sim.vehicle import VehicleCommand
 
 COMMAND_TIMEOUT_S = 0.5
+RECENT_COMMANDS = 1000  # 50 s of commands at 20 Hz: longer than any camera freeze
 HEARTBEAT_PERIOD_S = 1.0
 AXIS_FULL_SCALE = 1000.0
 
@@ -28,6 +30,12 @@ class ReceivedCommand:
 
     axes: tuple[int, int, int, int]
     received_s: float
+
+    @property
+    def neutral(self) -> bool:
+        """No surge, sway or yaw asked for (z, the heave, at any level)."""
+        x, y, _, r = self.axes
+        return x == 0 and y == 0 and r == 0
 
 
 class SimAutopilot:
@@ -43,6 +51,7 @@ class SimAutopilot:
         self._connection = mavutil.mavlink_connection(f"udpin:{host}:{port}", source_system=system_id,
                                                       source_component=1)
         self._latest: ReceivedCommand | None = None
+        self._recent: deque[ReceivedCommand] = deque(maxlen=RECENT_COMMANDS)
         self.received = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"sim-autopilot-{port}", daemon=True)
@@ -61,6 +70,10 @@ class SimAutopilot:
     def latest(self) -> ReceivedCommand | None:
         return self._latest
 
+    def received_since(self, since_s: float) -> list[ReceivedCommand]:
+        """The commands received after ``since_s`` (monotonic s), oldest first."""
+        return [c for c in list(self._recent) if c.received_s > since_s]
+
     def _run(self) -> None:
         next_heartbeat = 0.0
         while not self._stop.is_set():
@@ -68,6 +81,7 @@ class SimAutopilot:
             now = time.monotonic()
             if message is not None and message.target == self.system_id:
                 self._latest = ReceivedCommand((message.x, message.y, message.z, message.r), now)
+                self._recent.append(self._latest)
                 self.received += 1
             # Only once a ground station has spoken: udpin answers the last sender.
             if self._latest is not None and now >= next_heartbeat:

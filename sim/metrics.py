@@ -66,6 +66,29 @@ class FrameRecord:
 
 
 @dataclass(frozen=True)
+class FreezeOutcome:
+    """What the vehicle was told while its camera hung.
+
+    Attributes
+    ----------
+    start_s : float
+        Simulation time of the last frame before the freeze, s.
+    duration_s : float
+        How long no frame came, s.
+    neutral_after_s : float or None
+        Real time from the last frame's capture to the first neutral MANUAL_CONTROL (no
+        surge, sway or yaw) the vehicle received, s; None when none came during the freeze.
+    travelled_m : float
+        How far the vehicle moved while the camera hung, m.
+    """
+
+    start_s: float
+    duration_s: float
+    neutral_after_s: float | None
+    travelled_m: float
+
+
+@dataclass(frozen=True)
 class RunSummary:
     """The figures of one run (see the module docstring for what counts).
 

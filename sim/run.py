@@ -81,7 +81,11 @@ class SteeringLog:
 
 
 def follow(client: Client) -> tuple[SteeringLog, dict[str, Any]]:
-    """Poll steering and the simulator until the run ends, setting the lighting as it changes."""
+    """Poll steering and the simulator until the run ends, setting the lighting as it changes.
+
+    A frame's verdict is the last poll's: a frame the service went on serving until it was
+    stale (the camera hung) counts as untracked, so a freeze longer than the stale limit
+    shows as a loss, and it must be reacquired like any other."""
     tracked: dict[int, bool] = {}
     lighting = None
     polls = 0
@@ -173,7 +177,7 @@ def run(request: RunRequest, work_dir: Path, on_started=None) -> dict[str, Any]:
             "controller": "guidance (app/guidance.py) over MAVLink, defaults", **summary, "losses": losses,
             "frames_polled": len(log.tracked), "sim_time_s": status["time_s"], "wall_s": wall_s,
             "loop_fps": (status["frames"] - frames_before) / wall_s if wall_s > 0 else None,
-            "end_reason": status["end_reason"],
+            "end_reason": status["end_reason"], "freezes": status["freezes"],
             "commands_received": status["commands_received"], "guidance_errors": guidance["errors"],
             "page": request.page, "page_errors": list(page_errors)}
 
@@ -185,7 +189,9 @@ def summary_line(result: dict[str, Any]) -> str:
     return (f"{result['scenario']:16} seed {result['seed']:3}  followed {figure(result['followed_fraction'])}  "
             f"cross-track rms {figure(result['cross_track_rms_m'])} m  max {figure(result['cross_track_max_m'])} m  "
             f"losses {losses['count']} (longest {losses['longest_s']:.1f} s, reacquired {result['reacquired']})  "
-            f"{figure(result['loop_fps'], 1)} fps")
+            f"{figure(result['loop_fps'], 1)} fps"
+            + "".join(f"  freeze {f['duration_s']:.1f} s: neutral after {figure(f['neutral_after_s'], 2)} s, "
+                      f"moved {f['travelled_m']:.2f} m" for f in result["freezes"]))
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -193,6 +193,15 @@ class Stretch:
     value: str | float = ""
 
 
+@dataclass(frozen=True)
+class CameraFreeze:
+    """The camera stops delivering frames for ``duration_s`` once the vehicle's nearest cable
+    point reaches arc length ``at_m`` (a camera or its link hanging; the vehicle moves on)."""
+
+    at_m: float
+    duration_s: float
+
+
 def _value_at(stretches: tuple[Stretch, ...], s_m: float, default: str | float) -> str | float:
     """The value of the last stretch containing ``s_m``, or ``default``."""
     value = default
@@ -254,6 +263,7 @@ class Scenario:
     seabed : Seabed
     layout_seed : int
         Seeds the scene generator's layout (textures, snow) for the whole run.
+    camera_freezes : when the camera delivers no frames (in order of ``at_m``).
     """
 
     name: str
@@ -271,6 +281,7 @@ class Scenario:
     turbidity: tuple[Stretch, ...] = ()
     base_turbidity: float = 0.1
     seabed: Seabed = field(default_factory=Seabed)
+    camera_freezes: tuple[CameraFreeze, ...] = ()
 
     def kind_at(self, s_m: float) -> str:
         """The target kind at arc length ``s_m`` ("cable", "chain" or "rope")."""
@@ -424,6 +435,20 @@ def _chain_rope(seed: int) -> Scenario:
                      seed, rng, pieces, kinds=kinds)
 
 
+def _camera_freeze(seed: int) -> Scenario:
+    rng = _rng("camera_freeze", seed)
+    before = _vary(rng, 14.0, 0.1)
+    pieces = (Straight(before), Arc(_vary(rng, 10.0, 0.2), rng.choice([-40.0, 40.0])),
+              Straight(_vary(rng, 20.0, 0.1)))
+    # The first freeze comes early (a short test run reaches it), the long one as the bend
+    # starts: a vehicle that ran on with its last command would leave the cable there.
+    freezes = (CameraFreeze(_START_S_M + _vary(rng, 2.5, 0.1), 2.0),
+               CameraFreeze(_START_S_M + before - 0.5, _vary(rng, 5.0, 0.2)))
+    return _assemble("camera_freeze", "The camera hangs for 2 s early on and for about 5 s as a bend "
+                     "starts: the commands must go neutral within the stale limit, and the vehicle "
+                     "find the cable again once frames come back.", seed, rng, pieces, camera_freezes=freezes)
+
+
 SCENARIOS: Mapping[str, Callable[[int], Scenario]] = MappingProxyType({
     "straight": _straight,
     "curves": _curves,
@@ -432,6 +457,7 @@ SCENARIOS: Mapping[str, Callable[[int], Scenario]] = MappingProxyType({
     "lost_and_found": _lost_and_found,
     "turbid": _turbid,
     "chain_rope": _chain_rope,
+    "camera_freeze": _camera_freeze,
 })
 """Scenario builders by name: each takes a seed and returns a :class:`Scenario`."""
 

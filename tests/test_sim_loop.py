@@ -46,6 +46,22 @@ def test_the_service_steers_the_simulated_vehicle_along_a_bend(tmp_path):
     assert result["loop_fps"] >= 20                 # frames at about the camera's 30 fps
 
 
+def test_when_the_camera_hangs_the_commands_go_neutral_within_the_stale_limit(tmp_path):
+    # camera_freeze's first freeze: 2 s without frames about 2.5 m in, then frames again.
+    from cabletrack.app.settings import Settings
+    settings = Settings()
+    result = run(RunRequest("camera_freeze", TUNING_SEED, "default", length_m=4.0), tmp_path)
+    (freeze,) = result["freezes"]
+    assert freeze["duration_s"] == pytest.approx(2.0)
+    # The service answers stale once the last frame is stale_after_ms old; the next guidance
+    # tick sends neutral, and loopback UDP takes well under the 0.1 s margin.
+    bound_s = settings.stale_after_ms / 1e3 + 1.0 / settings.guidance_rate_hz + 0.1
+    assert settings.stale_after_ms / 1e3 - 0.05 <= freeze["neutral_after_s"] <= bound_s
+    assert freeze["travelled_m"] < 0.3                  # it slowed to a stop, not ran on for 2 s
+    assert result["path_length_m"] >= 3.9               # and went on once frames came back
+    assert result["losses"]["count"] == result["reacquired"] >= 1
+
+
 def test_without_mavlink_commands_the_simulated_vehicle_does_not_move(start_server):
     # The control: the same source without --mavlink. The vehicle only moves on commands.
     server = start_server("--source", f"sim:straight?seed={TUNING_SEED}&port={free_port()}")

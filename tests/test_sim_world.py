@@ -146,6 +146,12 @@ def test_scenario_contents():
             {"cable", "chain", "rope"}
         turbid = scenario("turbid", seed)
         assert max(turbid.turbidity_at(s) for s in np.arange(0, turbid.path.length_m, 0.5)) >= 0.9
+        freeze = scenario("camera_freeze", seed)
+        early, long = freeze.camera_freezes
+        assert early.duration_s == 2.0 and early.at_m - freeze.start_s_m <= 3.0   # a 4 m test run reaches it
+        assert 4.0 <= long.duration_s <= 6.0
+        bend_ahead = freeze.path.heading_at(long.at_m + 3.0) - freeze.path.heading_at(long.at_m)
+        assert abs(math.degrees(bend_ahead)) >= 5.0          # running on blind would leave the cable
 
 
 # --- vehicle ----------------------------------------------------------------------------

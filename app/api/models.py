@@ -295,6 +295,14 @@ class GuidanceStatus(BaseModel):
     mavlink: MavlinkInfo | None = Field(description="The MAVLink link, or null when the output is off")
 
 
+class SimFreeze(BaseModel):
+    start_s: float = Field(description="Simulated time of the last frame before the camera hung, s")
+    duration_s: float = Field(description="How long no frame came, s")
+    neutral_after_s: float | None = Field(description="Real time from the last frame's capture to the first "
+                                                      "neutral MANUAL_CONTROL the vehicle received, s; null if none")
+    travelled_m: float = Field(description="How far the vehicle moved while the camera hung, m")
+
+
 class SimStatus(BaseModel):
     scenario: str
     seed: int
@@ -314,6 +322,7 @@ class SimStatus(BaseModel):
                                                                   "tells the vision side (PUT /api/lighting)")
     commands_received: int
     last_command: dict[str, int] | None = Field(description="The newest MANUAL_CONTROL's x, y, z, r")
+    freezes: list[SimFreeze] = Field(description="Each camera freeze so far, and what the vehicle was told")
 
 
 class SimRecord(BaseModel):
