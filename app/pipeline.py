@@ -2,8 +2,9 @@
 
 Each frame's stages are timed (``FrameResult.stage_ms``): ``decode``, the source's read (for a
 file: demux, decode and colour conversion in OpenCV; for the generated scene, its rendering;
-for a camera or stream, also the wait for the device's next frame), ``gray``, ``detect`` and
-``total``, capture to steering available. A frame is captured when its read starts, so
+for a camera or stream, also the wait for the device's next frame), ``gray``, ``detect`` (and
+the track's update) and ``total``, capture to steering available. A frame is captured when
+its read starts, so
 ``total`` counts the decode, except for live sources, whose read mostly waits for the device:
 their frames are captured when the read returns, and ``total`` starts there. A source that
 knows when it captured a frame says so (``SourceFrame.captured_perf_s``: the simulator, whose
@@ -16,8 +17,9 @@ Sources are opened (and reopened after a drop) in a thread of their own, so a ca
 stream slow to answer never holds the worker; a read that hangs is bounded by the
 stream's read timeout (app/sources.py).
 
-After each detection a :class:`detector.track.Tracker` is updated with ``dt`` in scene time
-and the gray frame (for the line's look). Scene time is the media time for files (so the
+Frames are detected and tracked by a :class:`detector.sequence.SequenceAnalyser`, the same
+one ``cabletrack review`` runs recorded videos through: after each detection its tracker is
+updated with ``dt`` in scene time and the gray frame (for the line's look). Scene time is the media time for files (so the
 track's motion model holds whatever the pace of playback: real time, as fast as possible, or
 a slow worker). For live sources it is the read time, but at least one frame interval (at the
 source's fps) after the previous frame: frames read in a burst, as a network stream catching
@@ -50,14 +52,12 @@ from cabletrack.app.sinks.base import QueuedSink
 from cabletrack.app.sources import (FrameSource, FrameUnreadable, SourceDropped, SourceError, SourceFrame, SourceSpec,
                          open_source)
 from cabletrack.detector import Detector, DetectorParams, as_gray
-from cabletrack.detector.track import Tracker
+from cabletrack.detector.sequence import SequenceAnalyser
 
 log = logging.getLogger("cabletrack.pipeline")
 
 SourceState = Literal["idle", "opening", "playing", "paused", "reconnecting", "ended", "error"]
 RECONNECT_MAX_DELAY_S = 10.0
-TRACK_MAX_GAP_S = 1.0   # a longer gap in scene time between frames (reconnect, stall) restarts the track
-_TRACK_RESET_PARAMS = ("polarity",)  # params whose change invalidates the track
 
 
 class SteeringStore:
@@ -149,8 +149,7 @@ class Pipeline:
                  track_priors: bool = True,
                  detector_factory: Callable[[DetectorParams], Detector] = Detector):
         self.store = store
-        self._track_priors = track_priors
-        self._detector_factory = detector_factory  # Detector, or the OpenCV baseline for comparisons
+        self._analyser_options = {"track_priors": track_priors, "detector_factory": detector_factory}
         self.steering = SteeringStore(stale_after_ms)
         self.as_fast_as_possible = as_fast_as_possible
         self._open_options = {"loop": loop, "folder_fps": folder_fps}
@@ -178,9 +177,6 @@ class Pipeline:
         self._frame_ms: deque[tuple[float, float, float]] = deque(maxlen=2000)
         self.detector_errors = 0
         self.corrupt_frames = 0  # frames of the current source that did not decode and were skipped
-        self._tracker = Tracker()
-        self._last_scene_s: float | None = None  # scene time of the last tracked frame (_track_step)
-        self._track_shape: tuple[int, ...] | None = None
 
     # --- sinks -------------------------------------------------------------------------------
     def add_sink(self, sink: QueuedSink) -> None:
@@ -285,7 +281,7 @@ class Pipeline:
     # --- the worker ----------------------------------------------------------------------------------
     def _run(self) -> None:
         state = self.store.state
-        self._detector = self._detector_factory(state.params)
+        self._analyser = SequenceAnalyser(state.params, **self._analyser_options)
         self._params_version = state.version
         while not self._stopping:
             try:
@@ -386,17 +382,12 @@ class Pipeline:
         captured_at = time.time() - (t_decoded - t_captured)
         state = self.store.state
         if state.version != self._params_version:  # params apply between frames, never mid-frame
-            old = self._detector.params
-            if any(getattr(old, k) != getattr(state.params, k) for k in _TRACK_RESET_PARAMS):
-                self._reset_track()
-            self._detector.params = state.params
+            self._analyser.params = state.params
             self._params_version = state.version
         try:
             gray = as_gray(frame.image)
             t_gray = time.perf_counter()
-            dt_s = self._track_step(self._scene_time(frame, t_captured), gray.shape)
-            prior = self._tracker.prior() if self._track_priors else None
-            detection = self._detector.detect(gray, prior=prior)
+            analysis = self._analyser.analyse(gray, self._scene_time(frame, t_captured))
         except Exception as exc:
             self.detector_errors += 1
             if self.detector_errors <= 5:
@@ -407,7 +398,7 @@ class Pipeline:
             if self._step_pending:
                 self._step_pending = False
         t_detect = time.perf_counter()
-        track = self._tracker.update(detection, dt_s, gray=gray)
+        detection, track = analysis.detection, analysis.track
         index = self._frame_index
         summary = {"frame_index": index, "source_frame": frame.position, "captured_at": captured_at,
                    "video_time_s": frame.video_time_s, "source_fps": self._source.fps,
@@ -431,28 +422,16 @@ class Pipeline:
         """The frame's scene time, s (see the module docstring)."""
         if frame.video_time_s is not None:
             return frame.video_time_s
-        last, fps = self._last_scene_s, self._source.fps
+        last, fps = self._analyser.last_scene_s, self._source.fps
         if last is None or not fps:
             return t_captured
-        # After a gap the read time wins, and _track_step resets. A source whose fps is set
+        # After a gap the read time wins, and the analyser restarts the track. A source whose fps is set
         # too low runs this clock ahead of the reads; the track's motion is then per frame at
         # that fps, which is still self-consistent.
         return max(t_captured, last + 1.0 / fps)
 
-    def _track_step(self, scene_s: float, shape: tuple[int, ...]) -> float:
-        """Seconds of scene time since the last tracked frame; resets the tracker first when the
-        track cannot carry over (first frame, a gap, time going back: a loop or a seek back, a
-        switch between a file's media time and a camera's clock, a new frame shape), before its
-        prior is used."""
-        last, self._last_scene_s = self._last_scene_s, scene_s
-        previous_shape, self._track_shape = self._track_shape, tuple(shape)
-        if last is None or not 0.0 < scene_s - last <= TRACK_MAX_GAP_S or previous_shape != self._track_shape:
-            self._tracker.reset()
-            return 0.0
-        return scene_s - last
-
     def _reset_track(self) -> None:
-        self._last_scene_s = None  # the next frame resets the tracker, in the worker
+        self._analyser.restart()  # in the worker: the next frame resets the tracker
 
     # --- commands, in the worker -------------------------------------------------------------------------
     def _run_commands(self) -> None:
