@@ -19,6 +19,8 @@ COMMANDS = {
                     "render the sample clips with their ground truth"),
     "sim": ("cabletrack.sim.run", "main",
             "closed-loop cable following: a simulated vehicle driven through the live service by MAVLink"),
+    "review": ("cabletrack.review.run", "main",
+               "batch reports of recorded videos: Parquet, Rerun recordings and report.html, locally or on Ray"),
     "bench-live": ("cabletrack.devtools.bench_live", "main",
                    "the live service's frame rate and latency with every sink busy"),
     "stress": ("cabletrack.devtools.stress", "main", "load and slow clients on the live service"),

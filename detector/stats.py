@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -122,3 +123,48 @@ def percentile(values: Sequence[float], q: float) -> float | None:
         In the unit of ``values``; None for no values.
     """
     return float(np.percentile(values, q)) if len(values) else None
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A run of consecutive false flags in a time series.
+
+    Attributes
+    ----------
+    start_s : float
+        Time of its first frame, s.
+    end_s : float
+        Time of the next true frame, or of the last frame when none came, s.
+    ended : bool
+        A true frame came after it.
+    """
+
+    start_s: float
+    end_s: float
+    ended: bool
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+def gaps(times_s: np.ndarray, flags: np.ndarray) -> list[Gap]:
+    """Every run of false flags (an untracked stretch, for tracked flags), in order.
+
+    Parameters
+    ----------
+    times_s : (N,) float array
+        Frame times, s, increasing.
+    flags : (N,) bool array
+
+    Returns
+    -------
+    list of Gap
+    """
+    flags = np.asarray(flags, bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], (~flags).astype(np.int8), [0]])))
+    out = []
+    for first, end in zip(edges[::2], edges[1::2]):
+        ended = bool(end < len(times_s))
+        out.append(Gap(float(times_s[first]), float(times_s[end] if ended else times_s[-1]), ended))
+    return out

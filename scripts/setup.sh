@@ -14,7 +14,7 @@ fi
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/python -m pip install --quiet --upgrade pip
 if [ "$kind" = test ]; then
-    .venv/bin/python -m pip install --quiet -e ".[test,vehicle]"
+    .venv/bin/python -m pip install --quiet -e ".[test,vehicle,cluster]"
 else
     .venv/bin/python -m pip install --quiet -e .
 fi

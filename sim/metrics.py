@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cabletrack.detector.stats import gaps
+
 from .vehicle import Pose
 
 LOSS_MIN_S = 0.5
@@ -128,18 +130,6 @@ class RunSummary:
         return dataclasses.asdict(self)
 
 
-def _untracked_runs(times_s: np.ndarray, tracked: np.ndarray) -> list[tuple[float, bool]]:
-    """Every run of untracked frames: its duration (s, to the next tracked frame or to
-    the last record) and whether tracking came back after it."""
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], (~tracked).astype(np.int8), [0]])))
-    runs = []
-    for first, end in zip(edges[::2], edges[1::2]):
-        ended = end < len(times_s)
-        stop = times_s[end] if ended else times_s[-1]
-        runs.append((float(stop - times_s[first]), bool(ended)))
-    return runs
-
-
 def summarise(records: Sequence[FrameRecord]) -> RunSummary:
     """Score a run.
 
@@ -161,7 +151,7 @@ def summarise(records: Sequence[FrameRecord]) -> RunSummary:
     over_cable = ~np.array([r.buried for r in records], bool)
     forward = np.maximum(np.diff(s), 0.0)
     total_forward = float(forward[over_cable[:-1]].sum())
-    losses = [run for run in _untracked_runs(t, tracked) if run[0] > LOSS_MIN_S]
+    losses = [gap for gap in gaps(t, tracked) if gap.duration_s > LOSS_MIN_S]
     errors = np.abs(lateral[over_cable])
     return RunSummary(
         frames=len(records),
@@ -171,6 +161,6 @@ def summarise(records: Sequence[FrameRecord]) -> RunSummary:
         cross_track_rms_m=float(math.sqrt(np.mean(errors ** 2))) if errors.size else None,
         cross_track_max_m=float(errors.max()) if errors.size else None,
         losses=len(losses),
-        longest_loss_s=max((d for d, _ in losses), default=0.0),
-        reacquired=sum(1 for _, ended in losses if ended),
+        longest_loss_s=max((gap.duration_s for gap in losses), default=0.0),
+        reacquired=sum(1 for gap in losses if gap.ended),
     )

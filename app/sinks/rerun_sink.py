@@ -259,6 +259,25 @@ class FrameLog:
     occasional: tuple[tuple[str, tuple, Callable[[], Any]], ...] = ()
 
 
+def frame_log(r: FrameResult, fps: float | None, jpeg_quality: int) -> FrameLog:
+    """The frame's entities for every stream, its image JPEG-encoded once (``jpeg_quality`` 1..100)."""
+    ok, jpeg = cv2.imencode(".jpg", r.gray, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    d = r.detection
+    histogram = d.histogram
+    marker_key = (len(histogram), int(np.clip(round(d.threshold), 0, len(histogram) - 1)),
+                  max(int(histogram.max()), 1) // MARKER_HEIGHT_STEP)
+    axes_key = (d.accumulator.shape, float(d.angles_deg[0]), float(d.offsets_px[0]))
+    occasional = [("hough/axes", axes_key, lambda: hough_axes(d.angles_deg, d.offsets_px)),
+                  ("histogram/threshold", marker_key, lambda: threshold_marker(*marker_key))]
+    if r.truth is not None and "sim" in r.truth:
+        cable_key = sim_map.map_key(r.truth["sim"])
+        occasional.append(("map/cable", cable_key, lambda: sim_map.cable_strips(*cable_key)))
+    return FrameLog(r.frame_index, r.captured_at, r.video_time_s, frame_entities(r, jpeg.tobytes(), fps),
+                    tuple(occasional))
+
+
 class StreamWriter:
     """Logs frames to one ``RecordingStream``. Call it from one thread only: ``set_time`` is
     per thread, and the keys of the occasional entities are this stream's."""
@@ -513,7 +532,7 @@ class RerunSink(QueuedSink):
         live_due = self._live_due(r.captured_monotonic)
         if not live_due and self._active is None:
             return  # neither stream takes this frame: nothing to encode
-        frame = self._frame_log(r, fps)
+        frame = frame_log(r, fps, self.jpeg_quality)
         if live_due:
             self._live.offer(frame)
         if self._active is not None:
@@ -531,24 +550,6 @@ class RerunSink(QueuedSink):
         self._live_due_monotonic = due + self.live_period_s if now - due < self.live_period_s \
             else now + self.live_period_s
         return True
-
-    def _frame_log(self, r: FrameResult, fps: float | None) -> FrameLog:
-        """The frame's entities for every stream, its image JPEG-encoded once."""
-        ok, jpeg = cv2.imencode(".jpg", r.gray, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-        if not ok:
-            raise RuntimeError("JPEG encoding failed")
-        d = r.detection
-        histogram = d.histogram
-        marker_key = (len(histogram), int(np.clip(round(d.threshold), 0, len(histogram) - 1)),
-                      max(int(histogram.max()), 1) // MARKER_HEIGHT_STEP)
-        axes_key = (d.accumulator.shape, float(d.angles_deg[0]), float(d.offsets_px[0]))
-        occasional = [("hough/axes", axes_key, lambda: hough_axes(d.angles_deg, d.offsets_px)),
-                      ("histogram/threshold", marker_key, lambda: threshold_marker(*marker_key))]
-        if r.truth is not None and "sim" in r.truth:
-            cable_key = sim_map.map_key(r.truth["sim"])
-            occasional.append(("map/cable", cable_key, lambda: sim_map.cable_strips(*cable_key)))
-        return FrameLog(r.frame_index, r.captured_at, r.video_time_s, frame_entities(r, jpeg.tobytes(), fps),
-                        tuple(occasional))
 
     def handle_event(self, event: Any) -> None:
         if isinstance(event, ParamsState):
@@ -637,7 +638,7 @@ class RerunSink(QueuedSink):
         stream, rec.writer = rec.writer.stream, None
         rec.stopped_at = time.time()
         log.info("recording %s stopped: %d frames, %s", rec.id, rec.frames, rec.path)
-        if not _close_stream(stream):
+        if not close_stream(stream):
             rec.error = self.last_recording_error = "the file did not finish writing in time"
         else:
             try:
@@ -661,7 +662,7 @@ class RerunSink(QueuedSink):
         stream, rec.writer = rec.writer.stream, None
         rec.stopped_at = time.time()
         if writable:  # what is still batched fits in the space kept free: write it out
-            _close_stream(stream)
+            close_stream(stream)
         else:  # a sink that failed to write may never finish closing: abandon it in a daemon thread
             threading.Thread(target=stream.disconnect, name="rerun-abandon", daemon=True).start()
         rec.error = self.last_recording_error = message
@@ -679,7 +680,7 @@ def params_entry(state: ParamsState) -> rr.TextLog:
     return rr.TextLog(f"v{state.version} from {state.source}: {changes}", level="INFO")
 
 
-def _close_stream(stream: rr.RecordingStream, timeout_s: float = 5.0) -> bool:
+def close_stream(stream: rr.RecordingStream, timeout_s: float = 5.0) -> bool:
     """Flush and close a file stream (writing its footer) without hanging on a broken disk."""
     closer = threading.Thread(target=stream.disconnect, name="rerun-close", daemon=True)
     closer.start()

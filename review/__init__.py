@@ -1,0 +1,1 @@
+"""``cabletrack review``: batch reports of recorded survey videos, on one machine or a Ray cluster."""
