@@ -15,8 +15,8 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import SecretStr
 from starlette.concurrency import run_in_threadpool
 
-from cabletrack.app.api import (calibrate, detect, guidance, params, presets, recordings, sim, source, steering,
-                                stream, system)
+from cabletrack.app.api import (calibrate, detect, guidance, params, presets, recordings, reviews, sim, source,
+                                steering, stream, system)
 from cabletrack.app.service import Service
 from cabletrack.app.settings import Settings
 from cabletrack.resources import web_dir
@@ -61,7 +61,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "steering, parameters, sources, recordings and live streams.")
     app.state.service = Service(settings)
     app.add_middleware(SteeringFastPath, steering_json=app.state.service.pipeline.steering.json)
-    for module in (steering, guidance, sim, params, presets, source, recordings, detect, calibrate, system, stream):
+    for module in (steering, guidance, sim, params, presets, source, recordings, reviews, detect, calibrate, system,
+                   stream):
         app.include_router(module.router, prefix="/api")
 
     @app.get("/rerun/{path:path}", include_in_schema=False)

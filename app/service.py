@@ -23,6 +23,7 @@ from cabletrack.app.mavlink_out import MavlinkLink, MavlinkUnavailable
 from cabletrack.app.params_store import ParamsStore, PresetStore
 from cabletrack.app.pipeline import Pipeline
 from cabletrack.app.rerun_web import WebViewerAssets
+from cabletrack.app.reviews import ReviewLibrary
 from cabletrack.app.settings import Settings
 from cabletrack.app.sim_source import SimSource
 from cabletrack.app.sinks.base import QueuedSink
@@ -59,6 +60,7 @@ class Service:
         self.stream = StreamHub(settings.jpeg_quality, settings.preview_width_px)
         self.latest_frame = LatestFrame()  # the frame a calibration click lands on
         self.rerun: RerunSink | None = None
+        self.reviews = ReviewLibrary(settings.reviews_dir)
         self.web_assets = WebViewerAssets(settings.data_dir / "cache")
         self.extra_urls: dict[str, str] = {}  # e.g. {"viser_url": ...}, set by UIs that start later
         try:

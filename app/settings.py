@@ -165,3 +165,8 @@ class Settings(BaseSettings):
     @property
     def recordings_dir(self) -> Path:
         return self.data_dir / "recordings"
+
+    @property
+    def reviews_dir(self) -> Path:
+        """Where ``cabletrack review --out`` folders are listed from (the page, /api/reviews)."""
+        return self.data_dir / "reviews"

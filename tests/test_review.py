@@ -272,3 +272,28 @@ def test_the_report_draws_its_plots_in_chromium(sequential):
         assert (sequential / href).is_file()
         browser.close()
     assert errors == []
+
+
+def test_the_live_app_lists_the_reviews_in_its_data_dir_and_serves_them(tmp_path, start_server):
+    data = tmp_path / "data"
+    status, out = review(data / "reviews", TWO_CLIPS[0], "--workers", "1", name="survey-1")
+    assert status == 0
+    server = start_server("--source", "sway_drift", data_dir=data)
+    listing = server.client.get("/api/reviews").json()
+    (run,) = listing["reviews"]
+    assert (run["id"], run["videos"], run["failed"]) == ("survey-1", 1, 0)
+    report = server.client.get(run["report_url"])
+    assert report.status_code == 200 and report.headers["content-type"].startswith("text/html")
+    assert 'href="sway_drift.rrd"' in report.text     # relative: it resolves beside the report
+    rrd = server.client.get(run["report_url"].replace("report.html", "sway_drift.rrd"))
+    assert rrd.status_code == 200 and rrd.content == (out / "sway_drift.rrd").read_bytes()
+    recordings = server.client.get("/api/recordings").json()["recordings"]
+    entry = next(r for r in recordings if r["review"] == "survey-1")
+    assert entry["id"] == "review-survey-1-sway_drift" and entry["frames"] == 180
+    download = server.client.get(f"/api/recordings/{entry['id']}")
+    assert download.status_code == 200 and download.content == rrd.content
+    assert server.client.get("/api/reviews/survey-1/files/..%2F..%2Fserver.log").status_code == 404
+    for path in ("/api/reviews/survey-1/files/notes.txt", "/api/reviews/survey-1/files/..server.log",
+                 "/api/reviews/nothing/files/report.html"):
+        response = server.client.get(path)
+        assert response.status_code == 404 and "no file" in response.json()["detail"], path

@@ -332,6 +332,22 @@ def test_width_limits_say_what_they_mean_in_input_px(page):
     assert "processing px = input px" in page.locator("#param-width_max_px-unit").inner_text()
 
 
+def test_the_page_lists_the_reviews_and_opens_a_report(server, page):
+    from cabletrack.review.run import main as review_main
+    assert review_main([str(ROOT / "sample_videos" / "turbid.mp4"), "--out", str(server.data_dir / "reviews" / "dive-7"),
+                        "--workers", "1", "--rrd-every", "0"]) == 0
+    page.reload()
+    item = page.locator("#review-list li", has_text="dive-7")
+    item.wait_for()
+    assert "1 videos" in item.inner_text()
+    with page.context.expect_page() as opened:
+        item.locator("a", has_text="open report").click()
+    report = opened.value
+    report.wait_for_load_state()
+    assert report.locator("section#turbid svg[data-kind=steering] polyline").count() >= 1
+    report.close()
+
+
 def test_dead_source_then_dead_server_show_the_banner(page, server):
     broken = server.data_dir / "broken.mp4"  # a network client plays files from the data dir only
     broken.write_bytes(b"\x00not a video" * 100)
@@ -385,3 +401,4 @@ def test_the_simulator_map_shows_the_cable_and_the_vehicles_track(page, tmp_path
         assert "curves (seed 2)" in status and errors == []
     finally:
         sim_server.kill()
+

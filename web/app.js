@@ -9,6 +9,7 @@ import { SimMap } from "./simmap.js";
 // GET /api/ui (until it answers, the server's default).
 let staleAfterMs = 500;
 const SOURCE_POLL_MS = 1000;
+const REVIEWS_POLL_MS = 10000;
 const HISTORY_FRAMES = 150;      // about 5 s at 30 fps in the timing plot
 const FPS_WINDOW_FRAMES = 30;
 const RECONNECT_MAX_MS = 5000;
@@ -239,11 +240,29 @@ async function loadRecordings() {
   $("rec-list").replaceChildren(...list.recordings.map((rec) => {
     const item = document.createElement("li");
     const size = rec.bytes == null ? "" : `${(rec.bytes / 2 ** 20).toFixed(1)} MB`;
-    item.append(`${rec.id}${rec.active ? " (recording)" : ""} · ${rec.frames} frames · ${size}`);
+    item.append(`${rec.id}${rec.active ? " (recording)" : ""}${rec.review ? ` (review ${rec.review})` : ""} · ` +
+      `${rec.frames} frames · ${size}`);
     const link = document.createElement("a");
     link.href = `/api/recordings/${encodeURIComponent(rec.id)}`;
     link.download = `${rec.id}.rrd`;
     link.textContent = "download";
+    item.append(link);
+    return item;
+  }));
+}
+
+async function loadReviews() {
+  const list = await api("GET", "/reviews");
+  $("reviews-folder").textContent = list.folder;
+  $("review-list").replaceChildren(...list.reviews.map((run) => {
+    const item = document.createElement("li");
+    const written = new Date(run.written_at * 1000).toLocaleString();
+    item.append(`${run.id} · ${run.videos} videos${run.failed ? `, ${run.failed} failed` : ""} · ${written} `);
+    const link = document.createElement("a");
+    link.href = run.report_url;
+    link.target = "_blank";
+    link.rel = "noopener";
+    link.textContent = "open report";
     item.append(link);
     return item;
   }));
@@ -328,7 +347,8 @@ async function loadLinks() {
 }
 
 async function loadEverything() {
-  await Promise.allSettled([params.refresh(), loadPresets(), loadLinks(), loadRecordings(), pollSource()]);
+  await Promise.allSettled([params.refresh(), loadPresets(), loadLinks(), loadRecordings(), loadReviews(),
+    pollSource()]);
 }
 
 async function detectUpload(file) {
@@ -557,6 +577,8 @@ async function start() {
   connect();
   setInterval(pollSource, SOURCE_POLL_MS);
   setInterval(() => { if (view.recording) loadRecordings().catch(() => {}); }, SOURCE_POLL_MS);
+  // A review finishes outside the app: look for new reports and their recordings now and then.
+  setInterval(() => { loadReviews().catch(() => {}); loadRecordings().catch(() => {}); }, REVIEWS_POLL_MS);
   setInterval(updateStatus, 100);  // the stale light within 0.1 s of the limit
 }
 

@@ -213,6 +213,8 @@ class RecordingInfo(BaseModel):
     frames: int = Field(description="Frames written during this run")
     bytes: int | None
     error: str | None
+    review: str | None = Field(None, description="The review run (data dir's reviews/<run>) it comes from; "
+                                                 "null for a recording of the live stream")
 
 
 class RecordingList(BaseModel):
@@ -341,6 +343,19 @@ class SimMap(BaseModel):
     step_m: float = Field(description="Spacing of the points along the cable, m")
     points_m: list[list[float]] = Field(description="(x east, y north) of the cable, m")
     buried: list[bool] = Field(description="The cable buried at each point")
+
+
+class ReviewRun(BaseModel):
+    id: str = Field(description="Its folder in the data dir's reviews/")
+    written_at: float = Field(description="When its report was written, unix s")
+    videos: int
+    failed: int = Field(description="Videos that could not be reviewed")
+    report_url: str = Field(description="Its report.html, served by this app")
+
+
+class ReviewList(BaseModel):
+    folder: str = Field(description="Where reviews are listed from: cabletrack review --out <folder>/NAME")
+    reviews: list[ReviewRun]
 
 
 class UiUrls(BaseModel):

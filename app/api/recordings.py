@@ -19,7 +19,7 @@ router = APIRouter(tags=["recordings"])
 def list_recordings(service: Service = Depends(get_service)):
     rerun = service.rerun
     return {"active": rerun.active_recording, "last_error": rerun.last_recording_error,
-            "recordings": rerun.recordings()}
+            "recordings": rerun.recordings() + service.reviews.recordings()}
 
 
 @router.post("/recordings", response_model=RecordingInfo, dependencies=[Depends(require_token)],
@@ -48,7 +48,7 @@ def download_recording(recording_id: str = Path(description="The recording's nam
                        service: Service = Depends(get_service)):
     if not SAFE_NAME.match(recording_id):
         raise field_errors_response([("recording_id", "use 1-64 letters, digits, '_' or '-'")], "path")
-    path = service.rerun.recording_path(recording_id)
+    path = service.rerun.recording_path(recording_id) or service.reviews.recording_path(recording_id)
     if path is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no recording {recording_id!r}")
     return FileResponse(path, media_type="application/octet-stream", filename=f"{recording_id}.rrd")
