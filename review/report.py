@@ -10,6 +10,7 @@ server: it opens from disk, from the live app, or attached to a survey report.
 from __future__ import annotations
 
 import html
+import io
 import math
 import time
 from collections.abc import Sequence
@@ -115,7 +116,7 @@ def _column(table, name: str) -> np.ndarray:
 
 def _video_section(out: str, summary: dict[str, Any]) -> str:
     name = summary["name"]
-    table = pq.read_table(storage.join(out, summary["parquet"]))
+    table = pq.read_table(io.BytesIO(storage.read_bytes(storage.join(out, summary["parquet"]))))
     times = _column(table, "time_s")
     states = np.array(table.column("state").to_pylist(), dtype=object)
     duration, losses = summary["duration_s"], summary["losses"]

@@ -297,3 +297,19 @@ def test_the_live_app_lists_the_reviews_in_its_data_dir_and_serves_them(tmp_path
                  "/api/reviews/nothing/files/report.html"):
         response = server.client.get(path)
         assert response.status_code == 404 and "no file" in response.json()["detail"], path
+
+
+def test_inputs_and_outputs_can_be_fsspec_urls(tmp_path, sequential):
+    fsspec = pytest.importorskip("fsspec", reason="the 'cluster' extra")
+    memory = fsspec.filesystem("memory")
+    memory.pipe("/survey/in/lost_found.mp4", Path(TWO_CLIPS[1]).read_bytes())
+    status = main(["memory://survey/in/lost_found.mp4", "--out", "memory://survey/out", "--workers", "1",
+                   "--chunk-s", "2"])
+    assert status == 0
+    local = tmp_path / "lost_found.parquet"
+    local.write_bytes(memory.cat_file("/survey/out/lost_found.parquet"))
+    assert table_rows(local) == table_rows(sequential / "lost_found.parquet")
+    assert memory.exists("/survey/out/lost_found.rrd") and memory.exists("/survey/out/report.html")
+    assert not [p for p in memory.ls("/survey/out", detail=False) if ".part-" in p]
+    summary = json.loads(memory.cat_file("/survey/out/lost_found.json"))
+    assert summary["video"] == "memory://survey/in/lost_found.mp4" and summary["complete"]
