@@ -23,6 +23,8 @@ COMMANDS = {
                "batch reports of recorded videos: Parquet, Rerun recordings and report.html, locally or on Ray"),
     "bench-live": ("cabletrack.devtools.bench_live", "main",
                    "the live service's frame rate and latency with every sink busy"),
+    "bench-review": ("cabletrack.devtools.bench_review", "main",
+                     "cabletrack review's throughput on the bundled clips: 1 worker, N workers, Ray"),
     "stress": ("cabletrack.devtools.stress", "main", "load and slow clients on the live service"),
 }
 
