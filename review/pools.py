@@ -10,7 +10,17 @@ from __future__ import annotations
 import multiprocessing
 from collections.abc import Callable, Collection
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
 from typing import Any
+
+
+@dataclass(frozen=True)
+class Done:
+    """A finished task: its handle, and its result or the exception it raised."""
+
+    handle: Any
+    result: Any
+    error: BaseException | None = None
 
 
 class _Deferred:
@@ -36,13 +46,17 @@ class LocalPool:
     def submit(self, fn: Callable[[Any], Any], arg: Any) -> Future | _Deferred:
         return self._executor.submit(fn, arg) if self._executor is not None else _Deferred(fn, arg)
 
-    def next_done(self, pending: Collection[Any]) -> list[tuple[Any, Any]]:
-        """At least one finished task of ``pending`` and its result (its exception re-raised)."""
+    def next_done(self, pending: Collection[Any]) -> list[Done]:
+        """At least one finished task of ``pending``, with its result or what it raised (a
+        worker process that died raises ``BrokenProcessPool`` for every task it held)."""
         if self._executor is None:
             task = next(iter(pending))  # the oldest: pending keeps submission order
-            return [(task, task.fn(task.arg))]
+            try:
+                return [Done(task, task.fn(task.arg))]
+            except Exception as exc:
+                return [Done(task, None, exc)]
         done, _ = wait(pending, return_when=FIRST_COMPLETED)
-        return [(f, f.result()) for f in done]
+        return [Done(f, None, f.exception()) if f.exception() is not None else Done(f, f.result()) for f in done]
 
     def close(self) -> None:
         if self._executor is not None:
@@ -75,9 +89,15 @@ class RayPool:
             remote = self._remote[fn] = self._ray.remote(num_cpus=1, max_retries=1)(fn)
         return remote.remote(arg)
 
-    def next_done(self, pending: Collection[Any]) -> list[tuple[Any, Any]]:
+    def next_done(self, pending: Collection[Any]) -> list[Done]:
         ready, _ = self._ray.wait(list(pending), num_returns=1)
-        return [(ref, self._ray.get(ref)) for ref in ready]
+        out = []
+        for ref in ready:
+            try:
+                out.append(Done(ref, self._ray.get(ref)))
+            except Exception as exc:  # RayTaskError, a worker or node that died
+                out.append(Done(ref, None, exc))
+        return out
 
     def close(self) -> None:
         self._ray.shutdown()

@@ -186,12 +186,16 @@ class Reviewer:
                 continue
             pending[self.pool.submit(probe_video, job.video)] = ("probe", job, None)
         while pending:
-            for handle, result in self.pool.next_done(pending):
-                kind, job, chunk = pending.pop(handle)
-                if kind == "probe":
-                    self._planned(job, result, pending)
+            for done in self.pool.next_done(pending):
+                kind, job, _ = pending.pop(done.handle)
+                if done.error is not None:
+                    if job.error is None:
+                        self._fail(job, f"{job.video}: its {kind} task failed in the worker: "
+                                        f"{type(done.error).__name__}: {done.error}")
+                elif kind == "probe":
+                    self._planned(job, done.result, pending)
                 else:
-                    self._chunk_done(job, result, pending)
+                    self._chunk_done(job, done.result, pending)
         self.progress.show(final=True)
         return self.jobs
 
@@ -215,7 +219,8 @@ class Reviewer:
         pending[self.pool.submit(review_chunk, task)] = ("chunk", job, chunk)
 
     def _chunk_done(self, job: VideoJob, result: ChunkResult, pending: dict) -> None:
-        if job.error is not None:
+        if job.error is not None:  # another chunk failed it: drop what this one wrote
+            storage.remove(storage.join(self.options.out, f".{job.name}.part-{result.chunk.index:05d}.rrd"))
             return
         if result.error is not None:
             self._fail(job, result.error)
@@ -295,6 +300,8 @@ class Reviewer:
     def _fail(self, job: VideoJob, message: str) -> None:
         job.error = message
         job.summary = None
+        for chunk in job.chunks:  # parts its finished chunks wrote; the others are still to come
+            storage.remove(storage.join(self.options.out, f".{job.name}.part-{chunk.index:05d}.rrd"))
         record = {"name": job.name, "video": job.video, "complete": False, "error": message,
                   "params_version": self.version}
         try:
@@ -377,10 +384,13 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as exc:
         parser.exit(2, f"cabletrack review: {exc}\n")
     try:
+        storage.make_folder(args.out)
         jobs = Reviewer(videos, options, pool).run()
+        write_report(args.out, jobs)
+    except OSError as exc:
+        parser.exit(2, f"cabletrack review: cannot write to --out {args.out}: {exc}\n")
     finally:
         pool.close()
-    write_report(args.out, jobs)
     problems = 0
     for job in jobs:
         if job.error is not None:

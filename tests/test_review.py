@@ -313,3 +313,20 @@ def test_inputs_and_outputs_can_be_fsspec_urls(tmp_path, sequential):
     assert not [p for p in memory.ls("/survey/out", detail=False) if ".part-" in p]
     summary = json.loads(memory.cat_file("/survey/out/lost_found.json"))
     assert summary["video"] == "memory://survey/in/lost_found.mp4" and summary["complete"]
+
+
+def test_a_task_that_raises_fails_its_video_only(tmp_path, monkeypatch, capsys):
+    import cabletrack.review.run as review_run
+    real = review_run.review_chunk
+
+    def flaky(task):
+        if "lost_found" in task.video and task.chunk.index == 1:
+            raise MemoryError("worker ran out of memory")
+        return real(task)
+    monkeypatch.setattr(review_run, "review_chunk", flaky)  # one worker: tasks run in this process
+    status, out = review(tmp_path, *TWO_CLIPS, "--workers", "1", "--chunk-s", "2")
+    assert status == 1
+    assert "FAILED lost_found: " in capsys.readouterr().err
+    assert "MemoryError: worker ran out of memory" in json.loads((out / "lost_found.json").read_text())["error"]
+    assert json.loads((out / "sway_drift.json").read_text())["complete"]
+    assert not list(out.glob(".*part*"))
