@@ -343,13 +343,15 @@ def _start_pose(path: CablePath, rng: np.random.Generator, lateral_m: float, hea
 
 
 def _assemble(name: str, description: str, seed: int, rng: np.random.Generator,
-              pieces: tuple[Straight | Arc, ...], **zones) -> Scenario:
+              pieces: tuple[Straight | Arc, ...], backdrop: Seabed | None = None, **zones) -> Scenario:
     """A scenario on the path of ``pieces`` (random start bearing) with the usual start
-    (0.3 m off the cable, 10 deg of heading error) and ``zones`` (Scenario fields)."""
+    (0.3 m off the cable, 10 deg of heading error), a random seabed unless ``backdrop`` is
+    given, and ``zones`` (Scenario fields)."""
     path = build_path(pieces, start_heading_rad=rng.uniform(0, 2 * math.pi))
     seabed = Seabed(ripples=rng.uniform(3.0, 7.0), ripple_period_m=rng.uniform(0.18, 0.35),
                     ripple_angle_deg=rng.uniform(0, 180), patches=rng.uniform(5.0, 10.0),
                     patch_size_m=rng.uniform(0.8, 1.8))
+    seabed = backdrop or seabed  # drawn anyway: the rest of the layout stays the seed's
     return Scenario(
         name=name, description=description, seed=seed, path=path,
         start=_start_pose(path, rng, 0.3, 10.0), start_s_m=_START_S_M,
@@ -449,6 +451,24 @@ def _camera_freeze(seed: int) -> Scenario:
                      "find the cable again once frames come back.", seed, rng, pieces, camera_freezes=freezes)
 
 
+def _mooring_line(seed: int) -> Scenario:
+    # A forward camera 2 m from a vertical mooring line sees what the down-looking camera sees
+    # of a cable on the seabed, with open water behind it: the vehicle heaves along the line
+    # where it surges along a cable, and sways and yaws the same. The line is a chain that
+    # sways gently (long bends), lit by the spotlight in its lower half, in slightly turbid water.
+    rng = _rng("mooring_line", seed)
+    sign = rng.choice([-1.0, 1.0])
+    pieces = (Straight(_vary(rng, 12.0, 0.1)), Arc(_vary(rng, 40.0, 0.2), sign * 12.0),
+              Straight(_vary(rng, 10.0, 0.1)), Arc(_vary(rng, 40.0, 0.2), -sign * 12.0),
+              Straight(_vary(rng, 12.0, 0.1)))
+    water = Seabed(ripples=0.0, ripple_period_m=1.0, ripple_angle_deg=0.0, patches=_vary(rng, 3.0, 0.3),
+                   patch_size_m=_vary(rng, 3.0, 0.2))
+    return _assemble("mooring_line", "A forward camera along a vertical mooring chain that sways gently, "
+                     "open water behind it, the spotlight in its lower half.", seed, rng, pieces, backdrop=water,
+                     kinds=(Stretch(0.0, 1e9, "chain"),), lighting=(Stretch(30.0, 1e9, "spotlight"),),
+                     base_turbidity=0.3)
+
+
 SCENARIOS: Mapping[str, Callable[[int], Scenario]] = MappingProxyType({
     "straight": _straight,
     "curves": _curves,
@@ -458,6 +478,7 @@ SCENARIOS: Mapping[str, Callable[[int], Scenario]] = MappingProxyType({
     "turbid": _turbid,
     "chain_rope": _chain_rope,
     "camera_freeze": _camera_freeze,
+    "mooring_line": _mooring_line,
 })
 """Scenario builders by name: each takes a seed and returns a :class:`Scenario`."""
 

@@ -152,6 +152,10 @@ def test_scenario_contents():
         assert 4.0 <= long.duration_s <= 6.0
         bend_ahead = freeze.path.heading_at(long.at_m + 3.0) - freeze.path.heading_at(long.at_m)
         assert abs(math.degrees(bend_ahead)) >= 5.0          # running on blind would leave the cable
+        mooring = scenario("mooring_line", seed)
+        along = np.arange(0, mooring.path.length_m, 0.5)
+        assert {mooring.kind_at(s) for s in along} == {"chain"} and mooring.seabed.ripples == 0.0
+        assert {mooring.lighting_at(s) for s in along} == {"natural", "spotlight"}
 
 
 # --- vehicle ----------------------------------------------------------------------------
