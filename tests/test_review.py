@@ -330,3 +330,13 @@ def test_a_task_that_raises_fails_its_video_only(tmp_path, monkeypatch, capsys):
     assert "MemoryError: worker ran out of memory" in json.loads((out / "lost_found.json").read_text())["error"]
     assert json.loads((out / "sway_drift.json").read_text())["complete"]
     assert not list(out.glob(".*part*"))
+
+
+def test_bench_review_prints_each_run_and_the_ratios(capsys):
+    from cabletrack.devtools.bench_review import main as bench_main
+    assert bench_main(["--copies", "1", "--rrd-every", "0", "--workers", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    baseline, parallel = result["runs"].values()
+    assert baseline["video_s"] == parallel["video_s"] == pytest.approx(30.0)   # the 5 bundled 6 s clips
+    assert baseline["frames"] == parallel["frames"] == 900
+    assert result["speedup_workers_over_1"] == pytest.approx(baseline["wall_s"] / parallel["wall_s"])
