@@ -1,8 +1,10 @@
 """The guidance thread: at a fixed rate, the newest steering through the controller to the vehicle.
 
-It reads the same steering answer ``/api/steering`` serves (so it sees ``stale`` exactly as
-a polling controller would), runs :class:`~cabletrack.app.guidance.Controller` and, when a
-MAVLink link is configured, sends the command and a heartbeat. Any error in a tick is
+It reads the same steering answer ``/api/steering`` serves (so it sees ``stale`` as a
+polling controller would), runs :class:`~cabletrack.app.guidance.Controller` and, when a
+MAVLink link is configured, sends the command and a heartbeat. An answer that will be stale
+before the next tick counts as stale now: the command sent then holds until that tick, so
+the vehicle is neutral by the stale limit, not up to a period after it. Any error in a tick is
 counted and that tick's command is neutral; on close the link gets neutral commands before
 it is shut. It runs at the worker's priority, not the sinks': it is on the vehicle's path.
 """
@@ -27,8 +29,9 @@ class GuidanceLoop:
     are then only reported, for REST clients and the UIs)."""
 
     def __init__(self, read_steering: Callable[[], dict[str, Any]], controller: Controller,
-                 link: MavlinkLink | None, rate_hz: float):
+                 link: MavlinkLink | None, rate_hz: float, stale_after_ms: float):
         self._read_steering = read_steering
+        self.stale_after_ms = stale_after_ms
         self.controller = controller
         self.link = link
         self.period_s = 1.0 / rate_hz
@@ -76,7 +79,7 @@ class GuidanceLoop:
 
     def _tick(self, now_s: float, send_heartbeat: bool) -> None:
         try:
-            command = self.controller.update(self._read_steering(), now_s)
+            command = self.controller.update(self._stale_by_next_tick(self._read_steering()), now_s)
         except Exception as exc:
             self._error(f"controller: {exc}")
             command = neutral("stopped", "controller error")
@@ -93,6 +96,12 @@ class GuidanceLoop:
             return
         with self._lock:
             self._sent += 1
+
+    def _stale_by_next_tick(self, steering: dict[str, Any]) -> dict[str, Any]:
+        age_ms = steering.get("age_ms")
+        if steering.get("stale", True) or age_ms is None or age_ms + self.period_s * 1e3 <= self.stale_after_ms:
+            return steering
+        return {**steering, "stale": True}
 
     def _error(self, message: str) -> None:
         with self._lock:

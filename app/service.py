@@ -68,7 +68,7 @@ class Service:
         except (MavlinkUnavailable, OSError) as exc:
             raise ValueError(f"--mavlink {settings.mavlink}: {exc}") from None
         self.guidance = GuidanceLoop(self._steering_answer, Controller(settings.guidance_config()), link,
-                                     settings.guidance_rate_hz)
+                                     settings.guidance_rate_hz, settings.stale_after_ms)
         self.started_at = time.time()
         self._process = psutil.Process(os.getpid())
         self._unsubscribe = None

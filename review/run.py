@@ -215,7 +215,7 @@ class Reviewer:
     def _submit(self, job: VideoJob, chunk: Chunk, pending: dict) -> None:
         part = None if job.rrd_every == 0 else storage.join(self.options.out, f".{job.name}.part-{chunk.index:05d}.rrd")
         task = ChunkTask(job.video, chunk, self.options.params.to_dict(), part, max(job.rrd_every, 1),
-                         job.recording_id, job.start_unix_s)
+                         job.recording_id, job.start_unix_s, decoder_threads=1 if self.pool.workers > 1 else 0)
         pending[self.pool.submit(review_chunk, task)] = ("chunk", job, chunk)
 
     def _chunk_done(self, job: VideoJob, result: ChunkResult, pending: dict) -> None:

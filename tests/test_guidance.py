@@ -125,3 +125,14 @@ def test_mavlink_links_pymavlink_opens_are_accepted(url):
 def test_other_mavlink_links_are_refused_saying_what_is_accepted(url):
     with pytest.raises(ValueError, match="udpout:HOST:PORT"):
         validate_url(url)
+
+
+def test_an_answer_that_goes_stale_before_the_next_tick_is_neutral_now():
+    from cabletrack.app.guidance_loop import GuidanceLoop
+    answer = {"stale": False, "state": "tracking", "frame_index": 7, "tracked_angle_deg": 5.0,
+              "tracked_cross_track_px": 40.0, "frame_shape": [480, 640]}
+    for age_ms, mode in [(440.0, "following"), (450.0, "following"), (451.0, "stale"), (499.0, "stale")]:
+        loop = GuidanceLoop(lambda: {**answer, "age_ms": age_ms}, Controller(), None, rate_hz=20.0,
+                            stale_after_ms=500.0)
+        loop._tick(0.0, send_heartbeat=False)  # one tick, in this thread: no link, the command is kept
+        assert loop.command.mode == mode, age_ms

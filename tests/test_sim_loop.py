@@ -53,10 +53,10 @@ def test_when_the_camera_hangs_the_commands_go_neutral_within_the_stale_limit(tm
     result = run(RunRequest("camera_freeze", TUNING_SEED, "default", length_m=4.0), tmp_path)
     (freeze,) = result["freezes"]
     assert freeze["duration_s"] == pytest.approx(2.0)
-    # The service answers stale once the last frame is stale_after_ms old; the next guidance
-    # tick sends neutral, and loopback UDP takes well under the 0.1 s margin.
-    bound_s = settings.stale_after_ms / 1e3 + 1.0 / settings.guidance_rate_hz + 0.1
-    assert settings.stale_after_ms / 1e3 - 0.05 <= freeze["neutral_after_s"] <= bound_s
+    # Guidance goes neutral at the last tick before the answer turns stale (stale_after_ms after
+    # the last frame), so the vehicle has it by then; 30 ms for loopback UDP and scheduling.
+    stale_s, period_s = settings.stale_after_ms / 1e3, 1.0 / settings.guidance_rate_hz
+    assert stale_s - period_s - 0.03 <= freeze["neutral_after_s"] <= stale_s + 0.03
     assert freeze["travelled_m"] < 0.3                  # it slowed to a stop, not ran on for 2 s
     assert result["path_length_m"] >= 3.9               # and went on once frames came back
     assert result["losses"]["count"] == result["reacquired"] >= 1
