@@ -55,8 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="the parallel runs' workers")
     parser.add_argument("--rrd-every", type=int, help="passed on to cabletrack review (default: its own)")
     parser.add_argument("--ray", action="store_true", help="also run on a local Ray ('cluster' extra)")
-    parser.add_argument("--clip-dir", type=Path, default=Path(tempfile.gettempdir()) / "cabletrack-bench-clips")
-    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--clip-dir", type=Path, default=Path(tempfile.gettempdir()) / "cabletrack-bench-clips",
+                        help="where clips rendered at --resolution are kept for the next run (default: %(default)s)")
+    parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     args = parser.parse_args(argv)
     videos = [str(p) for p in clips(args.resolution, args.clip_dir)] * args.copies
     extra = [] if args.rrd_every is None else ["--rrd-every", str(args.rrd_every)]
