@@ -4,11 +4,11 @@ Each frame's stages are timed (``FrameResult.stage_ms``): ``decode``, the source
 file: demux, decode and colour conversion in OpenCV; for the generated scene, its rendering;
 for a camera or stream, also the wait for the device's next frame), ``gray``, ``detect`` (and
 the track's update) and ``total``, capture to steering available. A frame is captured when
-its read starts, so
-``total`` counts the decode, except for live sources, whose read mostly waits for the device:
-their frames are captured when the read returns, and ``total`` starts there. A source that
-knows when it captured a frame says so (``SourceFrame.captured_perf_s``: the simulator, whose
-camera can hang before it renders), and ``decode`` and ``total`` count from there.
+its read starts, so ``total`` counts the decode, except for live sources, whose read mostly
+waits for the device: their frames are captured when the read returns, and ``total`` starts
+there. A source that knows when it captured a frame says so (``SourceFrame.captured_perf_s``:
+the simulator, whose camera can hang before it renders), and ``decode`` and ``total`` count
+from there.
 
 One thread owns the source and the detector, so neither needs a lock. Other threads
 talk to it through commands (switch source, pause, step, seek) that it runs between
@@ -19,13 +19,13 @@ stream's read timeout (app/sources.py).
 
 Frames are detected and tracked by a :class:`detector.sequence.SequenceAnalyser`, the same
 one ``cabletrack review`` runs recorded videos through: after each detection its tracker is
-updated with ``dt`` in scene time and the gray frame (for the line's look). Scene time is the media time for files (so the
-track's motion model holds whatever the pace of playback: real time, as fast as possible, or
-a slow worker). For live sources it is the read time, but at least one frame interval (at the
-source's fps) after the previous frame: frames read in a burst, as a network stream catching
-up delivers them, were captured a frame apart, not microseconds. It is reset when the source switches,
-on a seek, after a gap of more than ``TRACK_MAX_GAP_S`` (reconnect, a long stall), when the
-frame shape changes and when a params change alters the polarity. With
+updated with ``dt`` in scene time and the gray frame (for the line's look). Scene time is
+the media time for files (so the track's motion model holds whatever the pace of playback:
+real time, as fast as possible, or a slow worker). For live sources it is the read time, but
+at least one frame interval (at the source's fps) after the previous frame: frames read in a
+burst, as a network stream catching up delivers them, were captured a frame apart, not
+microseconds. The track restarts when the source switches, on a seek, and as the analyser
+says (a gap of more than ``TRACK_MAX_GAP_S``, a new frame shape, a polarity change). With
 ``track_priors`` (the default) its prediction goes into the next detection: the band
 around the predicted line, the polarity (only when the params say ``auto``) and the
 line's contrast. On the generator's hard streams that cut false-reliable frames from
@@ -149,7 +149,10 @@ class Pipeline:
                  track_priors: bool = True,
                  detector_factory: Callable[[DetectorParams], Detector] = Detector):
         self.store = store
-        self._analyser_options = {"track_priors": track_priors, "detector_factory": detector_factory}
+        # Owned by the worker thread from start() on; params reach it between frames.
+        self._analyser = SequenceAnalyser(store.state.params, track_priors=track_priors,
+                                          detector_factory=detector_factory)
+        self._params_version = store.state.version
         self.steering = SteeringStore(stale_after_ms)
         self.as_fast_as_possible = as_fast_as_possible
         self._open_options = {"loop": loop, "folder_fps": folder_fps}
@@ -280,9 +283,6 @@ class Pipeline:
 
     # --- the worker ----------------------------------------------------------------------------------
     def _run(self) -> None:
-        state = self.store.state
-        self._analyser = SequenceAnalyser(state.params, **self._analyser_options)
-        self._params_version = state.version
         while not self._stopping:
             try:
                 self._step()
@@ -425,8 +425,8 @@ class Pipeline:
         last, fps = self._analyser.last_scene_s, self._source.fps
         if last is None or not fps:
             return t_captured
-        # After a gap the read time wins, and the analyser restarts the track. A source whose fps is set
-        # too low runs this clock ahead of the reads; the track's motion is then per frame at
+        # After a gap the read time wins, and the analyser restarts the track. A source whose fps
+        # is set too low runs this clock ahead of the reads; the track's motion is then per frame at
         # that fps, which is still self-consistent.
         return max(t_captured, last + 1.0 / fps)
 

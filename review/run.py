@@ -23,14 +23,15 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 import time
 import uuid
 from collections.abc import Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow.parquet as pq
 
 from cabletrack.detector import DetectorParams
@@ -43,7 +44,7 @@ from .pools import LocalPool, RayPool
 from .report import write_report
 from .rows import params_version, to_table
 from .survey import summarise_survey
-from .task import ChunkResult, ChunkTask, review_chunk
+from .task import DEFAULT_FPS, ChunkResult, ChunkTask, review_chunk
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".ts", ".webm")
 LONG_VIDEO_S = 300.0      # longer videos log about RRD_LONG_FPS frames a second to their .rrd by default
@@ -92,7 +93,6 @@ class ProbeResult:
 def probe_video(video: str) -> ProbeResult:
     """A video's frame rate and announced frame count (a task, so it runs where the video is)."""
     import cv2
-    from .task import DEFAULT_FPS
     if not storage.exists(video):
         return ProbeResult(DEFAULT_FPS, None, None, f"{video}: no such file")
     try:
@@ -169,13 +169,11 @@ class Progress:
 class Reviewer:
     """Runs a batch on a pool: probes, chunk tasks, splices, outputs."""
 
-    def __init__(self, videos: Sequence[str], options: ReviewOptions, pool: LocalPool | RayPool,
-                 progress: Progress | None = None):
+    def __init__(self, videos: Sequence[str], options: ReviewOptions, pool: LocalPool | RayPool):
         self.options, self.pool = options, pool
         self.version = params_version(options.params)
         self.jobs = [VideoJob(name, video) for name, video in zip(output_names(videos), videos)]
-        self.progress = progress or Progress(self.jobs)
-        self.progress.jobs = self.jobs
+        self.progress = Progress(self.jobs)
 
     def run(self) -> list[VideoJob]:
         storage.make_folder(self.options.out)
@@ -250,17 +248,15 @@ class Reviewer:
     def _finish(self, job: VideoJob) -> None:
         o = self.options
         results = [job.results[i] for i in sorted(job.results)]
-        ended = next((k for k, r in enumerate(results) if r.reached_end), len(results) - 1)
-        rows = [row for r in results[:ended + 1] for row in r.rows]
+        rows = [row for r in results for row in r.rows]  # chunks past a short video's end report none
         fps, header = results[0].fps, results[0].header_frames
         try:
             with storage.local_output(storage.join(o.out, f"{job.name}.parquet")) as local:
                 pq.write_table(to_table(rows), local)
-            rrd = self._merge_rrd(job, len(results)) if job.rrd_every else None
+            rrd = self._merge_rrd(job) if job.rrd_every else None
         except Exception as exc:
             self._fail(job, f"cannot write its outputs to {o.out}: {type(exc).__name__}: {exc}")
             return
-        import numpy as np
         survey = summarise_survey(np.array([r["time_s"] for r in rows]), np.array([r["state"] for r in rows]), fps)
         warnings = []
         if header is not None and len(rows) < header - 1:  # headers can over-count by one
@@ -274,17 +270,13 @@ class Reviewer:
                        "source": _source_identity(job.video)}
         storage.write_bytes(storage.join(o.out, f"{job.name}.json"), json.dumps(job.summary, indent=1).encode())
 
-    def _merge_rrd(self, job: VideoJob, parts: int) -> str:
+    def _merge_rrd(self, job: VideoJob) -> str:
         """The video's ``.rrd`` from its chunks' parts (``rerun rrd merge``: they share a recording id)."""
         from cabletrack.app.rerun_web import rerun_executable
         out = self.options.out
         names = [storage.join(out, f".{job.name}.part-{k:05d}.rrd") for k in range(len(job.chunks))]
-        with tempfile.TemporaryDirectory(prefix="cabletrack-review-") as folder:
-            local_parts = []
-            for k, name in enumerate(names[:parts]):
-                local = os.path.join(folder, f"{k:05d}.rrd")
-                storage.copy_to_local(name, local)
-                local_parts.append(local)
+        with ExitStack() as stack:  # a local part is read where it is; a remote one is fetched
+            local_parts = [stack.enter_context(storage.local_input(name)) for name in names]
             with storage.local_output(storage.join(out, f"{job.name}.rrd")) as target:
                 if len(local_parts) == 1:
                     os.replace(local_parts[0], target)

@@ -9,7 +9,6 @@ own package, such as s3fs) comes with the ``cluster`` extra.
 from __future__ import annotations
 
 import os
-import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -103,12 +102,3 @@ def local_output(location: str) -> Iterator[str]:
 def write_bytes(location: str, data: bytes) -> None:
     with local_output(location) as local:
         Path(local).write_bytes(data)
-
-
-def copy_to_local(location: str, local: str) -> None:
-    """Copy ``location`` (a path or a URL) to the local path ``local``."""
-    if not is_url(location):
-        shutil.copyfile(location, local)
-        return
-    fs, path = _fs(location)
-    fs.get(path, local)
