@@ -159,11 +159,11 @@ class _Recorder:
 
     def __init__(self, local_path: str, task: ChunkTask, fps: float):
         import rerun as rr
-        from cabletrack.app.sinks.rerun_sink import APPLICATION_ID, StreamWriter, blueprint
+        from cabletrack.app.sinks.rerun_sink import APPLICATION_ID, ColumnWriter, blueprint
         self._start_unix_s, self._fps = task.start_unix_s, fps
         self._stream = rr.RecordingStream(APPLICATION_ID, recording_id=task.recording_id)
         self._stream.set_sinks(rr.FileSink(local_path), default_blueprint=blueprint())
-        self._writer = StreamWriter(self._stream)
+        self._writer = ColumnWriter(self._stream)
 
     def log(self, position: int, time_s: float, gray, analysis: FrameAnalysis, params: DetectorParams) -> None:
         from cabletrack.app.results import FrameResult
@@ -175,5 +175,6 @@ class _Recorder:
 
     def close(self) -> None:
         from cabletrack.app.sinks.rerun_sink import close_stream
+        self._writer.flush()
         if not close_stream(self._stream, timeout_s=60.0):
             raise RuntimeError("the recording did not finish writing within 60 s")

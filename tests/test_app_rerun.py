@@ -9,6 +9,7 @@ import signal
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 import httpx
 import pyarrow as pa
@@ -29,7 +30,7 @@ EXPECTED_ENTITIES = {
 
 
 def read_rrd(path) -> dict[str, dict[int, dict]]:
-    """entity path -> frame index -> {column: first value} for every temporal row."""
+    """entity path -> frame index -> {column: value} for every temporal row."""
     out: dict[str, dict[int, dict]] = {}
     for chunk in RrdReader(path).stream().to_chunks():
         record_batch = chunk.to_record_batch()
@@ -40,8 +41,8 @@ def read_rrd(path) -> dict[str, dict[int, dict]]:
         rows = out.setdefault(chunk.entity_path, {})
         if frames is None:
             continue
-        for i, frame in enumerate(frames):
-            rows[frame] = {k: v[i] for k, v in batch.items()}
+        for i, frame in enumerate(frames):  # a frame's components can lie in several chunks
+            rows.setdefault(frame, {}).update({k: v[i] for k, v in batch.items()})
     return out
 
 
@@ -239,3 +240,47 @@ def test_a_flat_line_is_drawn_across_and_its_steering_marker_cleared(tmp_path):
     assert data["/stats/cross_track_px"][last]["Scalars:scalars"] == [pytest.approx(d.cross_track_px)]
     assert abs(d.cross_track_px) == pytest.approx(100.0, abs=2.0)
     assert "/stats/steering_x_px" not in data or last not in data["/stats/steering_x_px"]
+
+
+def test_the_column_writer_stores_what_the_stream_writer_does(tmp_path):
+    """Recordings of review runs are written in columns; read back, they hold the same rows,
+    components and values as one ``log`` per entity, across several flushes and with lines
+    that come and go (Clear rows)."""
+    import cv2
+    import numpy as np
+    import rerun as rr
+
+    from cabletrack.app.results import FrameResult
+    from cabletrack.app.sinks.rerun_sink import APPLICATION_ID, ColumnWriter, StreamWriter, frame_log
+    from cabletrack.detector import DetectorParams, as_gray
+    from cabletrack.detector.sequence import SequenceAnalyser
+
+    capture = cv2.VideoCapture(str(Path(__file__).resolve().parents[1] / "sample_videos" / "chain_seafloor.mp4"))
+    clip = [as_gray(capture.read()[1]) for _ in range(24)]
+    blank = np.full_like(clip[0], 120)
+    grays = clip[:12] + [blank] * 5 + clip[12:]
+    params = DetectorParams.default()
+    analyser = SequenceAnalyser(params)
+    logs = []
+    for k, gray in enumerate(grays):
+        analysis = analyser.analyse(gray, k / 30)
+        result = FrameResult(k, k, 1.7e9 + k / 30, 1.7e9 + k / 30, k / 30, 30.0, gray, analysis.detection, params, 0,
+                             None, {}, {}, analysis.track)
+        logs.append(frame_log(result, 30.0, 80))
+    read = {}
+    for name, make in (("rows", StreamWriter), ("columns", lambda stream: ColumnWriter(stream, flush_frames=7))):
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id=name)
+        stream.set_sinks(rr.FileSink(str(tmp_path / f"{name}.rrd")))
+        writer = make(stream)
+        for log in logs:
+            writer.log_frame(log)
+        writer.flush()
+        stream.flush(timeout_sec=5.0)
+        stream.disconnect()
+        read[name] = {entity: {frame: {k: v for k, v in row.items() if ":" in k} for frame, row in frames.items()}
+                      for entity, frames in read_rrd(tmp_path / f"{name}.rrd").items() if not entity.startswith("/__")}
+    cleared = {frame for frame, row in read["rows"]["/camera/line"].items() if "Clear:is_recursive" in row}
+    assert cleared and len(cleared) < len(grays)       # the line went and came back
+    assert read["columns"].keys() == read["rows"].keys()
+    for entity, frames in read["rows"].items():
+        assert read["columns"][entity] == frames, entity
