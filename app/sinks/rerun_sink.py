@@ -338,9 +338,10 @@ class ColumnWriter(StreamWriter):
     """Logs frames to one ``RecordingStream`` in columns: each entity's components are held
     and sent with one ``send_columns`` per component every ``flush_frames`` frames (and at
     ``flush``). The stored data is the same as ``StreamWriter``'s, one row per logged frame and
-    component, for a fraction of the cost (measured: 2.1 ms of ``log`` calls per frame at
-    640x480 become 0.2 ms), so it serves recordings, whose frames need not reach a viewer at
-    once. Frames logged without a video time are not batched with ones that have it."""
+    component, at less cost (measured on 540 frames of the bundled clips: 4.8 ms of CPU a frame to
+    build and write a 640x480 recording, against 5.7 ms with ``StreamWriter``), so it serves
+    recordings whose frames need not reach a viewer at once. Frames logged without a video
+    time are not batched with ones that have it."""
 
     def __init__(self, stream: rr.RecordingStream, flush_frames: int = 300):
         super().__init__(stream)
