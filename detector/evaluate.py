@@ -23,6 +23,11 @@ open water, seafloor, sand ripples and patchy floors, and negatives of each
 background alone; scored by segment, by condition; ``--split tuning`` draws the
 seeds to choose parameters on, ``--split report`` (default) the ones to quote.
 
+``--sonar`` runs the generated sonar set of issue 16 instead (``sonar_eval``): fan images
+of chains, ropes, cables and pipes on flat, textured and rippled seabeds, with plain and
+straight-wall negatives, at three sizes, scored by the target's mask and reported by
+condition, on the same tuning and report seed split.
+
 Every frame is scored by one rule for every method (``scoring``: positive,
 negative or tilt_out). The condition-balanced set holds only one negative in
 ``len(CONDITIONS)``, too few to resolve a false-reliable rate of 0.02, hence the
@@ -62,6 +67,7 @@ from .scoring import (HIT_TOLERANCE_FRACTION, NEGATIVE, NEGATIVES_SOURCE, POSITI
                       TILT_OUT, EvaluationReport, FieldReport, FrameOutcome, LineMethod, MethodReport,
                       Scores, controller_polarity, field_method_report, frame_kind, score_field_frame,
                       score_frame, summarise)
+from .sonar_eval import SONAR_CASES, format_sonar_table, run_sonar_evaluation, sonar_methods
 from .stats import CONFIDENCE, binomial_cdf, clopper_pearson_upper
 from .tracking_eval import (DEFAULT_FPS, TARGET_PAIRS, TARGET_REACQUIRE_SLACK_FRAMES,
                             TARGET_TRACKING_RATIO, TrackingMethod, TrackingReport, TrackingScores,
@@ -271,6 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     """``cabletrack evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--ablation]
     [--json]``, ``evaluate --field [--split tuning|report] [--quick] [--n N] [--negatives N]
     [--resolutions NAME...] [--candidate NAME:PARAM=VALUE,...]... [--no-baseline] [--json]``
+    or ``evaluate --sonar [--split tuning|report] [--n N] [--candidate ...]... [--json]``
     or ``evaluate --tracking [--streams NAME...] [--frames N] [--seed S] [--no-clips]
     [--no-generated] [--json]``."""
     parser = argparse.ArgumentParser(prog="cabletrack evaluate",
@@ -285,8 +292,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="the field set (issue 12): native sizes, any tilt, cables, ropes, chains "
                              "and pipes over water, seafloor, ripples and patchy floors, scored by "
                              "segment, by resolution, tilt band, target and background")
+    parser.add_argument("--sonar", action="store_true",
+                        help="the generated sonar set (issue 16): fan images of chains, ropes, cables and "
+                             "pipes on flat, textured and rippled seabeds, with plain and straight-wall "
+                             "negatives, at bright polarity, scored by the target's mask, by condition")
     parser.add_argument("--split", choices=tuple(SEED_SPLITS), default="report",
-                        help="with --field: the seed split; tune on 'tuning', report on 'report' (report)")
+                        help="with --field or --sonar: the seed split; tune on 'tuning', report on "
+                             "'report' (report)")
     parser.add_argument("--quick", action="store_true",
                         help=f"with --field: a smoke run of {QUICK_FIELD_CASES} cases and "
                              f"{QUICK_FIELD_NEGATIVES} negatives")
@@ -295,8 +307,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"with --field: frame sizes, of {', '.join(FIELD_SHAPES)} "
                              f"(default: {' '.join(DEFAULT_FIELD_RESOLUTIONS)})")
     parser.add_argument("--candidate", action="append", default=[], metavar="NAME:PARAM=VALUE,...",
-                        help="with --field: an extra row, the default preset with these overrides "
-                             "(repeatable), e.g. w80:width_max_px=80,background_window_px=241")
+                        help="with --field or --sonar: an extra row, the default preset with these "
+                             "overrides (repeatable), e.g. w80:width_max_px=80,background_window_px=241")
     parser.add_argument("--no-baseline", action="store_true", help="with --field: no OpenCV row")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the scene set and the extra negatives; with --tracking "
@@ -333,6 +345,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--n must be at least 1")
     if args.negatives is not None and args.negatives < 0:
         parser.error("--negatives must be at least 0")
+    if args.sonar:
+        try:
+            candidates = dict(_parse_candidate(text) for text in args.candidate)
+        except ValueError as error:
+            parser.error(str(error))
+        sonar = run_sonar_evaluation(split=args.split, n=args.n or SONAR_CASES, methods=sonar_methods(candidates))
+        print(json.dumps(sonar.to_dict(), indent=2) if args.json else format_sonar_table(sonar))
+        return 0
     if args.field:
         try:
             candidates = dict(_parse_candidate(text) for text in args.candidate)

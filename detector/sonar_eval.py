@@ -1,0 +1,244 @@
+"""Scoring line detectors on sonar frames: ``cabletrack evaluate --sonar``.
+
+A sonar frame is scored by masks, not by a line: a chain on a seabed is wavy, beaded or bent,
+so no single line is its truth. A **hit** is a reliable line most of whose visible length
+(the segment between its first and last voters, ``ends_px``) lies on the target's mask, within
+``SONAR_TOLERANCE_FRACTION`` of the frame width. A frame without a target counts as a **false
+reliable** when any reliable line is reported; wall frames (a straight bright wall, no target)
+are counted apart, since a wall is a real line that the product should not steer onto.
+
+The same rule scores the real frames (``tests/test_real_sonar.py``, with the dataset's masks)
+and the generated ones (``sonar_scene``), whose seeds are split into tuning and report sets.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from .detect import Detector
+from .params import DetectorParams
+from .scoring import LineMethod
+from .sonar_scene import SONAR_NEGATIVES, render_sonar, sonar_specs
+from .stats import clopper_pearson_upper
+
+#: "Most of whose length lies on the target".
+SONAR_HIT_COVERAGE = 0.5
+#: How far a segment may stray from the target's mask and still lie on it, as a fraction of
+#: the frame width: 1.5 % is 5 px on a 320 px ARIS frame, about the masks' own accuracy.
+SONAR_TOLERANCE_FRACTION = 0.015
+#: Points sampled along a segment to measure its coverage.
+COVERAGE_SAMPLES = 64
+SONAR_POLARITY = "bright"  # an acoustic return is brighter than the seabed
+#: Frames of a default run: 4 kinds and 2 negatives, by 3 backgrounds, by 3 resolutions, 5 times.
+SONAR_CASES = 270
+SONAR_CONDITIONS = ("kind", "background", "resolution")
+
+
+def mask_coverage(ends_px: tuple[tuple[float, float], tuple[float, float]] | None, mask: np.ndarray,
+                  tolerance_px: float) -> float:
+    """Fraction of a segment's length that lies on ``mask``, within ``tolerance_px``.
+
+    Parameters
+    ----------
+    ends_px : ((row, col), (row, col)) or None
+        The segment's ends, px of the frame (``Detection.ends_px``).
+    mask : np.ndarray
+        ``(rows, cols)`` bool, the target's pixels.
+    tolerance_px : float
+        A point within this distance of the mask counts as on it, px.
+
+    Returns
+    -------
+    float
+        In [0, 1]; 0 for no segment or an empty mask.
+    """
+    if ends_px is None or not mask.any():
+        return 0.0
+    radius = max(int(round(tolerance_px)), 0)
+    near = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))) if radius else mask.astype(np.uint8)
+    (r0, c0), (r1, c1) = ends_px
+    t = np.linspace(0.0, 1.0, COVERAGE_SAMPLES)
+    rows = np.clip(np.round(r0 + (r1 - r0) * t).astype(int), 0, mask.shape[0] - 1)
+    cols = np.clip(np.round(c0 + (c1 - c0) * t).astype(int), 0, mask.shape[1] - 1)
+    return float(near[rows, cols].mean())
+
+
+@dataclass(frozen=True)
+class SonarOutcome:
+    """One method on one sonar frame.
+
+    Attributes
+    ----------
+    groups : dict
+        The frame's conditions: ``kind``, ``background``, ``resolution``.
+    has_target : bool
+    reliable : bool
+        The method reported a reliable line.
+    coverage : float
+        ``mask_coverage`` of the reported segment on the target (0 without a target).
+    on_wall : float
+        ``mask_coverage`` of the reported segment on the wall (0 without a wall).
+    """
+
+    groups: dict[str, str]
+    has_target: bool
+    reliable: bool
+    coverage: float
+    on_wall: float
+
+    @property
+    def hit(self) -> bool:
+        return self.has_target and self.reliable and self.coverage > SONAR_HIT_COVERAGE
+
+
+def score_sonar_frame(method: LineMethod, gray: np.ndarray, target_mask: np.ndarray, wall_mask: np.ndarray,
+                      groups: dict[str, str]) -> SonarOutcome:
+    """Run ``method`` on one frame at bright polarity and score it against the masks
+    (``(rows, cols)`` bool each; all False where the frame has none)."""
+    d = method.detect(gray, polarity=SONAR_POLARITY)
+    tolerance_px = SONAR_TOLERANCE_FRACTION * gray.shape[1]
+    ends = getattr(d, "ends_px", None) if d.found else None
+    return SonarOutcome(groups, bool(target_mask.any()), bool(d.reliable),
+                        mask_coverage(ends, target_mask, tolerance_px),
+                        mask_coverage(ends, wall_mask, tolerance_px))
+
+
+@dataclass(frozen=True)
+class SonarRate:
+    """``k`` of ``n`` frames, with the one-sided 95 % upper bound of the rate."""
+
+    k: int
+    n: int
+
+    @property
+    def rate(self) -> float:
+        return self.k / self.n if self.n else float("nan")
+
+    @property
+    def upper_95(self) -> float:
+        return clopper_pearson_upper(self.k, self.n) if self.n else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"k": self.k, "n": self.n, "rate": self.rate, "upper_95": self.upper_95}
+
+
+@dataclass(frozen=True)
+class SonarMethodReport:
+    """One method over the whole set.
+
+    Attributes
+    ----------
+    hit : SonarRate
+        Hits over the frames with a target.
+    hit_by : dict
+        ``{condition: {value: SonarRate}}`` for each of ``SONAR_CONDITIONS``.
+    false_reliable : SonarRate
+        Reliable lines over the frames with neither target nor wall.
+    wall_reliable : SonarRate
+        Reliable lines over the wall frames (a figure, not a pass/fail).
+    """
+
+    name: str
+    hit: SonarRate
+    hit_by: dict[str, dict[str, SonarRate]]
+    false_reliable: SonarRate
+    wall_reliable: SonarRate
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "hit": self.hit.to_dict(),
+                "hit_by": {c: {v: r.to_dict() for v, r in by.items()} for c, by in self.hit_by.items()},
+                "false_reliable": self.false_reliable.to_dict(), "wall_reliable": self.wall_reliable.to_dict()}
+
+
+def sonar_method_report(name: str, outcomes: Sequence[SonarOutcome]) -> SonarMethodReport:
+    """Summarise one method's outcomes by condition."""
+    positives = [o for o in outcomes if o.has_target]
+    plain = [o for o in outcomes if not o.has_target and o.groups["kind"] != "wall"]
+    walls = [o for o in outcomes if o.groups["kind"] == "wall"]
+    hit_by: dict[str, dict[str, SonarRate]] = {}
+    for condition in SONAR_CONDITIONS:
+        values = sorted({o.groups[condition] for o in positives})
+        hit_by[condition] = {v: SonarRate(sum(o.hit for o in positives if o.groups[condition] == v),
+                                          sum(o.groups[condition] == v for o in positives)) for v in values}
+    return SonarMethodReport(name, SonarRate(sum(o.hit for o in positives), len(positives)), hit_by,
+                             SonarRate(sum(o.reliable for o in plain), len(plain)),
+                             SonarRate(sum(o.reliable for o in walls), len(walls)))
+
+
+@dataclass(frozen=True)
+class SonarReport:
+    """Every method on the same generated sonar frames."""
+
+    split: str
+    n: int
+    methods: list[SonarMethodReport]
+    outcomes: dict[str, list[SonarOutcome]] = field(repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"split": self.split, "n": self.n, "methods": [m.to_dict() for m in self.methods]}
+
+
+def sonar_methods(candidates: dict[str, dict[str, Any]] | None = None) -> dict[str, LineMethod]:
+    """The sonar run's rows: the default preset (run at bright polarity) and each candidate
+    (the default preset with those overrides, by name)."""
+    methods: dict[str, LineMethod] = {"default": Detector(DetectorParams.default())}
+    for name, overrides in (candidates or {}).items():
+        methods[name] = Detector(DetectorParams.default(**overrides))
+    return methods
+
+
+def run_sonar_evaluation(split: str = "report", n: int = SONAR_CASES,
+                         methods: dict[str, LineMethod] | None = None) -> SonarReport:
+    """Score every method on the same generated sonar frames (``sonar_scene.sonar_specs``),
+    each rendered once.
+
+    Parameters
+    ----------
+    split : "tuning" or "report"
+        The seed split: choose parameters on "tuning", quote figures from "report".
+    n : int
+        Frames, cycling through every (resolution, kind or negative, background).
+    methods : dict or None
+        The rows, by name; None means ``sonar_methods()``.
+
+    Returns
+    -------
+    SonarReport
+    """
+    methods = sonar_methods() if methods is None else methods
+    outcomes: dict[str, list[SonarOutcome]] = {name: [] for name in methods}
+    for spec in sonar_specs(n, split):
+        gray, truth = render_sonar(spec)
+        groups = {"kind": truth.kind, "background": truth.background, "resolution": truth.resolution}
+        for name, method in methods.items():
+            outcomes[name].append(score_sonar_frame(method, gray, truth.target_mask, truth.wall_mask, groups))
+    return SonarReport(split, n, [sonar_method_report(name, o) for name, o in outcomes.items()], outcomes)
+
+
+def format_sonar_table(report: SonarReport) -> str:
+    """The report as text: one line per method, then hit rates by condition."""
+
+    def cell(r: SonarRate) -> str:
+        return f"{r.rate:.3f} {f'{r.k}/{r.n}':>7}"
+
+    lines = [f"sonar set, {report.split} seeds, {report.n} frames (negatives: {', '.join(SONAR_NEGATIVES)})",
+             f"{'method':12} {'hit':>13} {'false rel':>13} {'95% ub':>7} {'walls rel':>13}"]
+    for m in report.methods:
+        lines.append(f"{m.name:12} {cell(m.hit):>13} {cell(m.false_reliable):>13} "
+                     f"{m.false_reliable.upper_95:7.3f} {cell(m.wall_reliable):>13}")
+    for condition in SONAR_CONDITIONS:
+        values = list(report.methods[0].hit_by[condition]) if report.methods else []
+        lines += ["", f"{'hit by ' + condition:17} " + " ".join(f"{v:>10}" for v in values)]
+        for m in report.methods:
+            lines.append(f"{m.name:17} " + " ".join(f"{m.hit_by[condition][v].rate:10.3f}" for v in values))
+    lines += ["", f"hit = reliable, and more than {SONAR_HIT_COVERAGE:.0%} of the segment between its first and "
+                  f"last voters within {SONAR_TOLERANCE_FRACTION:.1%} of the frame width of the target's mask; "
+                  "false rel = reliable on frames with neither target nor wall, 95% ub its one-sided "
+                  "Clopper-Pearson bound; walls rel = reliable on straight-wall frames (a figure)"]
+    return "\n".join(lines)
