@@ -28,8 +28,9 @@ beams, leftmost first), so acoustic shadows fall along the range axis, and the
 result is mapped to the Cartesian fan with :func:`polar_to_fan`:
 
 1. seabed backscatter (``flat``, patchy ``texture`` or periodic ``ripples``);
-2. targets and walls, drawn in Cartesian image coordinates, resampled into polar
-   space, each with an acoustic shadow on its far-range side;
+2. targets, walls and debris (stones, lumps, short straight fixtures: clutter that
+   is neither), drawn in Cartesian image coordinates, resampled into polar space, each
+   with an acoustic shadow on its far-range side;
 3. range fall-off (partly compensated, like a time-varied gain) and beam pattern;
 4. multiplicative, slightly correlated Gamma speckle;
 5. a gain to gray levels (seabed about 30-70, targets 150-255), 0 outside the fan
@@ -150,6 +151,12 @@ class SonarSpec:
         image's column axis) and relative amplitude of the sand-ripple bands.
     gain : float
         Gray level of a mean seabed return of 1.0 at mid range.
+    debris : tuple of (row, col, length_px, width_px, angle_deg)
+        Bright clutter that is neither target nor wall, drawn as filled ellipses: stones,
+        lumps of debris, and short straight bars such as a tank's or a quay's fixtures
+        (the real frames' "straight bright bars at the top of the fan"). Each has a shadow.
+    debris_strength : float
+        Return of the debris, relative to the seabed's (like ``return_strength``).
     """
 
     shape: tuple[int, int]
@@ -180,6 +187,8 @@ class SonarSpec:
     ripple_dir_deg: float = 0.0
     ripple_contrast: float = 0.25
     gain: float = 45.0
+    debris: tuple[tuple[float, float, float, float, float], ...] = ()
+    debris_strength: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -505,6 +514,17 @@ def _draw_target(spec: SonarSpec, rng: np.random.Generator, fan: _Fan) -> np.nda
     return canvas
 
 
+def _draw_debris(debris: tuple[tuple[float, float, float, float, float], ...],
+                 shape: tuple[int, int]) -> np.ndarray:
+    """Cartesian float32 amplitude of the debris ellipses (1 inside, 0 elsewhere), ``shape``."""
+    canvas = np.zeros(shape, np.float32)
+    for row, col, length, width, angle in debris:
+        cv2.ellipse(canvas, (int(round(col * _SCALE)), int(round(row * _SCALE))),
+                    (max(1, int(round(0.5 * length * _SCALE))), max(1, int(round(0.5 * width * _SCALE)))),
+                    float(angle), 0, 360, 1.0, -1, cv2.LINE_8, _SHIFT)
+    return canvas
+
+
 def _smooth_field(rng: np.random.Generator, size: tuple[int, int], grid: tuple[int, int]) -> np.ndarray:
     """Zero-mean, unit-std-ish smooth random field of ``size`` (rows, cols) from a coarse grid."""
     g = rng.standard_normal((max(2, grid[0]), max(2, grid[1]))).astype(np.float32)
@@ -586,16 +606,23 @@ def render_sonar(spec: SonarSpec) -> tuple[np.ndarray, SonarTruth]:
     wall_mask = np.zeros(shape, bool)
     segment = angle = None
     intensity = bed
-    if spec.kind != "none" and len(spec.axis_px) >= 2:
-        amp_cart = _draw_target(spec, rng, fan)
+    has_axis = spec.kind != "none" and len(spec.axis_px) >= 2
+    if has_axis or spec.debris:
+        blur_px = 0.6 * max(px_scale, 1.0)
+        amp_cart = _draw_target(spec, rng, fan) if has_axis else np.zeros(shape, np.float32)
         hit = amp_cart > 0
-        amp_cart = cv2.GaussianBlur(amp_cart, (0, 0), 0.6 * max(px_scale, 1.0))
+        # debris returns as strongly as asked, relative to the target's own scale
+        debris = _draw_debris(spec.debris, shape) * np.float32(
+            spec.debris_strength / spec.return_strength if has_axis and spec.return_strength > 0 else 1.0)
+        scale = spec.return_strength if has_axis else spec.debris_strength
+        amp_cart = cv2.GaussianBlur(np.maximum(amp_cart, debris), (0, 0), blur_px)
         drawn = cv2.dilate(hit.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & mask
         amp = _to_polar(amp_cart, grid)
         cover = np.clip(amp * 2.5, 0.0, 1.0)
         dr = (fan.r_max - fan.r_min) / max(n_range - 1, 1)
         shade = spec.shadow_strength * _shadow(cover, spec.shadow_len_px / max(dr, 1e-9))
-        intensity = bed * np.clip(1.0 - shade, 0.0, 1.0) * (1.0 - cover) + spec.return_strength * amp
+        intensity = bed * np.clip(1.0 - shade, 0.0, 1.0) * (1.0 - cover) + scale * amp
+    if has_axis:
         if spec.kind == "wall":
             wall_mask = drawn
         else:
@@ -642,6 +669,30 @@ def render_sonar(spec: SonarSpec) -> tuple[np.ndarray, SonarTruth]:
 
 
 # ---------------------------------------------------------------------- sampling
+
+
+def _fan_point(rng: np.random.Generator, fan: _Fan, range_frac: tuple[float, float]) -> tuple[float, float]:
+    """A random (row, col) inside the fan, between these fractions of its range span."""
+    rr = fan.r_min + (fan.r_max - fan.r_min) * rng.uniform(*range_frac)
+    bb = fan.half * rng.uniform(-0.85, 0.85)
+    return float(fan.apex_row - rr * math.cos(bb)), float(fan.apex_col + rr * math.sin(bb))
+
+
+def _random_debris(rng: np.random.Generator, fan: _Fan, s: float) -> tuple[tuple[float, ...], ...]:
+    """``SonarSpec.debris`` for one frame: in 60 % of frames 1-4 stones or lumps anywhere,
+    in 35 % 1-2 short straight fixtures towards the far range (``s``: px scale of the frame)."""
+    items: list[tuple[float, ...]] = []
+    if rng.random() < 0.6:
+        for _ in range(int(rng.integers(1, 5))):
+            w = float(rng.uniform(4.0, 12.0) * s)
+            items.append((*_fan_point(rng, fan, (0.1, 0.95)), w * float(rng.uniform(1.0, 3.0)), w,
+                          float(rng.uniform(0.0, 180.0))))
+    if rng.random() < 0.35:
+        for _ in range(int(rng.integers(1, 3))):
+            angle = float(rng.uniform(-30.0, 30.0)) if rng.random() < 0.5 else float(rng.uniform(0.0, 180.0))
+            items.append((*_fan_point(rng, fan, (0.7, 0.97)), float(rng.uniform(0.08, 0.2) * fan.r_max),
+                          float(rng.uniform(3.0, 7.0) * s), angle))
+    return tuple(items)
 
 
 def _random_chord(rng: np.random.Generator, fan: _Fan, margin: float, frac: tuple[float, float],
@@ -731,8 +782,8 @@ def random_sonar_spec(rng: np.random.Generator, shape: tuple[int, int], kind: st
         gain=gain,
         shadow_strength=float(rng.uniform(0.0, 0.9)) if rng.random() < 0.8 else 0.0,
     )
+    common.update(debris=_random_debris(rng, fan, s), debris_strength=float(rng.uniform(120.0, 320.0) / gain))
     if kind == "none":
-        common.update(shadow_strength=0.0)
         return SonarSpec(**common, axis_px=(), width_px=0.0, return_strength=0.0)
 
     def bright() -> float:   # return that puts the target at gray 150-300 at mid range

@@ -242,6 +242,23 @@ def test_negatives(background):
         assert img[t.wall_mask].mean() > 2.0 * img[bed].mean()
 
 
+def test_debris_is_bright_clutter_outside_the_truth_masks():
+    # Frames carry stones and short fixtures that are neither target nor wall: bright, in the
+    # fan, and in no mask, so a line on them can only count against a detector.
+    specs = [s for s in sonar_specs(108, "tuning") if s.debris]
+    assert 0.5 * 108 < len(specs) < 108
+    assert any(item[2] > 5 * item[3] for s in specs for item in s.debris)   # some are long bars
+    for spec in specs[:12]:
+        plain = dataclasses.replace(spec, debris=())
+        img, t = render_sonar(spec)
+        without, _ = render_sonar(plain)
+        changed = np.abs(img.astype(int) - without.astype(int)) > 40
+        assert changed.sum() > 20 and not np.any(changed & ~t.fan_mask)
+        brighter = img.astype(int) > without.astype(int) + 40
+        assert np.count_nonzero(brighter & ~t.target_mask & ~t.wall_mask) > 20, spec.kind
+        assert t.has_target == (spec.kind in SONAR_KINDS)
+
+
 def test_wall_is_straight_band():
     img, t = render_sonar(_spec("wall", "flat", seed=5))
     rr, cc = np.nonzero(t.wall_mask)
