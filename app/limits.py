@@ -16,7 +16,8 @@ from pathlib import Path
 
 import cv2
 
-from cabletrack.app.sources import IMAGE_SUFFIXES, FrameSource, SourceError, SourceSpec, open_source
+from cabletrack.app.sources import (IMAGE_SUFFIXES, FrameSource, PolarSonarSource, SourceError, SourceSpec,
+                                    open_source)
 from cabletrack.detector import DetectorParams
 from cabletrack.detector.detect import accumulator_cells
 from cabletrack.detector.hough import MAX_ACCUMULATOR_CELLS
@@ -145,7 +146,7 @@ def file_frame_size(path: Path) -> tuple[int, int] | None:
 
 def open_bounded(spec: SourceSpec, *, max_pixels: int, **options) -> FrameSource:
     """``open_source``, but a file or folder whose frames exceed ``max_pixels`` is a
-    ``SourceError`` before a frame is decoded.
+    ``SourceError`` before a frame is decoded (a polar recording's, once it is read).
 
     The bundled clips are not probed (they are ours, and the default source should open
     without a second look), nor are cameras and streams (a second connection would double
@@ -169,7 +170,14 @@ def open_bounded(spec: SourceSpec, *, max_pixels: int, **options) -> FrameSource
                 check_pixels(*size, max_pixels, str(path))
             except FrameTooLarge as exc:
                 raise SourceError(str(exc)) from None
-    return open_source(spec, **options)
+    source = open_source(spec, **options)
+    if isinstance(source, PolarSonarSource):  # its frame size is known only once the file is read
+        try:
+            check_pixels(source.shape[1], source.shape[0], max_pixels, f"{spec.target}'s fan")
+        except FrameTooLarge as exc:
+            source.close()
+            raise SourceError(str(exc)) from None
+    return source
 
 
 def accumulator_errors(params: DetectorParams, rows: int, cols: int, frame: str) -> list[tuple[str, str]]:

@@ -8,7 +8,9 @@ A source spec is one string:
   MAVLink commands drive (``sim_source.py``);
 - ``0``, ``1``, ...: a camera index;
 - ``rtsp://...``, ``http(s)://...`` and other URLs: anything ``cv2.VideoCapture`` opens;
-- a folder: its images in name order; any other path: a video file.
+- a folder: its images in name order;
+- a ``.npz`` file: a polar sonar recording (:class:`PolarSonarSource`), drawn as its fan;
+- any other path: a video file.
 
 ``resolve`` turns a spec into a :class:`SourceSpec` (``SourceNotFound`` when nothing
 matches; for a spec from the network, ``SourceForbidden`` for a host path outside the
@@ -39,8 +41,12 @@ import numpy as np
 
 from cabletrack.app.samples import SampleClips
 
-SourceKind = Literal["sample", "file", "camera", "stream", "folder", "synthetic", "sim"]
+SourceKind = Literal["sample", "file", "camera", "stream", "folder", "polar", "synthetic", "sim"]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+POLAR_SUFFIX = ".npz"
+#: Intensities of a polar recording that is not uint8 are scaled so that this percentile of
+#: the whole recording is 255: sonar returns are sparse, and a max would be one glint.
+POLAR_SCALE_PERCENTILE = 99.9
 _URL = re.compile(r"^[a-z][a-z0-9+.-]*://", re.IGNORECASE)
 #: URL schemes a network client may open: network streams only. FFmpeg also reads local data
 #: (file:, pipe:, fd:, unix:, concat:, subfile:, cache: and more), so this lists what is allowed.
@@ -141,7 +147,7 @@ def resolve(spec: str, allowed_dirs: Sequence[Path] | None = None,
     if path.is_dir():
         return SourceSpec("folder", str(path), spec)
     if path.is_file():
-        return SourceSpec("file", str(path), spec)
+        return SourceSpec("polar" if path.suffix.lower() == POLAR_SUFFIX else "file", str(path), spec)
     raise SourceNotFound(_NOT_FOUND.format(spec))
 
 
@@ -348,6 +354,82 @@ class ImageFolderSource(FrameSource):
         self._position = frame
 
 
+class PolarSonarSource(FrameSource):
+    """A polar sonar recording, each frame drawn as its Cartesian fan (``detector.fan``).
+
+    The ``.npz`` file holds ``polar``, shape ``(frames, range samples, beams)`` (or one frame,
+    ``(range samples, beams)``): row 0 the nearest range, column 0 the leftmost beam, both
+    evenly spaced; ``fov_deg``, the total field of view in deg; and optionally
+    ``range_min_frac``, the first sample's range as a fraction of the last's (0), and ``fps``
+    (the folder rate otherwise). A frame is ``fan.fan_shape(range samples, fov_deg)`` px, one
+    px per range sample, 0 outside the fan. Intensities other than uint8 are scaled so that the
+    recording's ``POLAR_SCALE_PERCENTILE`` is 255. The recording is read into memory at open.
+    """
+
+    kind = "polar"
+    seekable = True
+
+    def __init__(self, spec: SourceSpec, fps: float, loop: bool):
+        from cabletrack.detector.fan import fan_shape
+        super().__init__(spec)
+        self.loop = loop
+        polar, self.fov_deg, self.range_min_frac, file_fps = _read_polar(spec.target)
+        self.fps = file_fps or fps
+        if polar.dtype != np.uint8:
+            top = float(np.percentile(polar, POLAR_SCALE_PERCENTILE)) or 1.0
+            polar = np.clip(polar.astype(np.float32) * np.float32(255.0 / top), 0, 255).astype(np.uint8)
+        self._polar = polar
+        self.shape = fan_shape(polar.shape[1], self.fov_deg)
+        self.frame_count = polar.shape[0]
+        self._position = 0
+
+    def read(self) -> SourceFrame | None:
+        from cabletrack.detector.fan import polar_to_fan
+        if self._position >= self.frame_count:
+            if not self.loop:
+                return None
+            self._position = 0
+        position = self._position
+        self._position += 1
+        image = polar_to_fan(self._polar[position], self.fov_deg, self.shape, self.range_min_frac)
+        return SourceFrame(image, position, position / self.fps)
+
+    def seek(self, frame: int) -> None:
+        if not 0 <= frame < self.frame_count:
+            raise ValueError(f"frame must be in 0..{self.frame_count - 1}, got {frame}")
+        self._position = frame
+
+
+def _read_polar(path: str) -> tuple[np.ndarray, float, float, float | None]:
+    """``(polar (frames, range, beams), fov_deg, range_min_frac, fps or None)`` of a polar
+    recording; ``SourceError`` saying what is wrong with the file."""
+    what = (f"{path}: a polar sonar recording is an .npz holding 'polar' (frames x range samples x "
+            "beams, numbers) and 'fov_deg', optionally 'range_min_frac' and 'fps'")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if "polar" not in data or "fov_deg" not in data:
+                raise SourceError(f"{what}; it holds {', '.join(data.files) or 'nothing'}")
+            polar = data["polar"]
+            fov_deg = float(data["fov_deg"])
+            range_min_frac = float(data["range_min_frac"]) if "range_min_frac" in data else 0.0
+            fps = float(data["fps"]) if "fps" in data else None
+    except SourceError:
+        raise
+    except (OSError, ValueError, TypeError, EOFError) as exc:  # not an npz, object arrays, a cut file
+        raise SourceError(f"{what}: {type(exc).__name__}: {exc}") from None
+    if polar.ndim == 2:
+        polar = polar[None]
+    if polar.ndim != 3 or polar.shape[0] < 1 or polar.shape[1] < 2 or polar.shape[2] < 2 \
+            or not (np.issubdtype(polar.dtype, np.integer) or np.issubdtype(polar.dtype, np.floating)):
+        raise SourceError(f"{what}; its 'polar' is {polar.dtype} of shape {polar.shape}")
+    if not 0.0 < fov_deg < 180.0 or not 0.0 <= range_min_frac < 1.0 or (fps is not None and not 0.0 < fps <= 1000.0):
+        raise SourceError(f"{path}: fov_deg must lie in (0, 180), range_min_frac in [0, 1) and fps in (0, 1000]; "
+                          f"got {fov_deg}, {range_min_frac} and {fps}")
+    if np.issubdtype(polar.dtype, np.floating) and not np.isfinite(polar).all():
+        raise SourceError(f"{path}: 'polar' holds NaN or infinite values")
+    return polar, fov_deg, range_min_frac, fps
+
+
 class SyntheticSource(FrameSource):
     """The generator's scripted clip, continued forever: a live scene with truth."""
 
@@ -374,6 +456,8 @@ def open_source(spec: SourceSpec, *, loop: bool = True, folder_fps: float = 10.0
         return CaptureSource(spec)
     if spec.kind == "folder":
         return ImageFolderSource(spec, folder_fps, loop)
+    if spec.kind == "polar":
+        return PolarSonarSource(spec, folder_fps, loop)
     if spec.kind == "sim":
         try:
             from cabletrack.app.sim_source import SimSource

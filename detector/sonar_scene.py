@@ -11,17 +11,9 @@ turns it into a gray ``uint8`` image and a :class:`SonarTruth`, deterministicall
 the same spec always gives the same image. The module is pure (numpy and cv2 only,
 no I/O).
 
-Geometry (shared by :func:`fan_mask`, :func:`polar_to_fan` and the renderer)
------------------------------------------------------------------------------
-For an image of ``(rows, cols)`` pixels, pixel ``(row, col)`` has its centre at
-``(row, col)``. The fan's apex sits at ``(rows - 1, (cols - 1) / 2)``, the bottom
-centre pixel; the maximum range is ``R = rows - 0.5`` px (the fan's centre line reaches
-the top edge of the image, so the top row is inside the fan). A pixel's range is its distance from the apex, its bearing
-``atan2(col - apex_col, apex_row - row)`` (0 straight up, positive to the right).
-The fan holds the pixels with ``range_min_frac * R <= range <= R`` and
-``|bearing| <= h``, where the half angle ``h = min(fov_deg / 2, asin(((cols - 1) / 2) / R))``:
-a field of view wider than the image allows (about 39 deg for the 2:3 shapes of
-``SONAR_SHAPES``) is narrowed so that the fan's top corners touch the image sides.
+The fan's geometry is ``fan``'s (apex at the bottom centre, range upwards); a field of
+view wider than the image allows (about 39 deg for the 2:3 shapes of ``SONAR_SHAPES``) is
+narrowed so that the fan's top corners touch the image sides.
 
 Rendering happens in polar space (rows = range samples, nearest first; columns =
 beams, leftmost first), so acoustic shadows fall along the range axis, and the
@@ -56,6 +48,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from .fan import Fan, fan_geometry, fan_mask, fan_pixels, polar_to_fan
 
 __all__ = ["SONAR_BACKGROUNDS", "SONAR_KINDS", "SONAR_NEGATIVES", "SONAR_SHAPES", "SONAR_SPLITS",
            "SonarSpec", "SonarTruth", "fan_mask", "polar_to_fan", "random_sonar_spec",
@@ -229,140 +223,10 @@ class SonarTruth:
     angle_deg: float | None
 
 
-# ----------------------------------------------------------------------- geometry
-
-
-@dataclass(frozen=True)
-class _Fan:
-    rows: int
-    cols: int
-    apex_row: float
-    apex_col: float
-    r_max: float
-    r_min: float
-    half: float          # half angle, rad
-
-
-@functools.lru_cache(maxsize=64)
-def _fan(shape: tuple[int, int], fov_deg: float, range_min_frac: float) -> _Fan:
-    rows, cols = int(shape[0]), int(shape[1])
-    if rows < 2 or cols < 2:
-        raise ValueError(f"shape must be at least (2, 2), not {shape!r}")
-    if not 0.0 < fov_deg < 180.0:
-        raise ValueError(f"fov_deg must lie in (0, 180), not {fov_deg!r}")
-    if not 0.0 <= range_min_frac < 1.0:
-        raise ValueError(f"range_min_frac must lie in [0, 1), not {range_min_frac!r}")
-    r_max = rows - 0.5
-    apex_col = (cols - 1) / 2.0
-    half = min(math.radians(fov_deg) / 2.0, math.asin(min(1.0, apex_col / r_max)))
-    return _Fan(rows, cols, float(rows - 1), apex_col, r_max, range_min_frac * r_max, half)
-
-
-@functools.lru_cache(maxsize=16)
-def _pixel_polar(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Each pixel's range (px) and bearing (rad) from the apex, float32, read-only.
-
-    The one place where the Cartesian fan geometry is computed: ``fan_mask`` and
-    ``polar_to_fan`` both use it.
-    """
-    rows, cols = int(shape[0]), int(shape[1])
-    dr = (rows - 1) - np.arange(rows, dtype=np.float64)[:, None]
-    dc = np.arange(cols, dtype=np.float64)[None, :] - (cols - 1) / 2.0
-    rng = np.hypot(dr, dc).astype(np.float32)
-    bearing = np.arctan2(dc, dr).astype(np.float32)
-    rng.flags.writeable = False
-    bearing.flags.writeable = False
-    return rng, bearing
-
-
-def _mask_of(fan: _Fan) -> np.ndarray:
-    rng, bearing = _pixel_polar((fan.rows, fan.cols))
-    return (rng >= np.float32(fan.r_min)) & (rng <= np.float32(fan.r_max)) & \
-        (np.abs(bearing) <= np.float32(fan.half))
-
-
-def fan_mask(shape: tuple[int, int], fov_deg: float, range_min_frac: float) -> np.ndarray:
-    """Pixels inside the sonar fan.
-
-    Parameters
-    ----------
-    shape : (int, int)
-        ``(rows, cols)`` of the Cartesian image.
-    fov_deg : float
-        Total field of view, deg in (0, 180); narrowed to what fits the image.
-    range_min_frac : float
-        Near-range cut as a fraction of the maximum range, in [0, 1).
-
-    Returns
-    -------
-    ndarray of bool, shape (rows, cols)
-        True where :func:`polar_to_fan` puts data (see the module docstring).
-    """
-    return _mask_of(_fan(tuple(shape), float(fov_deg), float(range_min_frac)))
-
-
-@functools.lru_cache(maxsize=16)
-def _fan_maps(shape: tuple[int, int], fov_deg: float, range_min_frac: float,
-              n_range: int, n_beams: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """cv2.remap maps from the Cartesian image into a polar array, and the fan mask."""
-    fan = _fan(shape, fov_deg, range_min_frac)
-    rng, bearing = _pixel_polar(shape)
-    mask = _mask_of(fan)
-    span = max(fan.r_max - fan.r_min, 1e-9)
-    map_y = ((rng - fan.r_min) * ((n_range - 1) / span)).astype(np.float32)
-    map_x = ((bearing + fan.half) * ((n_beams - 1) / (2.0 * fan.half))).astype(np.float32)
-    map_x[~mask] = -10.0
-    map_y[~mask] = -10.0
-    for a in (map_x, map_y, mask):
-        a.flags.writeable = False
-    return map_x, map_y, mask
-
-
-def polar_to_fan(polar: np.ndarray, fov_deg: float, shape: tuple[int, int],
-                 range_min_frac: float = 0.0) -> np.ndarray:
-    """Map a polar sonar image (range x beam) to the Cartesian fan image.
-
-    Parameters
-    ----------
-    polar : ndarray, shape (n_range_samples, n_beams), float or uint8
-        Row 0 is the nearest range (``range_min_frac * R``), the last row the maximum
-        range ``R``; column 0 the leftmost beam (bearing ``-h``), the last column the
-        rightmost (``+h``); samples are evenly spaced in range and in bearing.
-        At least 2 x 2.
-    fov_deg : float
-        Total field of view, deg; narrowed to what fits the image.
-    shape : (int, int)
-        ``(rows, cols)`` of the output.
-    range_min_frac : float, optional
-        Range of the first polar row as a fraction of the maximum range.
-
-    Returns
-    -------
-    ndarray, shape (rows, cols), dtype of ``polar``
-        Bilinear interpolation (cv2.remap) inside the fan, apex at the bottom centre,
-        maximum range at the top row; exactly 0 outside :func:`fan_mask`.
-    """
-    polar = np.asarray(polar)
-    if polar.ndim != 2 or polar.shape[0] < 2 or polar.shape[1] < 2:
-        raise ValueError(f"polar must be a 2-D array of at least 2 x 2, not {polar.shape}")
-    shape = (int(shape[0]), int(shape[1]))
-    map_x, map_y, mask = _fan_maps(shape, float(fov_deg), float(range_min_frac),
-                                   polar.shape[0], polar.shape[1])
-    src = polar
-    if src.dtype == np.bool_:
-        src = src.astype(np.uint8)
-    elif src.dtype not in (np.uint8, np.uint16, np.int16, np.float32):
-        src = src.astype(np.float32)
-    out = cv2.remap(np.ascontiguousarray(src), map_x, map_y, cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)
-    out[~mask] = 0
-    return out.astype(polar.dtype, copy=False)
-
-
 @functools.lru_cache(maxsize=16)
 def _polar_grid(shape: tuple[int, int], fov_deg: float, range_min_frac: float):
     """The renderer's polar grid: sizes, sample ranges/bearings and Cartesian positions."""
-    fan = _fan(shape, fov_deg, range_min_frac)
+    fan = fan_geometry(shape, fov_deg, range_min_frac)
     n_range = fan.rows
     n_beams = max(32, int(math.ceil(2.0 * fan.half * fan.r_max)) + 1)
     r = np.linspace(fan.r_min, fan.r_max, n_range, dtype=np.float32)[:, None]
@@ -380,7 +244,7 @@ def _to_polar(img: np.ndarray, grid) -> np.ndarray:
     return cv2.remap(img, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
-def _inside_each(fan: _Fan, pts: np.ndarray, margin: float) -> np.ndarray:
+def _inside_each(fan: Fan, pts: np.ndarray, margin: float) -> np.ndarray:
     """Per (row, col) point of ``pts`` (n, 2): inside the fan shrunk by ``margin`` px."""
     dr = fan.apex_row - pts[:, 0]
     dc = pts[:, 1] - fan.apex_col
@@ -391,7 +255,7 @@ def _inside_each(fan: _Fan, pts: np.ndarray, margin: float) -> np.ndarray:
     return ok
 
 
-def _inside(fan: _Fan, pts: np.ndarray, margin: float) -> bool:
+def _inside(fan: Fan, pts: np.ndarray, margin: float) -> bool:
     """All (row, col) points of ``pts`` (n, 2) inside the fan shrunk by ``margin`` px."""
     return bool(np.all(_inside_each(fan, np.asarray(pts, float), margin)))
 
@@ -444,7 +308,7 @@ def _pts(xy_rc: np.ndarray) -> np.ndarray:
     return np.round(xy_rc[:, ::-1] * _SCALE).astype(np.int32)
 
 
-def _draw_target(spec: SonarSpec, rng: np.random.Generator, fan: _Fan) -> np.ndarray:
+def _draw_target(spec: SonarSpec, rng: np.random.Generator, fan: Fan) -> np.ndarray:
     """Cartesian float32 amplitude of the target or wall (relative return, 0 elsewhere)."""
     rows, cols = spec.shape
     canvas = np.zeros((rows, cols), np.float32)
@@ -596,7 +460,7 @@ def render_sonar(spec: SonarSpec) -> tuple[np.ndarray, SonarTruth]:
     rows, cols = shape
     grid = _polar_grid(shape, float(spec.fov_deg), float(spec.range_min_frac))
     fan, n_range, n_beams, r, b, _, _ = grid
-    mask = _mask_of(fan)
+    mask = fan_pixels(fan)
     rng = np.random.default_rng([_RENDER_STREAM, int(spec.seed) & 0xFFFFFFFF])
     px_scale = cols / _REF_COLS
 
@@ -671,14 +535,14 @@ def render_sonar(spec: SonarSpec) -> tuple[np.ndarray, SonarTruth]:
 # ---------------------------------------------------------------------- sampling
 
 
-def _fan_point(rng: np.random.Generator, fan: _Fan, range_frac: tuple[float, float]) -> tuple[float, float]:
+def _fan_point(rng: np.random.Generator, fan: Fan, range_frac: tuple[float, float]) -> tuple[float, float]:
     """A random (row, col) inside the fan, between these fractions of its range span."""
     rr = fan.r_min + (fan.r_max - fan.r_min) * rng.uniform(*range_frac)
     bb = fan.half * rng.uniform(-0.85, 0.85)
     return float(fan.apex_row - rr * math.cos(bb)), float(fan.apex_col + rr * math.sin(bb))
 
 
-def _random_debris(rng: np.random.Generator, fan: _Fan, s: float) -> tuple[tuple[float, ...], ...]:
+def _random_debris(rng: np.random.Generator, fan: Fan, s: float) -> tuple[tuple[float, ...], ...]:
     """``SonarSpec.debris`` for one frame: in 60 % of frames 1-4 stones or lumps anywhere,
     in 35 % 1-2 short straight fixtures towards the far range (``s``: px scale of the frame)."""
     items: list[tuple[float, ...]] = []
@@ -695,7 +559,7 @@ def _random_debris(rng: np.random.Generator, fan: _Fan, s: float) -> tuple[tuple
     return tuple(items)
 
 
-def _random_chord(rng: np.random.Generator, fan: _Fan, margin: float, frac: tuple[float, float],
+def _random_chord(rng: np.random.Generator, fan: Fan, margin: float, frac: tuple[float, float],
                   min_len: float):
     """A random straight segment inside the fan (shrunk by ``margin``), any orientation.
 
@@ -764,7 +628,7 @@ def random_sonar_spec(rng: np.random.Generator, shape: tuple[int, int], kind: st
     max_fov = 2.0 * math.degrees(math.asin(min(1.0, ((shape[1] - 1) / 2.0) / (shape[0] - 1))))
     fov = float(rng.uniform(min(26.0, max_fov), min(130.0, max_fov)))
     rmin = float(rng.uniform(0.05, 0.15))
-    fan = _fan(shape, fov, rmin)
+    fan = fan_geometry(shape, fov, rmin)
     gain = float(rng.uniform(30.0, 70.0))
     common = dict(
         shape=shape, fov_deg=fov, range_min_frac=rmin, kind=kind, background=background,
