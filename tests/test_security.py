@@ -491,7 +491,9 @@ def test_off_loopback_the_panel_refuses_and_changes_need_the_generated_token(sta
     # 0.0.0.0 is off loopback yet reachable through 127.0.0.1, so the test can talk to it
     server = start_server("--host", "0.0.0.0", "--source", SAMPLE_CLIP)
     assert server.client.get("/api/ui").json()["viser_url"] is None
-    ports = listening(server)
+    # Rerun's gRPC server binds in its own native thread, which can come after the API answers.
+    ports = server.wait_for(lambda: (p := listening(server)).get(server.grpc_port) and p,
+                            what="Rerun's gRPC port listening")
     assert server.viser_port not in ports, ports  # viser has no authentication: not started
     assert ports.get(server.port) == "0.0.0.0" and ports.get(server.grpc_port) == "0.0.0.0", ports
     log = server.log()
