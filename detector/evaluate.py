@@ -67,7 +67,7 @@ from .scoring import (HIT_TOLERANCE_FRACTION, NEGATIVE, NEGATIVES_SOURCE, POSITI
                       TILT_OUT, EvaluationReport, FieldReport, FrameOutcome, LineMethod, MethodReport,
                       Scores, controller_polarity, field_method_report, frame_kind, score_field_frame,
                       score_frame, summarise)
-from .sonar_eval import SONAR_CASES, format_sonar_table, run_sonar_evaluation, sonar_methods
+from .sonar_eval import SONAR_CASES, format_sonar_table, run_sonar_evaluation
 from .stats import CONFIDENCE, binomial_cdf, clopper_pearson_upper
 from .tracking_eval import (DEFAULT_FPS, TARGET_PAIRS, TARGET_REACQUIRE_SLACK_FRAMES,
                             TARGET_TRACKING_RATIO, TrackingMethod, TrackingReport, TrackingScores,
@@ -225,8 +225,9 @@ QUICK_FIELD_CASES, QUICK_FIELD_NEGATIVES = 72, 24
 
 def field_methods(candidates: dict[str, dict[str, Any]] | None = None,
                   baseline: bool = True) -> dict[str, LineMethod]:
-    """The field run's rows: the default preset, each candidate (the default preset with
-    those overrides, by name) and the OpenCV baseline searching every orientation."""
+    """The rows of a field (or ``--sonar``) run: the default preset, each candidate (the
+    default preset with those overrides, by name) and, with ``baseline``, the OpenCV baseline
+    searching every orientation."""
     methods: dict[str, LineMethod] = {"default": Detector(DetectorParams.default())}
     for name, overrides in (candidates or {}).items():
         methods[name] = Detector(DetectorParams.default(**overrides))
@@ -350,7 +351,8 @@ def main(argv: list[str] | None = None) -> int:
             candidates = dict(_parse_candidate(text) for text in args.candidate)
         except ValueError as error:
             parser.error(str(error))
-        sonar = run_sonar_evaluation(split=args.split, n=args.n or SONAR_CASES, methods=sonar_methods(candidates))
+        sonar = run_sonar_evaluation(split=args.split, n=args.n or SONAR_CASES,
+                                     methods=field_methods(candidates, baseline=False))
         print(json.dumps(sonar.to_dict(), indent=2) if args.json else format_sonar_table(sonar))
         return 0
     if args.field:

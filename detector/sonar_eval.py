@@ -184,15 +184,6 @@ class SonarReport:
         return {"split": self.split, "n": self.n, "methods": [m.to_dict() for m in self.methods]}
 
 
-def sonar_methods(candidates: dict[str, dict[str, Any]] | None = None) -> dict[str, LineMethod]:
-    """The sonar run's rows: the default preset (run at bright polarity) and each candidate
-    (the default preset with those overrides, by name)."""
-    methods: dict[str, LineMethod] = {"default": Detector(DetectorParams.default())}
-    for name, overrides in (candidates or {}).items():
-        methods[name] = Detector(DetectorParams.default(**overrides))
-    return methods
-
-
 def run_sonar_evaluation(split: str = "report", n: int = SONAR_CASES,
                          methods: dict[str, LineMethod] | None = None) -> SonarReport:
     """Score every method on the same generated sonar frames (``sonar_scene.sonar_specs``),
@@ -205,13 +196,14 @@ def run_sonar_evaluation(split: str = "report", n: int = SONAR_CASES,
     n : int
         Frames, cycling through every (resolution, kind or negative, background).
     methods : dict or None
-        The rows, by name; None means ``sonar_methods()``.
+        The rows, by name; None means the default preset alone (``evaluate --sonar`` adds
+        its candidates, as ``evaluate.field_methods`` makes them).
 
     Returns
     -------
     SonarReport
     """
-    methods = sonar_methods() if methods is None else methods
+    methods = {"default": Detector(DetectorParams.default())} if methods is None else methods
     outcomes: dict[str, list[SonarOutcome]] = {name: [] for name in methods}
     for spec in sonar_specs(n, split):
         gray, truth = render_sonar(spec)
