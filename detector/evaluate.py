@@ -67,7 +67,8 @@ from .scoring import (HIT_TOLERANCE_FRACTION, NEGATIVE, NEGATIVES_SOURCE, POSITI
                       TILT_OUT, EvaluationReport, FieldReport, FrameOutcome, LineMethod, MethodReport,
                       Scores, controller_polarity, field_method_report, frame_kind, score_field_frame,
                       score_frame, summarise)
-from .sonar_eval import SONAR_CASES, format_sonar_table, run_sonar_evaluation
+from .lsd_baseline import LSDBaseline
+from .sonar_eval import SONAR_BASELINE, SONAR_CASES, format_sonar_table, run_sonar_evaluation
 from .stats import CONFIDENCE, binomial_cdf, clopper_pearson_upper
 from .tracking_eval import (DEFAULT_FPS, TARGET_PAIRS, TARGET_REACQUIRE_SLACK_FRAMES,
                             TARGET_TRACKING_RATIO, TrackingMethod, TrackingReport, TrackingScores,
@@ -278,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     """``cabletrack evaluate [--n N] [--negatives N] [--seed S] [--no-clips] [--ablation]
     [--json]``, ``evaluate --field [--split tuning|report] [--quick] [--n N] [--negatives N]
     [--resolutions NAME...] [--candidate NAME:PARAM=VALUE,...]... [--no-baseline] [--json]``
-    or ``evaluate --sonar [--split tuning|report] [--n N] [--candidate ...]... [--json]``
+    or ``evaluate --sonar [--split tuning|report] [--n N] [--candidate ...]... [--no-baseline] [--json]``
     or ``evaluate --tracking [--streams NAME...] [--frames N] [--seed S] [--no-clips]
     [--no-generated] [--json]``."""
     parser = argparse.ArgumentParser(prog="cabletrack evaluate",
@@ -310,7 +311,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--candidate", action="append", default=[], metavar="NAME:PARAM=VALUE,...",
                         help="with --field or --sonar: an extra row, the default preset with these "
                              "overrides (repeatable), e.g. w80:width_max_px=80,background_window_px=241")
-    parser.add_argument("--no-baseline", action="store_true", help="with --field: no OpenCV row")
+    parser.add_argument("--no-baseline", action="store_true",
+                        help="with --field: no OpenCV row; with --sonar: no LSD row")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the scene set and the extra negatives; with --tracking "
                              "the layout seed of the generated streams (0)")
@@ -351,8 +353,10 @@ def main(argv: list[str] | None = None) -> int:
             candidates = dict(_parse_candidate(text) for text in args.candidate)
         except ValueError as error:
             parser.error(str(error))
-        sonar = run_sonar_evaluation(split=args.split, n=args.n or SONAR_CASES,
-                                     methods=field_methods(candidates, baseline=False))
+        methods = field_methods(candidates, baseline=False)
+        if not args.no_baseline:
+            methods[SONAR_BASELINE] = LSDBaseline()
+        sonar = run_sonar_evaluation(split=args.split, n=args.n or SONAR_CASES, methods=methods)
         print(json.dumps(sonar.to_dict(), indent=2) if args.json else format_sonar_table(sonar))
         return 0
     if args.field:

@@ -9,10 +9,14 @@ are counted apart, since a wall is a real line that the product should not steer
 
 The same rule scores the real frames (``tests/test_real_sonar.py``, with the dataset's masks)
 and the generated ones (``sonar_scene``), whose seeds are split into tuning and report sets.
+Each method is also timed on every frame, with OpenCV on one thread, so the table's ms/frame
+and the speed ratio against the named baseline (``SONAR_BASELINE``, the LSD script of
+``lsd_baseline``) come from the same run.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -20,6 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .baseline import single_threaded_opencv
 from .detect import Detector
 from .params import DetectorParams
 from .scoring import LineMethod
@@ -37,6 +42,7 @@ SONAR_POLARITY = "bright"  # an acoustic return is brighter than the seabed
 #: Frames of a default run: 4 kinds and 2 negatives, by 3 backgrounds, by 3 resolutions, 5 times.
 SONAR_CASES = 270
 SONAR_CONDITIONS = ("kind", "background", "resolution")
+SONAR_BASELINE = "lsd"  # the row named for lsd_baseline.LSDBaseline, the typical script
 
 
 def mask_coverage(ends_px: tuple[tuple[float, float], tuple[float, float]] | None, mask: np.ndarray,
@@ -84,6 +90,8 @@ class SonarOutcome:
         ``mask_coverage`` of the reported segment on the target (0 without a target).
     on_wall : float
         ``mask_coverage`` of the reported segment on the wall (0 without a wall).
+    ms : float
+        Wall time of the method on the frame, ms.
     """
 
     groups: dict[str, str]
@@ -91,6 +99,7 @@ class SonarOutcome:
     reliable: bool
     coverage: float
     on_wall: float
+    ms: float = float("nan")
 
     @property
     def hit(self) -> bool:
@@ -101,12 +110,14 @@ def score_sonar_frame(method: LineMethod, gray: np.ndarray, target_mask: np.ndar
                       groups: dict[str, str]) -> SonarOutcome:
     """Run ``method`` on one frame at bright polarity and score it against the masks
     (``(rows, cols)`` bool each; all False where the frame has none)."""
+    start = time.perf_counter()
     d = method.detect(gray, polarity=SONAR_POLARITY)
+    ms = (time.perf_counter() - start) * 1e3
     tolerance_px = SONAR_TOLERANCE_FRACTION * gray.shape[1]
     ends = getattr(d, "ends_px", None) if d.found else None
     return SonarOutcome(groups, bool(target_mask.any()), bool(d.reliable),
                         mask_coverage(ends, target_mask, tolerance_px),
-                        mask_coverage(ends, wall_mask, tolerance_px))
+                        mask_coverage(ends, wall_mask, tolerance_px), ms)
 
 
 @dataclass(frozen=True)
@@ -142,6 +153,8 @@ class SonarMethodReport:
         Reliable lines over the frames with neither target nor wall.
     wall_reliable : SonarRate
         Reliable lines over the wall frames (a figure, not a pass/fail).
+    ms_median : float
+        Median wall time per frame, ms (one core: OpenCV runs single-threaded).
     """
 
     name: str
@@ -149,9 +162,10 @@ class SonarMethodReport:
     hit_by: dict[str, dict[str, SonarRate]]
     false_reliable: SonarRate
     wall_reliable: SonarRate
+    ms_median: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "hit": self.hit.to_dict(),
+        return {"name": self.name, "ms_median": self.ms_median, "hit": self.hit.to_dict(),
                 "hit_by": {c: {v: r.to_dict() for v, r in by.items()} for c, by in self.hit_by.items()},
                 "false_reliable": self.false_reliable.to_dict(), "wall_reliable": self.wall_reliable.to_dict()}
 
@@ -168,7 +182,8 @@ def sonar_method_report(name: str, outcomes: Sequence[SonarOutcome]) -> SonarMet
                                           sum(o.groups[condition] == v for o in positives)) for v in values}
     return SonarMethodReport(name, SonarRate(sum(o.hit for o in positives), len(positives)), hit_by,
                              SonarRate(sum(o.reliable for o in plain), len(plain)),
-                             SonarRate(sum(o.reliable for o in walls), len(walls)))
+                             SonarRate(sum(o.reliable for o in walls), len(walls)),
+                             float(np.median([o.ms for o in outcomes])) if outcomes else float("nan"))
 
 
 @dataclass(frozen=True)
@@ -205,11 +220,15 @@ def run_sonar_evaluation(split: str = "report", n: int = SONAR_CASES,
     """
     methods = {"default": Detector(DetectorParams.default())} if methods is None else methods
     outcomes: dict[str, list[SonarOutcome]] = {name: [] for name in methods}
-    for spec in sonar_specs(n, split):
-        gray, truth = render_sonar(spec)
-        groups = {"kind": truth.kind, "background": truth.background, "resolution": truth.resolution}
-        for name, method in methods.items():
-            outcomes[name].append(score_sonar_frame(method, gray, truth.target_mask, truth.wall_mask, groups))
+    with single_threaded_opencv():
+        for method in methods.values():
+            if isinstance(method, Detector):
+                method.warmup()
+        for spec in sonar_specs(n, split):
+            gray, truth = render_sonar(spec)
+            groups = {"kind": truth.kind, "background": truth.background, "resolution": truth.resolution}
+            for name, method in methods.items():
+                outcomes[name].append(score_sonar_frame(method, gray, truth.target_mask, truth.wall_mask, groups))
     return SonarReport(split, n, [sonar_method_report(name, o) for name, o in outcomes.items()], outcomes)
 
 
@@ -220,10 +239,14 @@ def format_sonar_table(report: SonarReport) -> str:
         return f"{r.rate:.3f} {f'{r.k}/{r.n}':>7}"
 
     lines = [f"sonar set, {report.split} seeds, {report.n} frames (negatives: {', '.join(SONAR_NEGATIVES)})",
-             f"{'method':12} {'hit':>13} {'false rel':>13} {'95% ub':>7} {'walls rel':>13}"]
+             f"{'method':12} {'hit':>13} {'false rel':>13} {'95% ub':>7} {'walls rel':>13} {'ms/frame':>9}"]
     for m in report.methods:
         lines.append(f"{m.name:12} {cell(m.hit):>13} {cell(m.false_reliable):>13} "
-                     f"{m.false_reliable.upper_95:7.3f} {cell(m.wall_reliable):>13}")
+                     f"{m.false_reliable.upper_95:7.3f} {cell(m.wall_reliable):>13} {m.ms_median:9.2f}")
+    baseline = next((m for m in report.methods if m.name == SONAR_BASELINE), None)
+    if baseline is not None:
+        lines += [f"{m.name} is {baseline.ms_median / m.ms_median:.1f}x as fast as {SONAR_BASELINE} (median "
+                  "ms/frame, one core, this run)" for m in report.methods if m is not baseline and m.ms_median > 0]
     for condition in SONAR_CONDITIONS:
         values = list(report.methods[0].hit_by[condition]) if report.methods else []
         lines += ["", f"{'hit by ' + condition:17} " + " ".join(f"{v:>10}" for v in values)]

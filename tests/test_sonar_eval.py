@@ -6,9 +6,11 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from cabletrack.detector.evaluate import main as evaluate_main
+from cabletrack.detector.lsd_baseline import LSDBaseline
 from cabletrack.detector.sonar_eval import (SONAR_CONDITIONS, mask_coverage, score_sonar_frame,
                                             sonar_method_report)
 from cabletrack.detector.sonar_scene import render_sonar, sonar_specs
@@ -74,10 +76,27 @@ def test_evaluate_sonar_reports_by_condition_on_the_asked_split(capsys):
                           "--candidate", "narrow:width_max_px=30,background_window_px=61"]) == 0
     tuning = json.loads(capsys.readouterr().out)
     assert tuning["split"] == "tuning" and tuning["n"] == 18
-    assert [m["name"] for m in tuning["methods"]] == ["default", "narrow"]
+    assert [m["name"] for m in tuning["methods"]] == ["default", "narrow", "lsd"]
+    assert all(m["ms_median"] > 0 for m in tuning["methods"])
     default = tuning["methods"][0]
     assert default["hit"]["n"] == 12 and default["false_reliable"]["n"] == 3 and default["wall_reliable"]["n"] == 3
     assert set(default["hit_by"]["resolution"]) == {"320x480", "480x720", "640x960"}
     assert evaluate_main(["--sonar", "--n", "18"]) == 0
     text = capsys.readouterr().out
     assert text.startswith("sonar set, report seeds, 18 frames") and "hit by kind" in text
+    assert "default is " in text and "x as fast as lsd" in text
+    assert evaluate_main(["--sonar", "--n", "6", "--no-baseline", "--json"]) == 0
+    assert [m["name"] for m in json.loads(capsys.readouterr().out)["methods"]] == ["default"]
+
+
+def test_the_lsd_baseline_reports_a_straight_bright_band_with_its_angle_and_ends():
+    gray = np.full((480, 320), 30, np.uint8)
+    cv2.line(gray, (60, 400), (260, 80), 220, 6)          # lower end to the left: negative angle
+    d = LSDBaseline().detect(gray)
+    assert d.found and d.reliable
+    expected = np.degrees(np.arctan2(60 - 260, 400 - 80))
+    assert abs(d.angle_deg - expected) < 2.0
+    (r0, c0), (r1, c1) = sorted(d.ends_px)
+    assert abs(r0 - 80) < 8 and abs(c0 - 260) < 8 and abs(r1 - 400) < 8 and abs(c1 - 60) < 8
+    blank = LSDBaseline().detect(np.full((480, 320), 30, np.uint8))
+    assert not blank.found and not blank.reliable and blank.ends_px is None
