@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from . import axis, downscale, features, hough, letterbox, linespace
+from . import axis, downscale, features, hough, letterbox, linespace, sonar
 from .clock import CLOCK_GETTIME, CLOCK_ID, monotonic_ns
 from .params import DetectorParams
 
@@ -935,6 +935,8 @@ class Detector:
             geometry = self._geometry_for(params, gray.shape, picture)
         scale = geometry.scale
         frame = downscale.processing_frame(letterbox.picture(gray, picture), scale.processing_shape)
+        if params.sonar_normalise:
+            frame = sonar.range_normalised(frame)
         kernel_start = time.perf_counter()
         # Each pass gathers its votes into the heatmap in its kernel; a pass that does not
         # run leaves its angles at 0.

@@ -78,6 +78,10 @@ class DetectorParams:
     row_step: int = field(default=1, metadata=_doc(
         "Process one row in row_step (and one column in row_step for steep angles)",
         min=1, max=256))
+    sonar_normalise: bool = field(default=False, metadata=_doc(
+        "Sonar fans: detect on each pixel's stand-out from its surroundings (log intensity, "
+        "despeckled, minus a local background inside the fan, in units of the frame's noise; "
+        "the black outside made flat), not on its gray level (detector/sonar.py)"))
     processing_width_px: int | None = field(default=640, metadata=_doc(
         "Frames wider than this are averaged down to this width before detection, and every "
         "px size above and the intercept bin are px of that frame (None = native)",
