@@ -9,7 +9,7 @@ const DEBOUNCE_MS = 200;
 // Folders as in the viser panel; a field not listed here still gets a control under "Other".
 const GROUPS = [
   ["Frame", ["processing_width_px"]],
-  ["Features", ["polarity", "threshold_mode", "threshold_rows", "background_window_px", "contrast_min_gray",
+  ["Features", ["polarity", "sonar_normalise", "threshold_mode", "threshold_rows", "background_window_px", "contrast_min_gray",
     "contrast_noise_k", "width_min_px", "width_max_px", "gap_max_px", "bars_only", "wide_targets", "contrast_retry",
     "drop_edge_runs",
     "noisy_row_max_points", "row_step"]],

@@ -54,7 +54,7 @@ if TYPE_CHECKING:
 log = logging.getLogger("cabletrack.viser")
 
 FOLDERS: dict[str, tuple[str, ...]] = {
-    "Features": ("polarity", "threshold_mode", "threshold_rows", "background_window_px", "contrast_min_gray",
+    "Features": ("polarity", "sonar_normalise", "threshold_mode", "threshold_rows", "background_window_px", "contrast_min_gray",
                  "contrast_noise_k", "width_min_px", "width_max_px", "gap_max_px", "bars_only", "wide_targets", "contrast_retry",
                  "drop_edge_runs",
                  "noisy_row_max_points", "row_step", "processing_width_px"),
