@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 
 from cabletrack.app.samples import SampleClips
+from cabletrack.detector.fan import fan_shape, polar_to_fan
 
 SourceKind = Literal["sample", "file", "camera", "stream", "folder", "polar", "synthetic", "sim"]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -318,29 +319,47 @@ class CaptureSource(FrameSource):
         self._cap.release()
 
 
-class ImageFolderSource(FrameSource):
-    kind = "folder"
+class _IndexedSource(FrameSource):
+    """``frame_count`` frames read by index: seekable, and looping when ``loop``."""
+
     seekable = True
 
-    def __init__(self, spec: SourceSpec, fps: float, loop: bool):
+    def __init__(self, spec: SourceSpec, fps: float, loop: bool, frame_count: int):
         super().__init__(spec)
-        self.fps = fps
-        self.loop = loop
+        self.fps, self.loop, self.frame_count = fps, loop, frame_count
+        self._position = 0
+
+    def _next_position(self) -> int | None:
+        """The index to read next, moving past it; None at the end when not looping."""
+        if self._position >= self.frame_count:
+            if not self.loop:
+                return None
+            self._position = 0
+        position = self._position
+        self._position += 1
+        return position
+
+    def seek(self, frame: int) -> None:
+        if not 0 <= frame < self.frame_count:
+            raise ValueError(f"frame must be in 0..{self.frame_count - 1}, got {frame}")
+        self._position = frame
+
+
+class ImageFolderSource(_IndexedSource):
+    kind = "folder"
+
+    def __init__(self, spec: SourceSpec, fps: float, loop: bool):
         self._paths = sorted(p for p in Path(spec.target).iterdir()
                              if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
         if not self._paths:
             raise SourceError(f"{spec.target} holds no {'/'.join(IMAGE_SUFFIXES)} images")
-        self.frame_count = len(self._paths)
-        self._position = 0
+        super().__init__(spec, fps, loop, len(self._paths))
 
     def read(self) -> SourceFrame | None:
-        if self._position >= len(self._paths):
-            if not self.loop:
-                return None
-            self._position = 0
-        path = self._paths[self._position]
-        position = self._position
-        self._position += 1
+        position = self._next_position()
+        if position is None:
+            return None
+        path = self._paths[position]
         image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if image is None:
             if not Path(self.spec.target).is_dir():
@@ -348,13 +367,8 @@ class ImageFolderSource(FrameSource):
             raise FrameUnreadable(f"{path} is not a readable image; skipped")
         return SourceFrame(image, position, position / self.fps)
 
-    def seek(self, frame: int) -> None:
-        if not 0 <= frame < len(self._paths):
-            raise ValueError(f"frame must be in 0..{len(self._paths) - 1}, got {frame}")
-        self._position = frame
 
-
-class PolarSonarSource(FrameSource):
+class PolarSonarSource(_IndexedSource):
     """A polar sonar recording, each frame drawn as its Cartesian fan (``detector.fan``).
 
     The ``.npz`` file holds ``polar``, shape ``(frames, range samples, beams)`` (or one frame,
@@ -367,37 +381,22 @@ class PolarSonarSource(FrameSource):
     """
 
     kind = "polar"
-    seekable = True
 
     def __init__(self, spec: SourceSpec, fps: float, loop: bool):
-        from cabletrack.detector.fan import fan_shape
-        super().__init__(spec)
-        self.loop = loop
         polar, self.fov_deg, self.range_min_frac, file_fps = _read_polar(spec.target)
-        self.fps = file_fps or fps
         if polar.dtype != np.uint8:
             top = float(np.percentile(polar, POLAR_SCALE_PERCENTILE)) or 1.0
             polar = np.clip(polar.astype(np.float32) * np.float32(255.0 / top), 0, 255).astype(np.uint8)
         self._polar = polar
         self.shape = fan_shape(polar.shape[1], self.fov_deg)
-        self.frame_count = polar.shape[0]
-        self._position = 0
+        super().__init__(spec, file_fps or fps, loop, polar.shape[0])
 
     def read(self) -> SourceFrame | None:
-        from cabletrack.detector.fan import polar_to_fan
-        if self._position >= self.frame_count:
-            if not self.loop:
-                return None
-            self._position = 0
-        position = self._position
-        self._position += 1
+        position = self._next_position()
+        if position is None:
+            return None
         image = polar_to_fan(self._polar[position], self.fov_deg, self.shape, self.range_min_frac)
         return SourceFrame(image, position, position / self.fps)
-
-    def seek(self, frame: int) -> None:
-        if not 0 <= frame < self.frame_count:
-            raise ValueError(f"frame must be in 0..{self.frame_count - 1}, got {frame}")
-        self._position = frame
 
 
 def _read_polar(path: str) -> tuple[np.ndarray, float, float, float | None]:
@@ -413,8 +412,6 @@ def _read_polar(path: str) -> tuple[np.ndarray, float, float, float | None]:
             fov_deg = float(data["fov_deg"])
             range_min_frac = float(data["range_min_frac"]) if "range_min_frac" in data else 0.0
             fps = float(data["fps"]) if "fps" in data else None
-    except SourceError:
-        raise
     except (OSError, ValueError, TypeError, EOFError) as exc:  # not an npz, object arrays, a cut file
         raise SourceError(f"{what}: {type(exc).__name__}: {exc}") from None
     if polar.ndim == 2:

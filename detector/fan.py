@@ -162,6 +162,5 @@ def fan_shape(n_range: int, fov_deg: float) -> tuple[int, int]:
     if n_range < 2 or not 0.0 < fov_deg < 180.0:
         raise ValueError(f"need at least 2 range samples and a field of view in (0, 180) deg, "
                          f"got {n_range} and {fov_deg!r}")
-    half = math.radians(fov_deg) / 2.0
-    widest = (n_range - 0.5) * (math.sin(half) if half <= math.pi / 2 else 1.0)
+    widest = (n_range - 0.5) * math.sin(math.radians(fov_deg) / 2.0)  # at the far range's corners
     return int(n_range), 2 * int(math.ceil(widest + 1e-6)) + 1

@@ -11,7 +11,6 @@ signs.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import cv2
@@ -29,18 +28,12 @@ class SegmentLineResult:
         Angle from vertical in (-90, 90], degrees; positive when the lower end lies further right.
     ends_px : ((row, col), (row, col)) or None
         The line's extent: its segments' end points projected onto it, px.
-    votes : int
-        Total length of the line's segments, px (rounded).
-    timings_ms : dict
-        ``lsd``, ``cluster`` and ``total``, ms.
     """
 
     found: bool
     reliable: bool
     angle_deg: float | None
     ends_px: tuple[tuple[float, float], tuple[float, float]] | None
-    votes: int
-    timings_ms: dict[str, float]
 
 
 class LSDBaseline:
@@ -68,30 +61,22 @@ class LSDBaseline:
 
     def detect(self, gray: np.ndarray, polarity: str | None = None) -> SegmentLineResult:
         """The longest cluster of LSD segments in ``gray`` (``(rows, cols)`` uint8)."""
-        start = time.perf_counter()
         rows, cols = gray.shape
         found = self._lsd.detect(gray)[0]
-        lsd_done = time.perf_counter()
         segments = np.zeros((0, 4)) if found is None else found.reshape(-1, 4).astype(np.float64)
         lengths = np.hypot(segments[:, 2] - segments[:, 0], segments[:, 3] - segments[:, 1])
         keep = lengths >= self.min_length_frac * cols
         segments, lengths = segments[keep], lengths[keep]
         best = _longest_line(segments, lengths, math.radians(self.angle_tol_deg), self.offset_tol_frac * cols)
-        timings = {"lsd": (lsd_done - start) * 1e3}
         if best is None:
-            timings["cluster"] = (time.perf_counter() - lsd_done) * 1e3
-            timings["total"] = (time.perf_counter() - start) * 1e3
-            return SegmentLineResult(False, False, None, None, 0, timings)
+            return SegmentLineResult(False, False, None, None)
         direction, ends, total = best
         # project's convention: angle from vertical, with rows pointing down
         drow, dcol = direction[1], direction[0]
         if drow < 0 or (drow == 0 and dcol < 0):
             drow, dcol = -drow, -dcol
         angle = math.degrees(math.atan2(dcol, drow))  # in (-90, 90]: drow >= 0, and dcol > 0 where it is 0
-        timings["cluster"] = (time.perf_counter() - lsd_done) * 1e3
-        timings["total"] = (time.perf_counter() - start) * 1e3
-        return SegmentLineResult(True, total >= self.reliable_length_frac * rows, angle, ends, int(round(total)),
-                                 timings)
+        return SegmentLineResult(True, total >= self.reliable_length_frac * rows, angle, ends)
 
 
 def _longest_line(segments: np.ndarray, lengths: np.ndarray, angle_tol_rad: float, offset_tol_px: float):

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -45,6 +45,13 @@ SONAR_CONDITIONS = ("kind", "background", "resolution")
 SONAR_BASELINE = "lsd"  # the row named for lsd_baseline.LSDBaseline, the typical script
 
 
+def near_mask(mask: np.ndarray, tolerance_px: float) -> np.ndarray:
+    """The pixels within ``tolerance_px`` of ``mask`` (``(rows, cols)`` bool), as uint8 0/1."""
+    radius = max(int(round(tolerance_px)), 0)
+    return cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))) if radius else mask.astype(np.uint8)
+
+
 def mask_coverage(ends_px: tuple[tuple[float, float], tuple[float, float]] | None, mask: np.ndarray,
                   tolerance_px: float) -> float:
     """Fraction of a segment's length that lies on ``mask``, within ``tolerance_px``.
@@ -63,15 +70,18 @@ def mask_coverage(ends_px: tuple[tuple[float, float], tuple[float, float]] | Non
     float
         In [0, 1]; 0 for no segment or an empty mask.
     """
-    if ends_px is None or not mask.any():
+    return near_coverage(ends_px, near_mask(mask, tolerance_px))
+
+
+def near_coverage(ends_px: tuple[tuple[float, float], tuple[float, float]] | None, near: np.ndarray) -> float:
+    """``mask_coverage`` with the mask already widened by its tolerance (``near_mask``), so
+    that every method is scored on a frame's mask for the cost of one dilation."""
+    if ends_px is None or not near.any():
         return 0.0
-    radius = max(int(round(tolerance_px)), 0)
-    near = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(
-        cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))) if radius else mask.astype(np.uint8)
     (r0, c0), (r1, c1) = ends_px
     t = np.linspace(0.0, 1.0, COVERAGE_SAMPLES)
-    rows = np.clip(np.round(r0 + (r1 - r0) * t).astype(int), 0, mask.shape[0] - 1)
-    cols = np.clip(np.round(c0 + (c1 - c0) * t).astype(int), 0, mask.shape[1] - 1)
+    rows = np.clip(np.round(r0 + (r1 - r0) * t).astype(int), 0, near.shape[0] - 1)
+    cols = np.clip(np.round(c0 + (c1 - c0) * t).astype(int), 0, near.shape[1] - 1)
     return float(near[rows, cols].mean())
 
 
@@ -88,8 +98,6 @@ class SonarOutcome:
         The method reported a reliable line.
     coverage : float
         ``mask_coverage`` of the reported segment on the target (0 without a target).
-    on_wall : float
-        ``mask_coverage`` of the reported segment on the wall (0 without a wall).
     ms : float
         Wall time of the method on the frame, ms.
     """
@@ -98,26 +106,27 @@ class SonarOutcome:
     has_target: bool
     reliable: bool
     coverage: float
-    on_wall: float
-    ms: float = float("nan")
+    ms: float
 
     @property
     def hit(self) -> bool:
         return self.has_target and self.reliable and self.coverage > SONAR_HIT_COVERAGE
 
 
-def score_sonar_frame(method: LineMethod, gray: np.ndarray, target_mask: np.ndarray, wall_mask: np.ndarray,
+def target_near(gray: np.ndarray, target_mask: np.ndarray) -> np.ndarray:
+    """A frame's target mask widened by the scoring tolerance (``near_mask``), once for every method."""
+    return near_mask(target_mask, SONAR_TOLERANCE_FRACTION * gray.shape[1])
+
+
+def score_sonar_frame(method: LineMethod, gray: np.ndarray, near_target: np.ndarray,
                       groups: dict[str, str]) -> SonarOutcome:
-    """Run ``method`` on one frame at bright polarity and score it against the masks
-    (``(rows, cols)`` bool each; all False where the frame has none)."""
+    """Run ``method`` on one frame at bright polarity and score it against ``near_target``
+    (``target_near`` of the frame; all 0 where it has no target)."""
     start = time.perf_counter()
     d = method.detect(gray, polarity=SONAR_POLARITY)
     ms = (time.perf_counter() - start) * 1e3
-    tolerance_px = SONAR_TOLERANCE_FRACTION * gray.shape[1]
-    ends = getattr(d, "ends_px", None) if d.found else None
-    return SonarOutcome(groups, bool(target_mask.any()), bool(d.reliable),
-                        mask_coverage(ends, target_mask, tolerance_px),
-                        mask_coverage(ends, wall_mask, tolerance_px), ms)
+    return SonarOutcome(groups, bool(near_target.any()), bool(d.reliable),
+                        near_coverage(d.ends_px if d.found else None, near_target), ms)
 
 
 @dataclass(frozen=True)
@@ -162,7 +171,7 @@ class SonarMethodReport:
     hit_by: dict[str, dict[str, SonarRate]]
     false_reliable: SonarRate
     wall_reliable: SonarRate
-    ms_median: float = float("nan")
+    ms_median: float
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "ms_median": self.ms_median, "hit": self.hit.to_dict(),
@@ -193,7 +202,6 @@ class SonarReport:
     split: str
     n: int
     methods: list[SonarMethodReport]
-    outcomes: dict[str, list[SonarOutcome]] = field(repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         return {"split": self.split, "n": self.n, "methods": [m.to_dict() for m in self.methods]}
@@ -227,9 +235,10 @@ def run_sonar_evaluation(split: str = "report", n: int = SONAR_CASES,
         for spec in sonar_specs(n, split):
             gray, truth = render_sonar(spec)
             groups = {"kind": truth.kind, "background": truth.background, "resolution": truth.resolution}
+            near_target = target_near(gray, truth.target_mask)
             for name, method in methods.items():
-                outcomes[name].append(score_sonar_frame(method, gray, truth.target_mask, truth.wall_mask, groups))
-    return SonarReport(split, n, [sonar_method_report(name, o) for name, o in outcomes.items()], outcomes)
+                outcomes[name].append(score_sonar_frame(method, gray, near_target, groups))
+    return SonarReport(split, n, [sonar_method_report(name, o) for name, o in outcomes.items()])
 
 
 def format_sonar_table(report: SonarReport) -> str:

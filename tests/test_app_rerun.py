@@ -274,7 +274,8 @@ def test_the_column_writer_stores_what_the_stream_writer_does(tmp_path):
         writer = make(stream)
         for log in logs:
             writer.log_frame(log)
-        writer.flush()
+        if isinstance(writer, ColumnWriter):  # it holds what it has not sent
+            writer.flush()
         stream.flush(timeout_sec=5.0)
         stream.disconnect()
         read[name] = {entity: {frame: {k: v for k, v in row.items() if ":" in k} for frame, row in frames.items()}

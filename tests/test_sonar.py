@@ -7,7 +7,7 @@ import numpy as np
 
 from cabletrack.detector import Detector, DetectorParams
 from cabletrack.detector.sonar import GRAY_PER_SIGMA, NEUTRAL_GRAY, fan_area, range_normalised
-from cabletrack.detector.sonar_eval import score_sonar_frame
+from cabletrack.detector.sonar_eval import score_sonar_frame, target_near
 from cabletrack.detector.sonar_scene import render_sonar, sonar_specs
 
 
@@ -48,6 +48,6 @@ def test_the_option_lets_the_detector_find_targets_it_misses_on_gray_levels():
         gray, truth = render_sonar(spec)
         groups = {"kind": truth.kind, "background": truth.background, "resolution": truth.resolution}
         for name, method in (("candidate", candidate), ("default", default)):
-            hits[name] += score_sonar_frame(method, gray, truth.target_mask, truth.wall_mask, groups).hit
+            hits[name] += score_sonar_frame(method, gray, target_near(gray, truth.target_mask), groups).hit
     assert hits["candidate"] >= 6 and hits["default"] <= 2, hits
     assert not DetectorParams.default().sonar_normalise and not DetectorParams.paper().sonar_normalise

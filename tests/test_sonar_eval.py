@@ -11,7 +11,7 @@ import numpy as np
 
 from cabletrack.detector.evaluate import main as evaluate_main
 from cabletrack.detector.lsd_baseline import LSDBaseline
-from cabletrack.detector.sonar_eval import (SONAR_CONDITIONS, mask_coverage, score_sonar_frame,
+from cabletrack.detector.sonar_eval import (SONAR_CONDITIONS, mask_coverage, score_sonar_frame, target_near,
                                             sonar_method_report)
 from cabletrack.detector.sonar_scene import render_sonar, sonar_specs
 
@@ -39,19 +39,19 @@ def test_the_truths_own_segment_is_a_hit_and_a_segment_beside_it_is_not():
         gray, truth = render_sonar(spec)
         groups = {"kind": truth.kind, "background": truth.background, "resolution": truth.resolution}
         if truth.has_target:
-            on = score_sonar_frame(_Says(truth.segment_px), gray, truth.target_mask, truth.wall_mask, groups)
+            on = score_sonar_frame(_Says(truth.segment_px), gray, target_near(gray, truth.target_mask), groups)
             assert on.hit, (truth.kind, on.coverage)
             (r0, c0), (r1, c1) = truth.segment_px
             # the same segment moved a fifth of the frame across the target's direction
             shift = 0.2 * gray.shape[1] * np.array([-(c1 - c0), r1 - r0]) / np.hypot(r1 - r0, c1 - c0)
             beside = ((r0 + shift[0], c0 + shift[1]), (r1 + shift[0], c1 + shift[1]))
-            off = score_sonar_frame(_Says(beside), gray, truth.target_mask, truth.wall_mask, groups)
+            off = score_sonar_frame(_Says(beside), gray, target_near(gray, truth.target_mask), groups)
             assert not off.hit and off.coverage < 0.3, (truth.kind, off.coverage)
             outcomes.append(on)
         else:
             # a line reported on a frame without a target is a false (or wall) reliable, never a hit
             said = score_sonar_frame(_Says(((10.0, 10.0), (gray.shape[0] - 10.0, gray.shape[1] - 10.0))), gray,
-                                     truth.target_mask, truth.wall_mask, groups)
+                                     target_near(gray, truth.target_mask), groups)
             assert said.reliable and not said.hit
             outcomes.append(said)
     report = sonar_method_report("oracle", outcomes)

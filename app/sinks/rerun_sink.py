@@ -132,7 +132,8 @@ def hough_image(accumulator: np.ndarray) -> rr.EncodedImage:
     doubled the encoding time (180 x 202 px: 1.4 ms against 0.6 ms) and made the file larger."""
     row_repeat, col_repeat = hough_repeats(accumulator.shape)
     rgb = np.repeat(np.repeat(colormapped(accumulator), row_repeat, axis=0), col_repeat, axis=1)
-    ok, png = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE])
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]),
+                           [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE])
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return rr.EncodedImage(contents=png.tobytes(), media_type="image/png")
@@ -304,9 +305,6 @@ class StreamWriter:
             stream.set_time("video_time", duration=frame.video_time_s)
         for path, entity in self._entities(frame):
             stream.log(path, entity)
-
-    def flush(self) -> None:
-        """Nothing is held here: every frame was logged as it came."""
 
 
 class _ConcatenatedBatch:
